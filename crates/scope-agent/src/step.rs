@@ -11,7 +11,9 @@
 //! 1. **Estimate**: a visit is counted at the agent's position; every frontier without an
 //!    estimate for the current goal gets a potential call (a render first if it has no image);
 //!    the class prefilter runs alongside when there are more classes than `prefilter_top_k`.
-//!    All of these are in flight at once; each estimate is applied to the graph as it arrives.
+//!    All of these are in flight at once; each estimate is cached as it arrives and applied to
+//!    the graph before the decision in ascending frontier-id order (graph updates do not
+//!    commute, and the arrival order depends on the schedule: this keeps runs deterministic).
 //! 2. **Decide**: the decision prompt (prefiltered snapshots, frontiers with their values). A
 //!    malformed or out-of-range answer costs one attempt and is re-asked with the parser's note.
 //! 3. **Validate** (snapshot-object choices only): CONFIRM acts; REJECT re-consults the policy
@@ -237,6 +239,9 @@ struct StepState {
     vlm_calls: u32,
     deciding: bool,
     outcome: Option<StepOutcome>,
+    /// Estimates that arrived this step, applied to the graph in frontier-id order before the
+    /// decision (graph updates do not commute; arrival order depends on the schedule).
+    arrived: BTreeMap<FrontierId, ([f32; 2], crate::graph::Potentials)>,
 }
 
 /// The agent of one subtask (see the module doc).
@@ -343,6 +348,7 @@ impl Agent {
             vlm_calls: 0,
             deciding: false,
             outcome: None,
+            arrived: BTreeMap::new(),
         });
         let vlm_exploration = self.cfg.exploration == ExplorationKind::Vlm;
         if vlm_exploration && self.cfg.potential.enabled {
@@ -483,8 +489,20 @@ impl Agent {
             .and_then(|s| s.input.frontiers.iter().find(|f| f.id == fid))
             .map(|f| f.position_xz);
         if self.cfg.graph.enabled
-            && let Some([x, z]) = pos
+            && let Some(xz) = pos
+            && let Some(st) = self.step.as_mut()
         {
+            st.arrived.insert(fid, (xz, est));
+        }
+    }
+
+    /// Applies the step's estimates to the graph in a canonical order (ascending frontier id),
+    /// so the graph a decision sees does not depend on which call returned first.
+    fn apply_arrived(&mut self) {
+        let Some(st) = self.step.as_mut() else {
+            return;
+        };
+        for (_, ([x, z], est)) in std::mem::take(&mut st.arrived) {
             self.graph.apply(x, z, est);
         }
     }
@@ -553,6 +571,7 @@ impl Agent {
             return Ok(());
         }
         self.step_mut().deciding = true;
+        self.apply_arrived();
         let st = self.step_ref();
         let shown = filter_snapshots(&st.input.snapshots, st.kept_classes.as_deref());
         let mut fronts: Vec<&FrontierInput> = st.input.frontiers.iter().collect();
@@ -1129,6 +1148,55 @@ mod tests {
             }
         );
         assert_eq!(rep.decisions[0].confidence, Some(40.0));
+    }
+
+    /// Drains every need of a step, answering potentials with scores that differ per frontier
+    /// in the given order (forward or reversed), and returns the decision request's text.
+    fn decision_text_after_answering(reverse: bool) -> (String, f32) {
+        let cfg = MethodConfig::default();
+        let mut a = agent(&cfg);
+        // Frontiers 1.5 m apart: their 3 m update discs overlap, so order would matter.
+        let mut inp = input(4, true);
+        for (i, f) in inp.frontiers.iter_mut().enumerate() {
+            f.position_xz = [i as f32 * 1.5, -2.0];
+        }
+        a.start_step(inp).unwrap();
+        let mut needs = Vec::new();
+        while let Some(n) = a.poll_need() {
+            needs.push(n);
+        }
+        let mut pots: Vec<(CallId, usize)> = needs
+            .iter()
+            .enumerate()
+            .filter_map(|(i, n)| match n {
+                Need::Vlm { id, request } if request.kind == CallKind::Potential => Some((*id, i)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(pots.len(), 4);
+        if reverse {
+            pots.reverse();
+        }
+        for (id, i) in pots {
+            let score = 1.5 + i as f32;
+            let ans = format!(
+                "Semantic richness: High\nExplorability: Low\nGoal relevance: Medium\nScore: {score}\nReason: x."
+            );
+            a.handle_vlm(1.0, id, Ok(ans)).unwrap();
+        }
+        let decision = a.poll_need().expect("the decision call once every estimate is in");
+        let Need::Vlm { request, .. } = decision else {
+            panic!("expected the decision call");
+        };
+        (text_of(&request), a.graph().potential(2.0, -2.0))
+    }
+
+    #[test]
+    fn graph_and_decision_do_not_depend_on_the_order_estimates_arrive_in() {
+        let (fwd, p_fwd) = decision_text_after_answering(false);
+        let (rev, p_rev) = decision_text_after_answering(true);
+        assert_eq!(fwd, rev);
+        assert_eq!(p_fwd.to_bits(), p_rev.to_bits());
     }
 
     #[test]
