@@ -1353,6 +1353,9 @@ pub struct RuntimeConfig {
     pub stall_steps: u32,
     /// A memory target counts as reached within this distance of its observe point (metres).
     pub arrive_distance_m: f32,
+    /// The driver gives up on an episode when an awaited frame, grid or snapshot has not arrived
+    /// after this long (seconds; a hung actor, never a slow VLM — calls have their own deadline).
+    pub event_timeout_s: f64,
     /// iceoryx2 transport sizing.
     pub transport: TransportConfig,
     /// Fault injection for supervision tests (off by default).
@@ -1375,6 +1378,7 @@ impl Default for RuntimeConfig {
             view_spacing_deg: 60.0,
             stall_steps: 3,
             arrive_distance_m: 0.3,
+            event_timeout_s: 600.0,
             transport: TransportConfig::default(),
             fault: RuntimeFaultConfig::default(),
         }
@@ -1393,6 +1397,8 @@ pub struct TransportConfig {
     pub small_buffer: u32,
     /// RLIMIT_NOFILE is raised to at least this at start-up (each iceoryx2 port costs ~4 fds).
     pub fd_limit: u64,
+    /// Largest occupancy grid a grid sample holds (cells; 640 000 = 80 m × 80 m at 0.1 m).
+    pub max_grid_cells: u32,
 }
 
 impl Default for TransportConfig {
@@ -1402,6 +1408,7 @@ impl Default for TransportConfig {
             max_loaned: 2,
             small_buffer: 8,
             fd_limit: 65536,
+            max_grid_cells: 640_000,
         }
     }
 }
@@ -1472,6 +1479,24 @@ impl RuntimeConfig {
             self.transport.frame_buffer,
             self.transport.frame_buffer >= 1,
             "must be at least 1",
+        )?;
+        check(
+            "runtime.transport.frame_buffer",
+            self.transport.frame_buffer,
+            self.transport.frame_buffer >= self.first_views.max(self.views),
+            "must hold every view of a step (at least runtime.first_views and runtime.views)",
+        )?;
+        check(
+            "runtime.event_timeout_s",
+            self.event_timeout_s,
+            self.event_timeout_s.is_finite() && self.event_timeout_s > 0.0,
+            "must be a positive number of seconds",
+        )?;
+        check(
+            "runtime.transport.max_grid_cells",
+            self.transport.max_grid_cells,
+            self.transport.max_grid_cells >= 1024,
+            "must be at least 1024",
         )?;
         check(
             "runtime.transport.max_loaned",

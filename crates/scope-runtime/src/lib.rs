@@ -1,8 +1,27 @@
 //! The SCOPE runtime: the per-episode actor graph (actix) over iceoryx2 zero-copy transport, and
 //! the multi-episode scheduler.
 //!
+//! - [`spec`]: what a run executes (episodes with their world and subtasks).
 //! - [`transport`]: iceoryx2 `ipc_threadsafe` publish-subscribe channels for frames, grids and
-//!   images, with `repr(C)` headers, explicit sizing and an `AsyncFd` bridge into tokio.
+//!   images, with `repr(C)` headers, explicit sizing and an `AsyncFd` bridge into tokio;
+//!   [`wire`]: the runtime's own payload headers.
+//! - [`actors`]: Env, Perception, FrontierExtractor, PotentialEstimator, Policy, Validator.
+//! - [`driver`]: the episode driver (subtask state machine around the sans-IO agent).
+//! - [`scheduler`]: runs a queue of episodes, serially or concurrently, with supervision.
+//! - [`record`]: what a run records; [`images`]: VLM images from frames; [`supervise`]: actor
+//!   errors, panic containment, fault injection; [`messages`]: the control messages.
+//!
+//! How to use it: build [`spec::EpisodeSpec`]s (e.g. [`spec::generated`]), then
+//! [`scheduler::run`] them with a [`scheduler::RunPlan`].
 #![warn(missing_docs)]
 
+pub mod actors;
+pub mod driver;
+pub mod images;
+pub mod messages;
+pub mod record;
+pub mod scheduler;
+pub mod spec;
+pub mod supervise;
 pub mod transport;
+pub mod wire;

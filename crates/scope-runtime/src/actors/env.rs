@@ -1,0 +1,206 @@
+//! The Env actor: the simulator. It renders the step's views straight into loaned iceoryx2
+//! samples of the frame channel (no copy on the path), frontier snapshots into the snapshot
+//! channel, goal pictures, and moves the agent. Rendering runs on the blocking pool (the
+//! renderer itself fans out over rayon), never on the actor's arbiter thread.
+
+use crate::images::{ImageRole, image_id, vlm_image};
+use crate::messages::{Geodesic, Move, Observe, RenderFrontier, RenderGoal, Stop};
+use crate::supervise::{ActorError, FaultPlan, blocking};
+use crate::transport::{FrameHeader, FramePublisher};
+use actix::prelude::*;
+use scope_core::PinholeIntrinsics;
+use scope_core::world::{MoveOutcome, World};
+use scope_sim::sim_world::{Frame, SimWorld};
+use scope_vlm::Image;
+use std::sync::{Arc, Mutex};
+
+const NAME: &str = "env";
+
+/// The Env actor of one episode.
+#[derive(Debug)]
+pub struct EnvActor {
+    episode: u32,
+    world: Arc<SimWorld>,
+    frames: Arc<Mutex<FramePublisher>>,
+    snapshots: Arc<Mutex<FramePublisher>>,
+    snapshot_size: u32,
+    hfov_deg: f32,
+    vlm_image_size: u32,
+    seq: u64,
+    fault: FaultPlan,
+}
+
+impl EnvActor {
+    /// An Env actor over `world` publishing on `frames` and `snapshots`.
+    #[allow(clippy::too_many_arguments)] // the actor's whole configuration, built once
+    pub fn new(
+        episode: u32,
+        world: Arc<SimWorld>,
+        frames: FramePublisher,
+        snapshots: FramePublisher,
+        snapshot_size: u32,
+        hfov_deg: f32,
+        vlm_image_size: u32,
+        fault: FaultPlan,
+    ) -> Self {
+        Self {
+            episode,
+            world,
+            frames: Arc::new(Mutex::new(frames)),
+            snapshots: Arc::new(Mutex::new(snapshots)),
+            snapshot_size,
+            hfov_deg,
+            vlm_image_size,
+            seq: 0,
+            fault,
+        }
+    }
+}
+
+impl Actor for EnvActor {
+    type Context = Context<Self>;
+}
+
+fn transport(e: impl std::fmt::Display) -> ActorError {
+    ActorError::Transport {
+        actor: NAME,
+        message: e.to_string(),
+    }
+}
+
+fn world_err(e: impl std::fmt::Display) -> ActorError {
+    ActorError::World {
+        actor: NAME,
+        message: e.to_string(),
+    }
+}
+
+/// Renders one view into a loaned sample and sends it.
+fn render_into_sample(
+    world: &SimWorld,
+    publisher: &Mutex<FramePublisher>,
+    header: FrameHeader,
+) -> Result<(), ActorError> {
+    let publisher = publisher.lock().unwrap_or_else(|e| e.into_inner());
+    let mut loan = publisher.loan(header).map_err(transport)?;
+    let pose = header.pose();
+    let k = header.intrinsics();
+    world.render(&pose, &k, loan.buffers()).map_err(world_err)?;
+    loan.send().map_err(transport)
+}
+
+impl Handler<Observe> for EnvActor {
+    type Result = ResponseFuture<Result<(), ActorError>>;
+
+    fn handle(&mut self, msg: Observe, _ctx: &mut Context<Self>) -> Self::Result {
+        let world = self.world.clone();
+        let frames = self.frames.clone();
+        let (episode, fault) = (self.episode, self.fault.clone());
+        let first = self.seq;
+        self.seq += msg.poses.len() as u64;
+        Box::pin(blocking(NAME, move || {
+            fault.check(NAME, msg.step);
+            let n = msg.poses.len() as u32;
+            for (i, pose) in msg.poses.iter().enumerate() {
+                let h = FrameHeader::new(
+                    first + i as u64,
+                    episode,
+                    msg.step,
+                    i as u32,
+                    n,
+                    pose,
+                    &msg.intrinsics,
+                );
+                render_into_sample(&world, &frames, h)?;
+            }
+            Ok(())
+        }))
+    }
+}
+
+impl Handler<RenderFrontier> for EnvActor {
+    type Result = ResponseFuture<Result<(), ActorError>>;
+
+    fn handle(&mut self, msg: RenderFrontier, _ctx: &mut Context<Self>) -> Self::Result {
+        let world = self.world.clone();
+        let snaps = self.snapshots.clone();
+        let episode = self.episode;
+        let size = self.snapshot_size;
+        let hfov = self.hfov_deg;
+        let seq = self.seq;
+        self.seq += 1;
+        Box::pin(blocking(NAME, move || {
+            let k = PinholeIntrinsics::from_hfov(size, size, hfov).map_err(world_err)?;
+            let h = FrameHeader::new(seq, episode, msg.step, msg.frontier.0, 1, &msg.pose, &k);
+            render_into_sample(&world, &snaps, h)
+        }))
+    }
+}
+
+impl Handler<RenderGoal> for EnvActor {
+    type Result = ResponseFuture<Result<Arc<Image>, ActorError>>;
+
+    fn handle(&mut self, msg: RenderGoal, _ctx: &mut Context<Self>) -> Self::Result {
+        let world = self.world.clone();
+        let id = image_id(self.episode, ImageRole::Goal(msg.subtask));
+        let size = self.vlm_image_size;
+        Box::pin(blocking(NAME, move || {
+            let g = &msg.goal;
+            let k = PinholeIntrinsics::from_hfov(g.width, g.height, g.hfov_deg)
+                .map_err(world_err)?;
+            let pose = scope_core::Pose::from_parts(
+                nalgebra::Translation3::new(g.position.x, g.position.y, g.position.z),
+                g.rotation,
+            );
+            let mut frame = Frame::zeroed(k);
+            world.render(&pose, &k, frame.buffers()).map_err(world_err)?;
+            let img = vlm_image(
+                id,
+                &frame.rgb,
+                &frame.instance,
+                k.width,
+                k.height,
+                size,
+                world.scene(),
+                [g.position.x, g.position.z],
+            )
+            .map_err(world_err)?;
+            Ok(Arc::new(img))
+        }))
+    }
+}
+
+impl Handler<Move> for EnvActor {
+    type Result = ResponseFuture<Result<MoveOutcome, ActorError>>;
+
+    fn handle(&mut self, msg: Move, _ctx: &mut Context<Self>) -> Self::Result {
+        let world = self.world.clone();
+        Box::pin(blocking(NAME, move || {
+            world
+                .move_towards(&msg.from, &msg.to, msg.max_hop_m)
+                .map_err(world_err)
+        }))
+    }
+}
+
+impl Handler<Geodesic> for EnvActor {
+    type Result = ResponseFuture<Result<Option<f32>, ActorError>>;
+
+    fn handle(&mut self, msg: Geodesic, _ctx: &mut Context<Self>) -> Self::Result {
+        let world = self.world.clone();
+        Box::pin(blocking(NAME, move || {
+            if msg.targets.is_empty() {
+                return Ok(None);
+            }
+            Ok(world.nav().geodesic_distance(&msg.from, &msg.targets))
+        }))
+    }
+}
+
+impl Handler<Stop> for EnvActor {
+    type Result = ();
+
+    fn handle(&mut self, _msg: Stop, ctx: &mut Context<Self>) {
+        ctx.stop();
+    }
+}

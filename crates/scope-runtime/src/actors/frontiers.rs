@@ -1,0 +1,232 @@
+//! The FrontierExtractor actor: takes each step's occupancy grid off the grid channel, tracks
+//! frontiers across steps (stable ids, §4), tells the driver the current frontiers, and turns
+//! frontier snapshot frames from the snapshot channel into grounded VLM images the moment they
+//! arrive (so each potential call can start as soon as its own image exists).
+
+use crate::images::{ImageRole, image_id, vlm_image};
+use crate::messages::{DriverEvent, FrontierInfo, Stop};
+use crate::supervise::{ActorError, FaultPlan, blocking};
+use crate::transport::{BlobSubscriber, FrameSubscriber, ReceivedBlob};
+use crate::wire::{GRID_EXPLORED, GRID_ISLAND, GRID_NAVIGABLE, OccupancyHeader};
+use actix::prelude::*;
+use scope_core::Point3;
+use scope_core::config::ScopeConfig;
+use scope_map::{Cell, FrontierId, FrontierTracker, GridWindow, OccupancyGrid};
+use scope_sim::sim_world::SimWorld;
+use scope_vlm::Image;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use tokio::sync::mpsc::UnboundedSender;
+
+const NAME: &str = "frontiers";
+
+struct State {
+    episode: u32,
+    tracker: FrontierTracker,
+    views: BTreeMap<FrontierId, (Point3, f32)>,
+    images: BTreeMap<FrontierId, Arc<Image>>,
+    fault: FaultPlan,
+}
+
+/// The FrontierExtractor actor of one episode.
+pub struct FrontierActor {
+    state: Arc<Mutex<State>>,
+    grids: Option<BlobSubscriber<OccupancyHeader>>,
+    snapshots: Option<FrameSubscriber>,
+    world: Arc<SimWorld>,
+    cfg: Arc<ScopeConfig>,
+    inbox: UnboundedSender<DriverEvent>,
+}
+
+impl std::fmt::Debug for FrontierActor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FrontierActor").finish_non_exhaustive()
+    }
+}
+
+impl FrontierActor {
+    /// A FrontierExtractor reading `grids` and `snapshots`, reporting to `inbox`.
+    pub fn new(
+        episode: u32,
+        cfg: Arc<ScopeConfig>,
+        world: Arc<SimWorld>,
+        grids: BlobSubscriber<OccupancyHeader>,
+        snapshots: FrameSubscriber,
+        inbox: UnboundedSender<DriverEvent>,
+        fault: FaultPlan,
+    ) -> Self {
+        Self {
+            state: Arc::new(Mutex::new(State {
+                episode,
+                tracker: FrontierTracker::new(&cfg.map.frontier),
+                views: BTreeMap::new(),
+                images: BTreeMap::new(),
+                fault,
+            })),
+            grids: Some(grids),
+            snapshots: Some(snapshots),
+            world,
+            cfg,
+            inbox,
+        }
+    }
+}
+
+fn lock(state: &Mutex<State>) -> std::sync::MutexGuard<'_, State> {
+    state.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The occupancy grid of a grid sample.
+pub fn grid_of(blob: &ReceivedBlob<OccupancyHeader>) -> Result<OccupancyGrid, ActorError> {
+    let h = *blob.header();
+    let window = GridWindow {
+        min: Cell::new(h.min_x, h.min_z),
+        width: h.width as usize,
+        depth: h.depth as usize,
+        cell_m: h.cell_m,
+    };
+    let bytes = blob.bytes();
+    if bytes.len() != window.len() {
+        return Err(ActorError::Transport {
+            actor: NAME,
+            message: format!(
+                "grid sample of step {} holds {} cells, header says {}x{}",
+                h.step,
+                bytes.len(),
+                h.width,
+                h.depth
+            ),
+        });
+    }
+    Ok(OccupancyGrid {
+        window,
+        navigable: bytes.iter().map(|b| b & GRID_NAVIGABLE != 0).collect(),
+        island: bytes.iter().map(|b| b & GRID_ISLAND != 0).collect(),
+        explored: bytes.iter().map(|b| b & GRID_EXPLORED != 0).collect(),
+        agent_cell: Cell::new(h.agent_cell_x, h.agent_cell_z),
+        floor_y: h.floor_y,
+    })
+}
+
+fn update(state: &Mutex<State>, blob: ReceivedBlob<OccupancyHeader>) -> Result<DriverEvent, ActorError> {
+    let h = *blob.header();
+    let occ = grid_of(&blob)?;
+    drop(blob);
+    let mut st = lock(state);
+    st.fault.check(NAME, h.step);
+    let agent = Point3::new(h.agent_x, h.floor_y, h.agent_z);
+    let upd = st.tracker.update(&occ, &agent, h.step);
+    for r in &upd.snapshot_requests {
+        st.views.insert(r.frontier, (r.position, r.yaw_rad));
+    }
+    for id in &upd.removed {
+        st.views.remove(id);
+        st.images.remove(id);
+    }
+    let frontiers = st
+        .tracker
+        .frontiers()
+        .iter()
+        .map(|f| FrontierInfo {
+            id: f.id,
+            centroid: f.centroid,
+            nav_point: f.nav_point,
+            view_from: st.views.get(&f.id).copied().unwrap_or((agent, f.yaw_rad)),
+            image: st.images.get(&f.id).cloned(),
+        })
+        .collect();
+    Ok(DriverEvent::Frontiers {
+        step: h.step,
+        frontiers,
+    })
+}
+
+impl Actor for FrontierActor {
+    type Context = Context<Self>;
+
+    fn started(&mut self, ctx: &mut Context<Self>) {
+        if let Some(mut grids) = self.grids.take() {
+            let state = self.state.clone();
+            let inbox = self.inbox.clone();
+            ctx.spawn(actix::fut::wrap_future(async move {
+                loop {
+                    let ev = match grids.recv().await {
+                        Ok(blob) => {
+                            let st = state.clone();
+                            blocking(NAME, move || update(&st, blob)).await
+                        }
+                        Err(e) => Err(ActorError::Transport {
+                            actor: NAME,
+                            message: e.to_string(),
+                        }),
+                    };
+                    let failed = ev.is_err();
+                    let ev = ev.unwrap_or_else(DriverEvent::Failed);
+                    if inbox.send(ev).is_err() || failed {
+                        return;
+                    }
+                }
+            }));
+        }
+        if let Some(mut snaps) = self.snapshots.take() {
+            let state = self.state.clone();
+            let inbox = self.inbox.clone();
+            let world = self.world.clone();
+            let size = self.cfg.vlm.image_size;
+            ctx.spawn(actix::fut::wrap_future(async move {
+                loop {
+                    let frame = match snaps.recv().await {
+                        Ok(f) => f,
+                        Err(e) => {
+                            let _ = inbox.send(DriverEvent::Failed(ActorError::Transport {
+                                actor: NAME,
+                                message: e.to_string(),
+                            }));
+                            return;
+                        }
+                    };
+                    let st = state.clone();
+                    let world = world.clone();
+                    let made = blocking(NAME, move || {
+                        let h = *frame.header();
+                        let episode = lock(&st).episode;
+                        let id = FrontierId(h.view);
+                        let img = vlm_image(
+                            image_id(episode, ImageRole::Frontier(h.view)),
+                            frame.rgb(),
+                            frame.instance(),
+                            h.width,
+                            h.height,
+                            size,
+                            world.scene(),
+                            [h.position[0], h.position[2]],
+                        )
+                        .ok()
+                        .map(Arc::new);
+                        if let Some(img) = &img {
+                            lock(&st).images.insert(id, img.clone());
+                        }
+                        Ok(DriverEvent::FrontierImage {
+                            frontier: id,
+                            image: img,
+                        })
+                    })
+                    .await;
+                    let failed = made.is_err();
+                    let ev = made.unwrap_or_else(DriverEvent::Failed);
+                    if inbox.send(ev).is_err() || failed {
+                        return;
+                    }
+                }
+            }));
+        }
+    }
+}
+
+impl Handler<Stop> for FrontierActor {
+    type Result = ();
+
+    fn handle(&mut self, _msg: Stop, ctx: &mut Context<Self>) {
+        ctx.stop();
+    }
+}

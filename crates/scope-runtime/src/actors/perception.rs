@@ -1,0 +1,347 @@
+//! The Perception actor: takes frames off the frame channel (zero-copy samples, woken through
+//! the event service's fd), integrates depth into the free-space volume, detects objects, keeps
+//! the object memory and its snapshot images, and after a step's last view publishes the
+//! occupancy grid on the grid channel and tells the driver what memory holds. It also answers
+//! planning queries on the agent's own map. Frames are processed strictly in order by one
+//! receive loop; the CPU work runs on the blocking pool.
+
+use crate::images::{ImageRole, image_id, room_type_at, visible_instances};
+use crate::messages::{DriverEvent, Hop, Moved, PlanHop, PlanTarget, Stop};
+use crate::supervise::{ActorError, FaultPlan, blocking};
+use crate::transport::{BlobPublisher, FrameSubscriber, ReceivedFrame};
+use crate::wire::{GRID_EXPLORED, GRID_ISLAND, GRID_NAVIGABLE, OccupancyHeader};
+use actix::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use scope_agent::policy::{MemoryObjectView, MemorySnapshot};
+use scope_core::config::ScopeConfig;
+use scope_core::{InstanceId, Point3};
+use scope_map::detection::CategoryLookup;
+use scope_map::objects::FrameId;
+use scope_map::{Detector, FreeSpaceMap, ObjectMemory, OccupancyGrid, PlanningGrid};
+use scope_sim::scene::SceneSpec;
+use scope_sim::sim_world::SimWorld;
+use scope_vlm::Image;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use tokio::sync::mpsc::UnboundedSender;
+
+const NAME: &str = "perception";
+
+fn map_err(e: impl std::fmt::Display) -> ActorError {
+    ActorError::Map {
+        actor: NAME,
+        message: e.to_string(),
+    }
+}
+
+/// Categories from the scene, for the detector's noise model (which confuses and misses on
+/// top of the renderer's instance channel).
+struct SceneCategories<'a>(&'a SceneSpec);
+
+impl CategoryLookup for SceneCategories<'_> {
+    fn category(&self, id: InstanceId) -> Option<&str> {
+        self.0.category_of(id)
+    }
+}
+
+/// What perception knows about an episode.
+struct State {
+    episode: u32,
+    cfg: Arc<ScopeConfig>,
+    world: Arc<SimWorld>,
+    map: FreeSpaceMap,
+    detector: Detector,
+    memory: ObjectMemory,
+    rng: ChaCha8Rng,
+    frame_images: BTreeMap<FrameId, Arc<Image>>,
+    planning: Option<PlanningGrid>,
+    grids: BlobPublisher<OccupancyHeader>,
+    fault: FaultPlan,
+}
+
+impl std::fmt::Debug for State {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PerceptionState")
+            .field("episode", &self.episode)
+            .field("frames", &self.memory.frames().len())
+            .field("objects", &self.memory.objects().len())
+            .finish()
+    }
+}
+
+/// The Perception actor of one episode.
+#[derive(Debug)]
+pub struct PerceptionActor {
+    state: Arc<Mutex<State>>,
+    frames: Option<FrameSubscriber>,
+    inbox: UnboundedSender<DriverEvent>,
+}
+
+impl PerceptionActor {
+    /// A Perception actor starting at `start` (floor point), reading `frames`, publishing on
+    /// `grids`, reporting to `inbox`.
+    ///
+    /// # Errors
+    /// [`ActorError::Map`] when the map cannot be set up.
+    #[allow(clippy::too_many_arguments)] // the actor's whole configuration, built once
+    pub fn new(
+        episode: u32,
+        seed: u64,
+        cfg: Arc<ScopeConfig>,
+        world: Arc<SimWorld>,
+        start: Point3,
+        frames: FrameSubscriber,
+        grids: BlobPublisher<OccupancyHeader>,
+        inbox: UnboundedSender<DriverEvent>,
+        fault: FaultPlan,
+    ) -> Result<Self, ActorError> {
+        use rand::SeedableRng as _;
+        let map = FreeSpaceMap::new(&cfg.map, &cfg.agent, &start).map_err(map_err)?;
+        let state = State {
+            episode,
+            detector: Detector::new(&cfg.map.detection),
+            memory: ObjectMemory::new(cfg.map.detection.point_grid_m),
+            rng: ChaCha8Rng::seed_from_u64(cfg.map.detection.seed ^ seed),
+            cfg,
+            world,
+            map,
+            frame_images: BTreeMap::new(),
+            planning: None,
+            grids,
+            fault,
+        };
+        Ok(Self {
+            state: Arc::new(Mutex::new(state)),
+            frames: Some(frames),
+            inbox,
+        })
+    }
+}
+
+fn lock(state: &Mutex<State>) -> std::sync::MutexGuard<'_, State> {
+    state.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Integrates one frame; after the step's last view, publishes the grid and returns what the
+/// driver needs.
+fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEvent>, ActorError> {
+    let mut st = lock(state);
+    let st = &mut *st;
+    let h = *frame.header();
+    st.fault.check(NAME, h.step);
+    let k = h.intrinsics();
+    let pose = h.pose();
+    st.map
+        .integrate(frame.depth_m(), &k, &pose)
+        .map_err(map_err)?;
+    let scene = st.world.scene();
+    let dets = st
+        .detector
+        .detect(
+            frame.instance(),
+            frame.depth_m(),
+            &k,
+            &pose,
+            &SceneCategories(scene),
+            &mut st.rng,
+        )
+        .map_err(map_err)?;
+    let size = st.cfg.map.snapshot.image_size;
+    let small = scope_map::snapshots::downscale_rgb(frame.rgb(), k.width, k.height, size)
+        .map_err(map_err)?;
+    let last = h.view + 1 >= h.views_in_step;
+    let fid = st.memory.add_frame(h.step, pose, &dets, Some(small.clone()));
+    let mut forward = None;
+    if !dets.is_empty() || last {
+        let stride = (k.width / size).max(1) as usize;
+        let inst: Vec<u32> = frame
+            .instance()
+            .chunks(k.width as usize)
+            .step_by(stride)
+            .flat_map(|row| row.iter().step_by(stride).copied())
+            .collect();
+        let img = Image::from_rgb(
+            image_id(st.episode, ImageRole::Frame(fid.0)),
+            size,
+            size,
+            small.into_raw(),
+        )
+        .map_err(map_err)?
+        .with_grounding(
+            visible_instances(&inst, scene),
+            room_type_at(scene, pose.translation.x, pose.translation.z),
+        );
+        let img = Arc::new(img);
+        if !dets.is_empty() {
+            st.frame_images.insert(fid, img.clone());
+        }
+        if last {
+            forward = Some(img);
+        }
+    }
+    drop(frame);
+    if !last {
+        return Ok(None);
+    }
+    let agent = Point3::new(pose.translation.x, st.map.floor_y(), pose.translation.z);
+    let occ = st.map.occupancy(&agent);
+    publish_grid(&st.grids, &occ, st.episode, h.step, &agent)?;
+    st.planning = Some(PlanningGrid::build(&occ, &st.cfg.map.planning));
+    let snapshots = scope_map::snapshots::cluster_snapshots(&st.memory, &st.cfg.map.snapshot)
+        .into_iter()
+        .filter_map(|s| {
+            let image = st.frame_images.get(&s.frame)?.clone();
+            let objects = s
+                .objects
+                .iter()
+                .filter_map(|i| {
+                    let o = st.memory.objects().get(i)?;
+                    Some(MemoryObjectView {
+                        instance: *i,
+                        class: o.class().to_owned(),
+                        crop: None,
+                    })
+                })
+                .collect();
+            Some(MemorySnapshot { image, objects })
+        })
+        .collect();
+    Ok(Some(DriverEvent::Perceived {
+        step: h.step,
+        snapshots,
+        forward,
+        map_bytes: st.map.heap_bytes() + st.memory.image_bytes(),
+    }))
+}
+
+fn publish_grid(
+    grids: &BlobPublisher<OccupancyHeader>,
+    occ: &OccupancyGrid,
+    episode: u32,
+    step: u32,
+    agent: &Point3,
+) -> Result<(), ActorError> {
+    let w = &occ.window;
+    let header = OccupancyHeader {
+        episode,
+        step,
+        width: w.width as u32,
+        depth: w.depth as u32,
+        min_x: w.min.x,
+        min_z: w.min.z,
+        cell_m: w.cell_m,
+        floor_y: occ.floor_y,
+        agent_x: agent.x,
+        agent_z: agent.z,
+        agent_cell_x: occ.agent_cell.x,
+        agent_cell_z: occ.agent_cell.z,
+    };
+    let transport = |e: crate::transport::TransportError| ActorError::Transport {
+        actor: NAME,
+        message: e.to_string(),
+    };
+    let mut loan = grids.loan(header, w.len()).map_err(transport)?;
+    for (i, b) in loan.bytes().iter_mut().enumerate() {
+        *b = (u8::from(occ.navigable[i]) * GRID_NAVIGABLE)
+            | (u8::from(occ.island[i]) * GRID_ISLAND)
+            | (u8::from(occ.explored[i]) * GRID_EXPLORED);
+    }
+    loan.send().map_err(transport)
+}
+
+impl Actor for PerceptionActor {
+    type Context = Context<Self>;
+
+    fn started(&mut self, ctx: &mut Context<Self>) {
+        let Some(mut frames) = self.frames.take() else {
+            return;
+        };
+        let state = self.state.clone();
+        let inbox = self.inbox.clone();
+        ctx.spawn(actix::fut::wrap_future(async move {
+            loop {
+                let frame = match frames.recv().await {
+                    Ok(f) => f,
+                    Err(e) => {
+                        let _ = inbox.send(DriverEvent::Failed(ActorError::Transport {
+                            actor: NAME,
+                            message: e.to_string(),
+                        }));
+                        return;
+                    }
+                };
+                let st = state.clone();
+                match blocking(NAME, move || process(&st, frame)).await {
+                    Ok(Some(ev)) => {
+                        if inbox.send(ev).is_err() {
+                            return;
+                        }
+                    }
+                    Ok(None) => {}
+                    Err(e) => {
+                        let _ = inbox.send(DriverEvent::Failed(e));
+                        return;
+                    }
+                }
+            }
+        }));
+    }
+}
+
+impl Handler<PlanHop> for PerceptionActor {
+    type Result = ResponseFuture<Result<Option<Hop>, ActorError>>;
+
+    fn handle(&mut self, msg: PlanHop, _ctx: &mut Context<Self>) -> Self::Result {
+        let state = self.state.clone();
+        Box::pin(blocking(NAME, move || {
+            let st = lock(&state);
+            let Some(pg) = &st.planning else {
+                return Ok(None);
+            };
+            let Ok(field) = pg.distances_from(&msg.from) else {
+                return Ok(None);
+            };
+            let goal = match msg.target {
+                PlanTarget::Point(p) => Some(p),
+                PlanTarget::Object(i) => st.memory.objects().get(&i).and_then(|o| {
+                    pg.observe_point(&field, &o.center(), st.cfg.map.planning.observe_distance_m)
+                }),
+            };
+            let Some(goal) = goal else {
+                return Ok(None);
+            };
+            let Some(cell) = pg.snap(&goal) else {
+                return Ok(None);
+            };
+            let Ok(path) = pg.path_in(&field, &msg.from, cell) else {
+                return Ok(None);
+            };
+            Ok(Some(Hop {
+                to: path.step_target(msg.max_hop_m),
+                remaining_m: path.length_m,
+                goal,
+            }))
+        }))
+    }
+}
+
+impl Handler<Moved> for PerceptionActor {
+    type Result = ResponseFuture<Result<usize, ActorError>>;
+
+    fn handle(&mut self, msg: Moved, _ctx: &mut Context<Self>) -> Self::Result {
+        let state = self.state.clone();
+        Box::pin(blocking(NAME, move || {
+            let mut st = lock(&state);
+            st.map.mark_explored_near(&msg.position);
+            Ok(st.map.heap_bytes() + st.memory.image_bytes())
+        }))
+    }
+}
+
+impl Handler<Stop> for PerceptionActor {
+    type Result = ();
+
+    fn handle(&mut self, _msg: Stop, ctx: &mut Context<Self>) {
+        ctx.stop();
+    }
+}

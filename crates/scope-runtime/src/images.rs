@@ -1,0 +1,137 @@
+//! Images the VLM sees, made from rendered frames: downscaled to the VLM resolution, with the
+//! grounding a surrogate needs (which instances cover how much of the picture, the room the
+//! camera stands in), and ids that are a function of what the image is — never of the order in
+//! which things happened — so runs are deterministic under any schedule.
+
+use scope_core::InstanceId;
+use scope_sim::scene::SceneSpec;
+use scope_vlm::request::{Image, ImageId, VisibleInstance};
+use std::collections::BTreeMap;
+
+/// What an image is, for its id.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ImageRole {
+    /// A memory frame (an observed view), by its frame index within the episode.
+    Frame(u32),
+    /// A frontier snapshot, by frontier id.
+    Frontier(u32),
+    /// A goal picture, by subtask index.
+    Goal(u32),
+}
+
+/// The id of an image: the episode's queue index in the top 24 bits, the role in the next 4,
+/// the role's number in the low 36. Unique within a process run and stable across schedules.
+pub fn image_id(episode: u32, role: ImageRole) -> ImageId {
+    let (r, n) = match role {
+        ImageRole::Frame(n) => (1u64, n),
+        ImageRole::Frontier(n) => (2, n),
+        ImageRole::Goal(n) => (3, n),
+    };
+    ImageId((u64::from(episode) << 40) | (r << 36) | u64::from(n))
+}
+
+/// Instances visible in an instance channel with their share of the pixels, largest first
+/// (ties by id); ids without a category in `scene` (0 = nothing) are left out.
+pub fn visible_instances(instance: &[u32], scene: &SceneSpec) -> Vec<VisibleInstance> {
+    let mut counts: BTreeMap<u32, u32> = BTreeMap::new();
+    for &i in instance {
+        if i != 0 {
+            *counts.entry(i).or_insert(0) += 1;
+        }
+    }
+    let n = instance.len().max(1) as f32;
+    let mut out: Vec<VisibleInstance> = counts
+        .into_iter()
+        .filter_map(|(id, c)| {
+            let cat = scene.category_of(InstanceId(id))?;
+            Some(VisibleInstance {
+                id: InstanceId(id),
+                category: cat.to_owned(),
+                pixel_share: c as f32 / n,
+            })
+        })
+        .collect();
+    out.sort_by(|a, b| {
+        b.pixel_share
+            .total_cmp(&a.pixel_share)
+            .then(a.id.cmp(&b.id))
+    });
+    out
+}
+
+/// The room type the camera at `(x, z)` stands in (snake case, the priors' vocabulary).
+pub fn room_type_at(scene: &SceneSpec, x: f32, z: f32) -> Option<String> {
+    scene
+        .room_at(x, z)
+        .map(|r| r.room_type.key().to_owned())
+}
+
+/// Errors making an image.
+#[derive(Debug, thiserror::Error)]
+pub enum ImageError {
+    /// The frame could not be downscaled.
+    #[error("cannot downscale a {width}x{height} frame: {message}")]
+    Downscale {
+        /// Frame width.
+        width: u32,
+        /// Frame height.
+        height: u32,
+        /// Why.
+        message: String,
+    },
+}
+
+/// A VLM image from a rendered frame: `rgb` (`width × height`) box-filtered to `size²` (kept
+/// as is when already that size), grounded with the frame's instance channel.
+///
+/// # Errors
+/// [`ImageError::Downscale`] when the buffers do not match the size.
+#[allow(clippy::too_many_arguments)] // one call site per role; a struct would only rename them
+pub fn vlm_image(
+    id: ImageId,
+    rgb: &[u8],
+    instance: &[u32],
+    width: u32,
+    height: u32,
+    size: u32,
+    scene: &SceneSpec,
+    camera_xz: [f32; 2],
+) -> Result<Image, ImageError> {
+    let fail = |message: String| ImageError::Downscale {
+        width,
+        height,
+        message,
+    };
+    let pixels: Vec<u8> = if width == size && height == size {
+        rgb.to_vec()
+    } else {
+        scope_map::snapshots::downscale_rgb(rgb, width, height, size)
+            .map_err(|e| fail(e.to_string()))?
+            .into_raw()
+    };
+    let img = Image::from_rgb(id, size, size, pixels).map_err(|e| fail(e.to_string()))?;
+    Ok(img.with_grounding(
+        visible_instances(instance, scene),
+        room_type_at(scene, camera_xz[0], camera_xz[1]),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_ids_are_unique_per_episode_and_role() {
+        let a = image_id(3, ImageRole::Frame(7));
+        let b = image_id(3, ImageRole::Frontier(7));
+        let c = image_id(4, ImageRole::Frame(7));
+        let d = image_id(3, ImageRole::Goal(7));
+        let all = [a, b, c, d];
+        for (i, x) in all.iter().enumerate() {
+            for y in &all[i + 1..] {
+                assert_ne!(x, y);
+            }
+        }
+        assert_eq!(a, image_id(3, ImageRole::Frame(7)));
+    }
+}

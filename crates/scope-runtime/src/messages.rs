@@ -1,0 +1,205 @@
+//! The small control messages between an episode's actors (actix messages), grouped by
+//! direction. Bulk data — frames, occupancy grids, frontier snapshot frames — travels over
+//! iceoryx2 (see [`crate::transport`]); what the driver needs back from those streams arrives
+//! as [`DriverEvent`]s on its inbox.
+
+use crate::supervise::ActorError;
+use scope_agent::policy::MemorySnapshot;
+use scope_core::world::MoveOutcome;
+use scope_core::{InstanceId, PinholeIntrinsics, Point3, Pose};
+use scope_map::FrontierId;
+use scope_sim::episodes::ImageGoal;
+use scope_vlm::{CallKind, Image, VlmRequest};
+use std::sync::Arc;
+
+// ---- driver → env ---------------------------------------------------------------------------
+
+/// Render the step's views into the frame channel (one sample per view, forward last).
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<(), ActorError>")]
+pub struct Observe {
+    /// The step.
+    pub step: u32,
+    /// Camera poses `world_from_camera`, in integration order.
+    pub poses: Vec<Pose>,
+    /// Camera intrinsics.
+    pub intrinsics: PinholeIntrinsics,
+}
+
+/// Render a frontier snapshot into the snapshot channel (`view` = the frontier id).
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<(), ActorError>")]
+pub struct RenderFrontier {
+    /// The step.
+    pub step: u32,
+    /// The frontier.
+    pub frontier: FrontierId,
+    /// Camera pose `world_from_camera`.
+    pub pose: Pose,
+}
+
+/// Render a goal picture (image goals); returned directly (once per subtask).
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<Arc<Image>, ActorError>")]
+pub struct RenderGoal {
+    /// Subtask index (keys the image id).
+    pub subtask: u32,
+    /// Where the picture was taken.
+    pub goal: ImageGoal,
+}
+
+/// Move the agent towards `to` by at most `max_hop_m`.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<MoveOutcome, ActorError>")]
+pub struct Move {
+    /// The step.
+    pub step: u32,
+    /// From (floor point, metres, habitat frame).
+    pub from: Point3,
+    /// Towards.
+    pub to: Point3,
+    /// Longest hop (metres).
+    pub max_hop_m: f32,
+}
+
+/// Ground-truth geodesic distance from `from` to the nearest of `targets` (metres), for
+/// scoring only; `None` when unreachable.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<Option<f32>, ActorError>")]
+pub struct Geodesic {
+    /// From.
+    pub from: Point3,
+    /// Targets.
+    pub targets: Vec<Point3>,
+}
+
+// ---- driver → perception --------------------------------------------------------------------
+
+/// Where the driver wants to go.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PlanTarget {
+    /// A floor point (a frontier's navigation point).
+    Point(Point3),
+    /// A remembered object: go to its observe point.
+    Object(InstanceId),
+}
+
+/// The next hop towards a target, planned on the agent's own map.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hop {
+    /// The hop's end (floor point).
+    pub to: Point3,
+    /// Path length left from the agent to the goal (metres).
+    pub remaining_m: f32,
+    /// The goal point of the plan.
+    pub goal: Point3,
+}
+
+/// Plan the next hop towards a target; `None` when it cannot be reached on the map.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<Option<Hop>, ActorError>")]
+pub struct PlanHop {
+    /// The step.
+    pub step: u32,
+    /// The agent (floor point).
+    pub from: Point3,
+    /// The target.
+    pub target: PlanTarget,
+    /// Longest hop (metres).
+    pub max_hop_m: f32,
+}
+
+/// The agent moved: mark cells near it explored.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<usize, ActorError>")]
+pub struct Moved {
+    /// The new floor position.
+    pub position: Point3,
+}
+
+// ---- driver → potential / policy / validator ------------------------------------------------
+
+/// One VLM call through the gateway.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "CallOutcome")]
+pub struct Ask {
+    /// The step (fault injection).
+    pub step: u32,
+    /// The request.
+    pub request: Box<VlmRequest>,
+}
+
+/// What a VLM call came back with.
+#[derive(Clone, Debug)]
+pub struct CallOutcome {
+    /// The call kind.
+    pub kind: CallKind,
+    /// The answer text, or why the call failed for good (after the gateway's retries).
+    pub text: Result<String, String>,
+    /// Prompt tokens.
+    pub prompt_tokens: u32,
+    /// Completion tokens.
+    pub completion_tokens: u32,
+    /// Cost (USD).
+    pub cost_usd: f64,
+    /// Latency, waits included (seconds).
+    pub latency_s: f64,
+    /// A panic in the actor (fails the episode).
+    pub panic: Option<String>,
+}
+
+// ---- every actor ----------------------------------------------------------------------------
+
+/// Stop the actor (the episode is over).
+#[derive(Debug, actix::Message)]
+#[rtype(result = "()")]
+pub struct Stop;
+
+// ---- perception / frontiers → driver (inbox) ------------------------------------------------
+
+/// One tracked frontier as the driver needs it.
+#[derive(Clone, Debug)]
+pub struct FrontierInfo {
+    /// Stable id.
+    pub id: FrontierId,
+    /// Centroid (floor point).
+    pub centroid: Point3,
+    /// Navigation point (floor point).
+    pub nav_point: Point3,
+    /// Where its snapshot is taken from (floor point) and facing which way (radians).
+    pub view_from: (Point3, f32),
+    /// Its snapshot, once rendered.
+    pub image: Option<Arc<Image>>,
+}
+
+/// What the perception and frontier actors tell the driver.
+#[derive(Debug)]
+pub enum DriverEvent {
+    /// Every view of a step is integrated and detected.
+    Perceived {
+        /// The step.
+        step: u32,
+        /// Memory snapshots (with images).
+        snapshots: Vec<MemorySnapshot>,
+        /// The forward view.
+        forward: Option<Arc<Image>>,
+        /// Heap bytes of the map and memory now.
+        map_bytes: usize,
+    },
+    /// The frontiers after a step's occupancy grid.
+    Frontiers {
+        /// The step.
+        step: u32,
+        /// Every current frontier.
+        frontiers: Vec<FrontierInfo>,
+    },
+    /// A frontier snapshot arrived.
+    FrontierImage {
+        /// The frontier.
+        frontier: FrontierId,
+        /// Its image (`None`: it could not be made).
+        image: Option<Arc<Image>>,
+    },
+    /// An actor's stream loop failed; the episode fails.
+    Failed(ActorError),
+}

@@ -1,0 +1,185 @@
+//! What a run records: one [`SubtaskRecord`] per subtask (with its trajectory and decisions), one
+//! [`EpisodeRecord`] per episode (finished or failed, with the reason), and the VLM accounting
+//! of each. These are the rows the results directory (JSON lines) and the result store keep.
+
+use crate::spec::{Benchmark, GoalKindTag};
+use scope_vlm::CallKind;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// VLM accounting of a subtask or an episode.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct VlmUsage {
+    /// Calls made, by kind (`potential`, `decision-goat`...).
+    pub calls: BTreeMap<String, u32>,
+    /// Calls that failed for good (after the gateway's retries), by kind.
+    pub failed: BTreeMap<String, u32>,
+    /// Prompt tokens.
+    pub prompt_tokens: u64,
+    /// Completion tokens.
+    pub completion_tokens: u64,
+    /// Cost (USD, from the price table).
+    pub cost_usd: f64,
+    /// Sum of the calls' latencies (seconds, waits included).
+    pub latency_s: f64,
+}
+
+impl VlmUsage {
+    /// Counts one call.
+    pub fn add_call(&mut self, kind: CallKind, ok: bool) {
+        *self.calls.entry(kind.as_str().to_owned()).or_insert(0) += 1;
+        if !ok {
+            *self.failed.entry(kind.as_str().to_owned()).or_insert(0) += 1;
+        }
+    }
+
+    /// Adds another account to this one.
+    pub fn merge(&mut self, o: &VlmUsage) {
+        for (k, v) in &o.calls {
+            *self.calls.entry(k.clone()).or_insert(0) += v;
+        }
+        for (k, v) in &o.failed {
+            *self.failed.entry(k.clone()).or_insert(0) += v;
+        }
+        self.prompt_tokens += o.prompt_tokens;
+        self.completion_tokens += o.completion_tokens;
+        self.cost_usd += o.cost_usd;
+        self.latency_s += o.latency_s;
+    }
+
+    /// Total calls.
+    pub fn total_calls(&self) -> u32 {
+        self.calls.values().sum()
+    }
+}
+
+/// How a subtask ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SubtaskEnd {
+    /// The agent reached the memory target it chose.
+    Reached,
+    /// The agent answered the question (A-EQA).
+    Answered,
+    /// The step budget ran out.
+    Budget,
+    /// Every decision attempt of a step was malformed.
+    AttemptsExhausted,
+    /// Nothing left to choose from.
+    NoOptions,
+    /// The planner could not reach the chosen target on the agent's map.
+    Unreachable,
+}
+
+/// One decision of a step, as recorded.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DecisionRow {
+    /// The step.
+    pub step: u32,
+    /// Attempt within the step, from 1.
+    pub attempt: u32,
+    /// `frontier 3`, `object 17 (snapshot 2)`, `answer (snapshot 1)`, `malformed: ...`.
+    pub choice: String,
+    /// Stated confidence in [0, 100].
+    pub confidence: Option<f32>,
+    /// The validator's verdict (`confirm`, `reject`, `unclear`).
+    pub verdict: Option<String>,
+    /// The model's reason.
+    pub reason: String,
+}
+
+/// One subtask's result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SubtaskRecord {
+    /// Episode queue index.
+    pub episode_index: u32,
+    /// Episode id.
+    pub episode_id: String,
+    /// Scene.
+    pub scene: String,
+    /// Subtask index within the episode.
+    pub subtask: usize,
+    /// Goal type.
+    pub goal_type: GoalKindTag,
+    /// Goal category (GOAT) or the question (A-EQA).
+    pub goal: String,
+    /// Success (GOAT): geodesic to the nearest goal view point < the success distance. `None`
+    /// when the goal is unreachable from the subtask start (excluded from SR/SPL, counted).
+    pub success: Option<bool>,
+    /// SPL (GOAT): success · d_gt / max(d_gt, path). `None` when unreachable.
+    pub spl: Option<f64>,
+    /// Geodesic from the subtask start to the nearest goal view point (metres).
+    pub d_gt_m: Option<f32>,
+    /// Geodesic from the final position to the nearest goal view point (metres).
+    pub final_distance_m: Option<f32>,
+    /// Path length: sum of the straight hops taken (metres).
+    pub path_m: f32,
+    /// Steps taken.
+    pub steps: u32,
+    /// Step budget.
+    pub budget: u32,
+    /// How it ended.
+    pub end: SubtaskEnd,
+    /// The chosen memory object (GOAT), if the subtask ended on one.
+    pub chosen_instance: Option<u32>,
+    /// Whether the chosen object is one of the goal instances.
+    pub chosen_correct: Option<bool>,
+    /// Confidence stated on the final choice.
+    pub final_confidence: Option<f32>,
+    /// Whether the final choice was executed at the attempt limit after a rejection.
+    pub forced: bool,
+    /// The answer (A-EQA).
+    pub answer: Option<String>,
+    /// The reference answer (A-EQA).
+    pub reference_answer: Option<String>,
+    /// Agent floor positions, start first (metres, habitat frame `[x, y, z]`).
+    pub trajectory: Vec<[f32; 3]>,
+    /// Every decision of every step.
+    pub decisions: Vec<DecisionRow>,
+    /// VLM accounting.
+    pub vlm: VlmUsage,
+}
+
+/// How an episode ended.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "status", content = "reason")]
+pub enum EpisodeStatus {
+    /// Every subtask ran.
+    Finished,
+    /// An actor failed or panicked; the reason names it.
+    Failed(String),
+}
+
+/// One episode's result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// Queue index.
+    pub index: u32,
+    /// Episode id.
+    pub id: String,
+    /// Scene.
+    pub scene: String,
+    /// Benchmark.
+    pub benchmark: Benchmark,
+    /// Finished or failed.
+    pub status: EpisodeStatus,
+    /// Subtasks that completed (all of them when finished).
+    pub subtasks: Vec<SubtaskRecord>,
+    /// Steps over all subtasks.
+    pub steps: u32,
+    /// Wall time (seconds).
+    pub wall_s: f64,
+    /// Peak heap bytes of the episode's map and memory (voxel volume, object memory images).
+    pub map_bytes: usize,
+}
+
+impl EpisodeRecord {
+    /// VLM accounting over the subtasks.
+    pub fn vlm(&self) -> VlmUsage {
+        let mut u = VlmUsage::default();
+        for s in &self.subtasks {
+            u.merge(&s.vlm);
+        }
+        u
+    }
+}

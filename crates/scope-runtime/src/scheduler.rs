@@ -1,0 +1,214 @@
+//! The multi-episode scheduler: one actix System over a multi-thread tokio runtime, one
+//! iceoryx2 node for the run (its own prefix), a set of arbiters the episodes' actors are
+//! spread over, and a queue that runs up to `parallel_episodes` episodes at once (`concurrent`)
+//! or one at a time (`serial`, with the driver making one call at a time: the reference
+//! harness's order and the baseline of every speed-up). An episode that fails — an actor error,
+//! an actor panic, a driver panic — is recorded as failed with its reason and the run goes on.
+//! Each record is handed to `on_episode` the moment its episode ends (the results writer
+//! persists it then), and the run's shared-memory files are checked and cleaned at the end.
+
+use crate::driver::{EpisodeContext, Progress, run_episode};
+use crate::record::{EpisodeRecord, EpisodeStatus};
+use crate::spec::EpisodeSpec;
+use crate::transport::{TransportNode, leftover_files, raise_fd_limit, remove_leftovers};
+use futures_util::FutureExt as _;
+use scope_core::config::{Schedule, ScopeConfig};
+use scope_vlm::gateway::GatewayStats;
+use scope_vlm::prompt::PromptSet;
+use scope_vlm::Gateway;
+use std::sync::Arc;
+
+/// Errors that stop a whole run (per-episode failures never do).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The tokio runtime could not be built.
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(std::io::Error),
+    /// The iceoryx2 node could not be created.
+    #[error("cannot set up the shared-memory transport (prefix {prefix}): {message}")]
+    Transport {
+        /// The run's prefix.
+        prefix: String,
+        /// Why.
+        message: String,
+    },
+    /// The VLM gateway could not be set up.
+    #[error("cannot set up the VLM gateway: {0}")]
+    Gateway(String),
+    /// The results sink refused a record (the run stops; what was recorded stays).
+    #[error("cannot record episode {index}: {message}")]
+    Sink {
+        /// The episode.
+        index: u32,
+        /// Why.
+        message: String,
+    },
+}
+
+/// How a run is set up.
+#[derive(Clone, Debug)]
+pub struct RunPlan {
+    /// The resolved configuration (`runtime.schedule`, `runtime.parallel_episodes` apply).
+    pub cfg: Arc<ScopeConfig>,
+    /// The run seed.
+    pub seed: u64,
+    /// The iceoryx2 prefix of the run ([A-Za-z0-9_-], unique per run and process).
+    pub prefix: String,
+}
+
+/// What a run did.
+#[derive(Debug)]
+pub struct RunOutcome {
+    /// Every episode's record, in queue order.
+    pub episodes: Vec<EpisodeRecord>,
+    /// Wall time of the run (seconds), set-up included.
+    pub wall_s: f64,
+    /// The gateway's counters at the end.
+    pub gateway: GatewayStats,
+    /// Files of the run left in shared memory after the clean shutdown (before cleaning them);
+    /// empty when iceoryx2 removed everything itself.
+    pub leftovers: Vec<std::path::PathBuf>,
+    /// Worker threads and arbiters used.
+    pub threads: usize,
+}
+
+/// A sink for finished episodes (called once per episode, in completion order).
+pub type EpisodeSink<'a> = dyn FnMut(&EpisodeRecord) -> Result<(), String> + 'a;
+
+fn failed_record(spec: &EpisodeSpec, reason: String) -> EpisodeRecord {
+    EpisodeRecord {
+        index: spec.index,
+        id: spec.id.clone(),
+        scene: spec.scene.clone(),
+        benchmark: spec.benchmark,
+        status: EpisodeStatus::Failed(reason),
+        subtasks: Vec::new(),
+        steps: 0,
+        wall_s: 0.0,
+        map_bytes: 0,
+    }
+}
+
+/// Runs `episodes` and returns their records. `make_gateway` is called inside the run's async
+/// runtime (HTTP clients need one).
+///
+/// # Errors
+/// [`RunError`] when the run cannot start or the sink refuses a record; episode failures are
+/// recorded, not returned.
+pub fn run(
+    episodes: Vec<EpisodeSpec>,
+    plan: &RunPlan,
+    make_gateway: impl FnOnce() -> Result<Gateway, String>,
+    progress: Arc<dyn Progress>,
+    on_episode: &mut EpisodeSink<'_>,
+) -> Result<RunOutcome, RunError> {
+    let started = std::time::Instant::now();
+    let cfg = plan.cfg.clone();
+    match raise_fd_limit(cfg.runtime.transport.fd_limit) {
+        Ok(n) => tracing::debug!(soft_limit = n, "RLIMIT_NOFILE"),
+        Err(e) => tracing::warn!(error = %e, "cannot raise RLIMIT_NOFILE"),
+    }
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let threads = cores.max(2);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(threads)
+        .enable_all()
+        .build()
+        .map_err(RunError::Runtime)?;
+    let system = actix::System::with_tokio_rt(move || rt);
+    let prefix = plan.prefix.clone();
+    let node = TransportNode::new(&prefix).map_err(|e| RunError::Transport {
+        prefix: prefix.clone(),
+        message: e.to_string(),
+    })?;
+    let node = Arc::new(node);
+    let n_arb = if cfg.runtime.arbiters == 0 {
+        threads
+    } else {
+        cfg.runtime.arbiters as usize
+    };
+    let result = system.block_on(async {
+        let gateway = Arc::new(make_gateway().map_err(RunError::Gateway)?);
+        let prompts = Arc::new(
+            PromptSet::from_config(&cfg.vlm).map_err(|e| RunError::Gateway(e.to_string()))?,
+        );
+        let arbiters: Vec<actix::Arbiter> = (0..n_arb).map(|_| actix::Arbiter::new()).collect();
+        let ctx = EpisodeContext {
+            cfg: cfg.clone(),
+            prompts,
+            gateway: gateway.clone(),
+            node: node.clone(),
+            arbiters: Arc::new(arbiters.iter().map(actix::Arbiter::handle).collect()),
+            seed: plan.seed,
+            progress,
+        };
+        let parallel = match cfg.runtime.schedule {
+            Schedule::Serial => 1,
+            Schedule::Concurrent => cfg.runtime.parallel_episodes.max(1) as usize,
+        };
+        let sem = Arc::new(tokio::sync::Semaphore::new(parallel));
+        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<EpisodeRecord>();
+        let total = episodes.len();
+        for spec in episodes {
+            let ctx = ctx.clone();
+            let tx = tx.clone();
+            let sem = sem.clone();
+            let fallback = failed_record(&spec, String::new());
+            tokio::spawn(async move {
+                let _permit = sem.acquire_owned().await;
+                let rec = std::panic::AssertUnwindSafe(run_episode(spec, ctx))
+                    .catch_unwind()
+                    .await
+                    .unwrap_or_else(|p| EpisodeRecord {
+                        status: EpisodeStatus::Failed(format!(
+                            "episode driver panicked: {}",
+                            crate::supervise::panic_message(&*p)
+                        )),
+                        ..fallback
+                    });
+                let _ = tx.send(rec);
+            });
+        }
+        drop(tx);
+        let mut records = Vec::with_capacity(total);
+        let mut sink_error = None;
+        while let Some(rec) = rx.recv().await {
+            if sink_error.is_none()
+                && let Err(message) = on_episode(&rec)
+            {
+                sink_error = Some(RunError::Sink {
+                    index: rec.index,
+                    message,
+                });
+            }
+            records.push(rec);
+        }
+        for a in &arbiters {
+            a.stop();
+        }
+        for a in arbiters {
+            let _ = a.join();
+        }
+        records.sort_by_key(|r| r.index);
+        match sink_error {
+            Some(e) => Err(e),
+            None => Ok((records, gateway.stats())),
+        }
+    });
+    drop(node);
+    let leftovers = leftover_files(&prefix);
+    if !leftovers.is_empty() {
+        tracing::debug!(files = ?leftovers, "removing the run's shared-memory files iceoryx2 left");
+        if let Err(e) = remove_leftovers(&prefix) {
+            tracing::warn!(error = %e, "cannot remove the run's shared-memory files");
+        }
+    }
+    let (episodes, gateway) = result?;
+    Ok(RunOutcome {
+        episodes,
+        wall_s: started.elapsed().as_secs_f64(),
+        gateway,
+        leftovers,
+        threads,
+    })
+}
