@@ -36,6 +36,9 @@ enum Command {
     /// Generate episode datasets in the GOAT-Bench and A-EQA formats, and summarise datasets.
     #[command(subcommand)]
     Episodes(cmd::episodes::EpisodesCmd),
+    /// Run episodes through the actor runtime (the embedded default: generated houses and the
+    /// surrogate VLM) and report SR/SPL, VLM calls, tokens and wall time.
+    Eval(cmd::eval::EvalArgs),
     /// Show the resolved configuration.
     #[command(subcommand)]
     Config(cmd::config::ConfigCmd),
@@ -46,14 +49,11 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     cmd::logging::init(cli.verbose);
-    let result =
-        cmd::load_config(cli.config.as_deref(), &cli.set).and_then(|cfg| match cli.command {
-            Command::Scene(c) => cmd::scene::run(c, &cfg),
-            Command::Episodes(c) => cmd::episodes::run(c, &cfg),
-            Command::Config(c) => cmd::config::run(c, &cfg),
-            // Binding or serving failures are failures while working (exit 1).
-            Command::VlmSim(a) => cmd::vlm_sim::run(a, &cfg).map_err(cmd::failed),
-        });
+    let result = match cli.command {
+        Command::Eval(args) => cmd::eval::resolve_config(cli.config.as_deref(), &cli.set, &args)
+            .and_then(|cfg| cmd::eval::run_eval(args, cfg)),
+        other => run_other(other, cli.config.as_deref(), &cli.set),
+    };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
@@ -64,4 +64,15 @@ fn main() -> ExitCode {
             ExitCode::from(err.code)
         }
     }
+}
+
+fn run_other(command: Command, config: Option<&std::path::Path>, set: &[String]) -> cmd::CmdResult {
+    cmd::load_config(config, set).and_then(|cfg| match command {
+        Command::Scene(c) => cmd::scene::run(c, &cfg),
+        Command::Episodes(c) => cmd::episodes::run(c, &cfg),
+        Command::Config(c) => cmd::config::run(c, &cfg),
+        // Binding or serving failures are failures while working (exit 1).
+        Command::VlmSim(a) => cmd::vlm_sim::run(a, &cfg).map_err(cmd::failed),
+        Command::Eval(_) => unreachable!("eval resolves its own configuration"),
+    })
 }

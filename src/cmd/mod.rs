@@ -2,6 +2,7 @@
 
 pub mod config;
 pub mod episodes;
+pub mod eval;
 pub mod logging;
 pub mod scene;
 pub mod vlm_sim;

@@ -1184,7 +1184,9 @@ mod tests {
             );
             a.handle_vlm(1.0, id, Ok(ans)).unwrap();
         }
-        let decision = a.poll_need().expect("the decision call once every estimate is in");
+        let decision = a
+            .poll_need()
+            .expect("the decision call once every estimate is in");
         let Need::Vlm { request, .. } = decision else {
             panic!("expected the decision call");
         };

@@ -38,8 +38,8 @@ use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Duration;
-use tracing::Instrument as _;
 use tokio::sync::mpsc::{UnboundedReceiver, unbounded_channel};
+use tracing::Instrument as _;
 
 /// What the driver reports while it runs (progress bars, dashboards).
 #[derive(Debug)]
@@ -224,9 +224,7 @@ fn start_actors(
         frontiers: FrontierActor::start_in_arbiter(&arb(2), move |_| frontiers),
         potential: {
             let (g, f) = (g.clone(), fault.clone());
-            PotentialEstimator::start_in_arbiter(&arb(3), move |_| {
-                PotentialEstimator::new(g, f)
-            })
+            PotentialEstimator::start_in_arbiter(&arb(3), move |_| PotentialEstimator::new(g, f))
         },
         policy: {
             let (g, f) = (g.clone(), fault.clone());
@@ -357,7 +355,9 @@ impl Driver<'_> {
                 continue;
             };
             let rec = self.run_subtask(a, sub).instrument(span).await?;
-            self.ctx.progress.event(ProgressEvent::SubtaskFinished(&rec));
+            self.ctx
+                .progress
+                .event(ProgressEvent::SubtaskFinished(&rec));
             record.subtasks.push(rec);
         }
         Ok(())
@@ -445,7 +445,10 @@ impl Driver<'_> {
             .map_err(gone("env"))??;
         let (mut perceived, mut fronts) = (None, None);
         while perceived.is_none() || fronts.is_none() {
-            match self.next_event("the step's perception and frontiers").await? {
+            match self
+                .next_event("the step's perception and frontiers")
+                .await?
+            {
                 DriverEvent::Perceived {
                     step: s,
                     snapshots,
@@ -906,8 +909,12 @@ mod tests {
 
     #[test]
     fn view_offsets_follow_the_method() {
-        let deg = |v: Vec<f32>| -> Vec<i32> { v.iter().map(|r| r.to_degrees().round() as i32).collect() };
-        assert_eq!(deg(view_offsets(7, 40.0)), vec![-120, -80, -40, 40, 80, 120, 0]);
+        let deg =
+            |v: Vec<f32>| -> Vec<i32> { v.iter().map(|r| r.to_degrees().round() as i32).collect() };
+        assert_eq!(
+            deg(view_offsets(7, 40.0)),
+            vec![-120, -80, -40, 40, 80, 120, 0]
+        );
         assert_eq!(deg(view_offsets(3, 60.0)), vec![-60, 60, 0]);
         assert_eq!(deg(view_offsets(1, 60.0)), vec![0]);
         assert_eq!(view_offsets(4, 30.0).len(), 4);

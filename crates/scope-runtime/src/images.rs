@@ -61,9 +61,7 @@ pub fn visible_instances(instance: &[u32], scene: &SceneSpec) -> Vec<VisibleInst
 
 /// The room type the camera at `(x, z)` stands in (snake case, the priors' vocabulary).
 pub fn room_type_at(scene: &SceneSpec, x: f32, z: f32) -> Option<String> {
-    scene
-        .room_at(x, z)
-        .map(|r| r.room_type.key().to_owned())
+    scene.room_at(x, z).map(|r| r.room_type.key().to_owned())
 }
 
 /// Errors making an image.

@@ -22,6 +22,7 @@ pub mod messages;
 pub mod record;
 pub mod scheduler;
 pub mod spec;
+pub mod summary;
 pub mod supervise;
 pub mod transport;
 pub mod wire;

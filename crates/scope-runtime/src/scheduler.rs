@@ -13,9 +13,9 @@ use crate::spec::EpisodeSpec;
 use crate::transport::{TransportNode, leftover_files, raise_fd_limit, remove_leftovers};
 use futures_util::FutureExt as _;
 use scope_core::config::{Schedule, ScopeConfig};
+use scope_vlm::Gateway;
 use scope_vlm::gateway::GatewayStats;
 use scope_vlm::prompt::PromptSet;
-use scope_vlm::Gateway;
 use std::sync::Arc;
 
 /// Errors that stop a whole run (per-episode failures never do).

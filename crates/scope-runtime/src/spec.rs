@@ -313,3 +313,113 @@ pub fn generated(
     }
     Ok(out)
 }
+
+/// Errors of [`from_dataset`] beyond loading: a scene the dataset does not carry.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "episode {episode} is in scene `{scene}`, but {path} does not exist: this runtime runs the \
+     embedded simulator's scenes (a dataset written by `scope episodes generate` carries them \
+     under scenes/); real HM3D scenes need the Habitat bridge, which is not part of this build"
+)]
+pub struct MissingScene {
+    /// The episode.
+    pub episode: String,
+    /// The scene name.
+    pub scene: String,
+    /// Where its scene file was looked for.
+    pub path: String,
+}
+
+/// The episodes of a dataset directory (the layout `scope episodes generate` writes, or real
+/// GOAT-Bench / A-EQA files), in file order, each with the world of its scene from
+/// `<root>/scenes/<scene>.json`.
+///
+/// # Errors
+/// [`SpecError::Episodes`] for unreadable or invalid files, and [`SpecError::World`] wrapping a
+/// [`MissingScene`] when a scene file is not there.
+pub fn from_dataset(
+    root: &std::path::Path,
+    benchmark: Benchmark,
+    cfg: &ScopeConfig,
+) -> Result<Vec<EpisodeSpec>, SpecError> {
+    use scope_sim::scene::SceneSpec;
+    use std::collections::BTreeMap;
+    let files = scope_sim::episodes::stats::discover(root)?;
+    let mut worlds: BTreeMap<String, Arc<SimWorld>> = BTreeMap::new();
+    let mut world_for = |scene: &str, episode: &str| -> Result<Arc<SimWorld>, SpecError> {
+        if let Some(w) = worlds.get(scene) {
+            return Ok(w.clone());
+        }
+        let dir = if root.is_file() {
+            root.parent().unwrap_or(root)
+        } else {
+            root
+        };
+        let path =
+            scope_sim::episodes::write::scene_file(dir, &scope_core::SceneId(scene.to_owned()));
+        if !path.exists() {
+            return Err(SpecError::World {
+                scene: scene.to_owned(),
+                message: MissingScene {
+                    episode: episode.to_owned(),
+                    scene: scene.to_owned(),
+                    path: path.display().to_string(),
+                }
+                .to_string(),
+            });
+        }
+        let spec = SceneSpec::read(&path).map_err(|e| SpecError::World {
+            scene: scene.to_owned(),
+            message: e.to_string(),
+        })?;
+        let w = Arc::new(SimWorld::new(spec, cfg).map_err(|e| SpecError::World {
+            scene: scene.to_owned(),
+            message: e.to_string(),
+        })?);
+        worlds.insert(scene.to_owned(), w.clone());
+        Ok(w)
+    };
+    let mut out = Vec::new();
+    match benchmark {
+        Benchmark::Goat => {
+            for f in &files.goat {
+                let load = scope_sim::episodes::load::load_goat_content(f, &cfg.episodes)?;
+                for e in &load.episodes {
+                    let world = world_for(&e.scene.0, &e.id.0)?;
+                    let budget = goat_budget(cfg, world.navigable_area_m2());
+                    out.push(EpisodeSpec {
+                        index: out.len() as u32,
+                        id: e.id.0.clone(),
+                        scene: e.scene.0.clone(),
+                        benchmark,
+                        start: e.start,
+                        subtasks: e
+                            .subtasks
+                            .iter()
+                            .enumerate()
+                            .map(|(i, s)| goat_subtask(i, s, budget))
+                            .collect(),
+                        world,
+                    });
+                }
+            }
+        }
+        Benchmark::Aeqa => {
+            for f in &files.aeqa {
+                for q in scope_sim::episodes::load::load_aeqa(f)? {
+                    let world = world_for(&q.scene.0, &q.id.0)?;
+                    out.push(EpisodeSpec {
+                        index: out.len() as u32,
+                        id: q.id.0.clone(),
+                        scene: q.scene.0.clone(),
+                        benchmark,
+                        start: q.start,
+                        subtasks: vec![question_subtask(&q, cfg)],
+                        world,
+                    });
+                }
+            }
+        }
+    }
+    Ok(out)
+}

@@ -146,14 +146,16 @@ impl Handler<RenderGoal> for EnvActor {
         let size = self.vlm_image_size;
         Box::pin(blocking(NAME, move || {
             let g = &msg.goal;
-            let k = PinholeIntrinsics::from_hfov(g.width, g.height, g.hfov_deg)
-                .map_err(world_err)?;
+            let k =
+                PinholeIntrinsics::from_hfov(g.width, g.height, g.hfov_deg).map_err(world_err)?;
             let pose = scope_core::Pose::from_parts(
                 nalgebra::Translation3::new(g.position.x, g.position.y, g.position.z),
                 g.rotation,
             );
             let mut frame = Frame::zeroed(k);
-            world.render(&pose, &k, frame.buffers()).map_err(world_err)?;
+            world
+                .render(&pose, &k, frame.buffers())
+                .map_err(world_err)?;
             let img = vlm_image(
                 id,
                 &frame.rgb,

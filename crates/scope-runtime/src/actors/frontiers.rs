@@ -108,7 +108,10 @@ pub fn grid_of(blob: &ReceivedBlob<OccupancyHeader>) -> Result<OccupancyGrid, Ac
     })
 }
 
-fn update(state: &Mutex<State>, blob: ReceivedBlob<OccupancyHeader>) -> Result<DriverEvent, ActorError> {
+fn update(
+    state: &Mutex<State>,
+    blob: ReceivedBlob<OccupancyHeader>,
+) -> Result<DriverEvent, ActorError> {
     let h = *blob.header();
     let occ = grid_of(&blob)?;
     drop(blob);

@@ -150,7 +150,9 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     let small = scope_map::snapshots::downscale_rgb(frame.rgb(), k.width, k.height, size)
         .map_err(map_err)?;
     let last = h.view + 1 >= h.views_in_step;
-    let fid = st.memory.add_frame(h.step, pose, &dets, Some(small.clone()));
+    let fid = st
+        .memory
+        .add_frame(h.step, pose, &dets, Some(small.clone()));
     let mut forward = None;
     if !dets.is_empty() || last {
         let stride = (k.width / size).max(1) as usize;

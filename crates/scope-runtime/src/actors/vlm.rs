@@ -112,7 +112,11 @@ impl<R: Role> Handler<Ask> for VlmActor<R> {
                         completion_tokens: 0,
                         cost_usd: 0.0,
                         latency_s: 0.0,
-                        panic: Some(format!("actor {} panicked: {}", R::NAME, panic_message(&*p))),
+                        panic: Some(format!(
+                            "actor {} panicked: {}",
+                            R::NAME,
+                            panic_message(&*p)
+                        )),
                     },
                 }),
         )

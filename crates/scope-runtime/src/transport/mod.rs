@@ -1,1 +1,523 @@
-//! placeholder
+//! The iceoryx2 zero-copy transport: frame, grid and image channels between the actors of an
+//! episode, in one process or across processes.
+//!
+//! # Shape
+//!
+//! One [`TransportNode`] per process (or per episode) owns an iceoryx2 node of the
+//! `ipc_threadsafe` service variant (its ports and samples are `Send`, so a received sample can
+//! move into an actor message or a tokio task without a copy). Every channel is one
+//! publish-subscribe service with a `[u8]` slice payload (aligned to 8 bytes) and a `repr(C)`
+//! user header, paired with one event service of the same name that wakes the subscriber:
+//!
+//! - [`TransportNode::frame_channel`]: camera frames; the renderer writes RGB, depth and
+//!   instance ids straight into the loaned sample ([`FrameLoan::buffers`]); layout on
+//!   [`FrameHeader`].
+//! - [`TransportNode::blob_channel`]: bytes behind any [`BlobHeader`] ([`GridHeader`] for
+//!   occupancy/explored grids, [`ImageHeader`] for RGB snapshots).
+//!
+//! Each service is sized explicitly (one publisher, one subscriber, two nodes, history 0, the
+//! subscriber buffer and the loan count from [`TransportConfig`], a static data segment of
+//! exactly the channel's maximum payload), because iceoryx2's defaults reserve ~34 samples per
+//! topic.
+//!
+//! # Async bridge
+//!
+//! iceoryx2 has no async API. A subscriber's `recv()` first tries to take a sample; if none is
+//! there it waits on the paired event listener's file descriptor (a unix datagram socket)
+//! through tokio's [`AsyncFd`](tokio::io::unix::AsyncFd), clears the readiness, drains the
+//! listener and tries again. Readiness is cleared *before* draining, and a sample is always
+//! looked for before waiting, so a notification can cause a spurious loop but never a lost
+//! wake-up; the only `.await` holds no sample, so dropping a `recv()` future (e.g. in
+//! `tokio::select!`) loses nothing.
+//!
+//! # Files, prefixes and shutdown
+//!
+//! iceoryx2 names every file it creates (in `/dev/shm` and under its root path `/tmp/iceoryx2/`)
+//! with the node's global prefix; [`TransportNode::new`] sets it, so parallel tests and episodes
+//! never collide and [`leftover_files`] can list what a run left behind. iceoryx2's signal
+//! handling is disabled (we own shutdown), and its log goes to `tracing` (target `iceoryx2`,
+//! level from `IOX2_LOG_LEVEL`, warn by default).
+//!
+//! What iceoryx2 0.10 leaves after every port and the node are dropped (asserted by a test):
+//! nothing besides one `/dev/shm/<prefix><hash>_node.0_10_0.global_mgmt` segment per prefix
+//! (a few bytes: iceoryx2's global node management counter, which it keeps by design so that
+//! later nodes of the same prefix, in any process, keep getting fresh ids). [`remove_leftovers`]
+//! removes it once no node of the prefix is alive any more.
+//!
+//! # Figures (this machine, `cargo bench --bench transport`)
+//!
+//! See `benches/transport.rs`; an 11.5 MB frame handed over in place costs ~0.1 ms, a memcpy
+//! into the loan ~1.4 ms.
+
+mod channel;
+mod frame;
+
+pub use channel::{
+    BlobHeader, BlobLoan, BlobPublisher, BlobSubscriber, GridHeader, ImageHeader, ReceivedBlob,
+};
+pub use frame::{FrameHeader, FrameLoan, FramePublisher, FrameSubscriber, ReceivedFrame};
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{Node, NodeBuilder};
+use iceoryx2::prelude::{FileName, SemanticString, SignalHandlingMode, ipc_threadsafe};
+use scope_core::config::TransportConfig;
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+/// The iceoryx2 service variant of every port: `ipc_threadsafe` (ports and samples are `Send`).
+type Svc = ipc_threadsafe::Service;
+
+/// Longest accepted prefix (characters); iceoryx2 appends hashes and suffixes to it in file
+/// names of at most 255 bytes.
+const MAX_PREFIX_LEN: usize = 64;
+
+/// Errors of the transport; every variant names the node prefix or the channel it concerns.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// A prefix that is empty, too long or has characters outside `[A-Za-z0-9_-]`.
+    #[error("invalid transport prefix {prefix:?}: {reason}")]
+    InvalidPrefix {
+        /// The prefix given.
+        prefix: String,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+    /// iceoryx2 refused to create the node.
+    #[error("cannot create the iceoryx2 node with prefix {prefix:?}: {detail}")]
+    Node {
+        /// The node's prefix.
+        prefix: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A channel name iceoryx2 does not accept as a service name.
+    #[error("invalid channel name {channel:?}: {detail}")]
+    InvalidName {
+        /// The channel.
+        channel: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A channel with a zero maximum size.
+    #[error("channel {channel:?} needs a maximum payload of at least 1 byte")]
+    ZeroSize {
+        /// The channel.
+        channel: String,
+    },
+    /// Creating or opening a service, or one of its ports, failed (e.g. the name is in use by a
+    /// channel of another shape, or the process is out of file descriptors).
+    #[error("cannot set up channel {channel:?} ({what}): {detail}")]
+    Setup {
+        /// The channel.
+        channel: String,
+        /// Which step failed (`service`, `publisher`, `event notifier`, ...).
+        what: &'static str,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A loan larger than the channel's maximum payload.
+    #[error("channel {channel:?}: a loan of {requested} bytes exceeds the maximum of {max} bytes")]
+    TooLarge {
+        /// The channel.
+        channel: String,
+        /// Bytes asked for.
+        requested: usize,
+        /// The channel's maximum payload (bytes).
+        max: usize,
+    },
+    /// iceoryx2 could not loan a sample (e.g. all `max_loaned` samples are already out).
+    #[error("channel {channel:?}: cannot loan a sample: {detail}")]
+    Loan {
+        /// The channel.
+        channel: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Sending the sample failed.
+    #[error("channel {channel:?}: send failed: {detail}")]
+    Send {
+        /// The channel.
+        channel: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A sample was sent but reached no subscriber (the subscriber is gone, or past the fd limit
+    /// iceoryx2 could not connect it).
+    #[error("channel {channel:?}: the sample reached no subscriber")]
+    NoSubscriber {
+        /// The channel.
+        channel: String,
+    },
+    /// The sample was delivered but the paired event could not be notified.
+    #[error("channel {channel:?}: notifying the subscriber failed: {detail}")]
+    Notify {
+        /// The channel.
+        channel: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Receiving a sample or waiting for its event failed.
+    #[error("channel {channel:?}: receive failed: {detail}")]
+    Receive {
+        /// The channel.
+        channel: String,
+        /// The underlying error.
+        detail: String,
+    },
+    /// A received frame whose header does not match its payload (a foreign or broken publisher).
+    #[error("channel {channel:?}: malformed frame: {detail}")]
+    BadFrame {
+        /// The channel.
+        channel: String,
+        /// What does not match.
+        detail: String,
+    },
+    /// Reading or raising RLIMIT_NOFILE failed.
+    #[error("cannot raise the open-file limit to {want}: {source}")]
+    FdLimit {
+        /// The limit asked for.
+        want: u64,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+/// One iceoryx2 node (`ipc_threadsafe`) for a process or an episode; every channel is made from
+/// it. All files it creates start with its prefix. `Send`, not `Sync`: channels are made by its
+/// owner, the ports then travel freely.
+#[derive(Debug)]
+pub struct TransportNode {
+    prefix: String,
+    node: Node<Svc>,
+}
+
+impl TransportNode {
+    /// Creates the node with iceoryx2's global prefix set to `prefix` (the rest of iceoryx2's
+    /// configuration is its built-in default, root path `/tmp/iceoryx2/`), signal handling
+    /// disabled, and iceoryx2's log routed to `tracing`.
+    ///
+    /// # Errors
+    /// [`TransportError::InvalidPrefix`] unless `prefix` is 1..=64 characters of `[A-Za-z0-9_-]`;
+    /// [`TransportError::Node`] when iceoryx2 cannot create the node.
+    pub fn new(prefix: &str) -> Result<Self, TransportError> {
+        validate_prefix(prefix)?;
+        install_logger();
+        let config = config_for(prefix)?;
+        let node = NodeBuilder::new()
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(|e| TransportError::Node {
+                prefix: prefix.to_owned(),
+                detail: e.to_string(),
+            })?;
+        tracing::debug!(prefix, "iceoryx2 node created");
+        Ok(Self {
+            prefix: prefix.to_owned(),
+            node,
+        })
+    }
+
+    /// The prefix every file of this node starts with.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// A frame channel `name` (unique within the node, e.g. `ep3/frames`) for frames of up to
+    /// `max_width × max_height` pixels (11 bytes per pixel: depth f32, instance u32, RGB8). One
+    /// publisher and one subscriber, both returned; the subscriber buffers
+    /// `cfg.frame_buffer` frames (the oldest is dropped when full), the publisher lends at most
+    /// `cfg.max_loaned` at once.
+    ///
+    /// # Errors
+    /// [`TransportError::ZeroSize`] for a zero dimension, [`TransportError::InvalidName`],
+    /// [`TransportError::Setup`] when iceoryx2 cannot create the services or ports.
+    pub fn frame_channel(
+        &self,
+        name: &str,
+        max_width: u32,
+        max_height: u32,
+        cfg: &TransportConfig,
+    ) -> Result<(FramePublisher, FrameSubscriber), TransportError> {
+        let max_bytes = (max_width as usize)
+            .checked_mul(max_height as usize)
+            .and_then(|n| n.checked_mul(FrameHeader::BYTES_PER_PIXEL))
+            .ok_or_else(|| TransportError::TooLarge {
+                channel: name.to_owned(),
+                requested: usize::MAX,
+                max: isize::MAX as usize,
+            })?;
+        let (publisher, subscriber) = channel::open::<FrameHeader>(
+            &self.node,
+            name,
+            max_bytes,
+            cfg.frame_buffer as usize,
+            cfg.max_loaned as usize,
+        )?;
+        Ok((
+            FramePublisher::new(publisher, max_width, max_height),
+            FrameSubscriber::new(subscriber),
+        ))
+    }
+
+    /// A byte channel `name` with user header `H` (grids, images) for payloads of up to
+    /// `max_bytes`; the subscriber buffers `cfg.small_buffer` samples, the publisher lends at
+    /// most `cfg.max_loaned` at once.
+    ///
+    /// # Errors
+    /// As [`TransportNode::frame_channel`].
+    pub fn blob_channel<H: BlobHeader>(
+        &self,
+        name: &str,
+        max_bytes: usize,
+        cfg: &TransportConfig,
+    ) -> Result<(BlobPublisher<H>, BlobSubscriber<H>), TransportError> {
+        channel::open::<H>(
+            &self.node,
+            name,
+            max_bytes,
+            cfg.small_buffer as usize,
+            cfg.max_loaned as usize,
+        )
+    }
+}
+
+fn validate_prefix(prefix: &str) -> Result<(), TransportError> {
+    let reason = if prefix.is_empty() {
+        Some("it is empty")
+    } else if prefix.len() > MAX_PREFIX_LEN {
+        Some("it is longer than 64 characters")
+    } else if !prefix
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        Some("only A-Z, a-z, 0-9, '_' and '-' are allowed")
+    } else {
+        None
+    };
+    match reason {
+        Some(reason) => Err(TransportError::InvalidPrefix {
+            prefix: prefix.to_owned(),
+            reason,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// iceoryx2's default configuration with the global prefix set.
+fn config_for(prefix: &str) -> Result<Config, TransportError> {
+    let mut config = Config::default();
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|_| TransportError::InvalidPrefix {
+            prefix: prefix.to_owned(),
+            reason: "iceoryx2 does not accept it as a file name",
+        })?;
+    Ok(config)
+}
+
+/// The directory under which iceoryx2 keeps its non-shm files (service, node and event-socket
+/// files): the root path of the configuration [`TransportNode`] uses.
+fn iceoryx2_root_path() -> PathBuf {
+    PathBuf::from(Config::default().global.root_path().to_string())
+}
+
+/// The directory where POSIX shared memory objects live on Linux.
+const SHM_DIR: &str = "/dev/shm";
+
+/// Raises the soft RLIMIT_NOFILE to at least `want` (capped at the hard limit) and returns the
+/// new soft limit (unchanged if it was already ≥ `want`). Each iceoryx2 port costs ~4 file
+/// descriptors.
+///
+/// # Errors
+/// [`TransportError::FdLimit`] when the limit cannot be read or set.
+pub fn raise_fd_limit(want: u64) -> Result<u64, TransportError> {
+    let nofile = rlimit::Resource::NOFILE;
+    let (soft, hard) = nofile
+        .get()
+        .map_err(|source| TransportError::FdLimit { want, source })?;
+    if soft >= want {
+        return Ok(soft);
+    }
+    let new_soft = want.min(hard);
+    if new_soft > soft {
+        nofile
+            .set(new_soft, hard)
+            .map_err(|source| TransportError::FdLimit { want, source })?;
+        tracing::debug!(from = soft, to = new_soft, "raised RLIMIT_NOFILE");
+    }
+    Ok(new_soft.max(soft))
+}
+
+/// Files of ours left by iceoryx2: every entry of `/dev/shm` and of iceoryx2's root path
+/// (`/tmp/iceoryx2/`, searched recursively) whose name starts with `prefix`. A matching
+/// directory is listed itself, not its contents. Unreadable directories are skipped.
+pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if prefix.is_empty() {
+        return out; // an empty prefix would match everything of everybody
+    }
+    collect_prefixed(Path::new(SHM_DIR), prefix, &mut out, 0);
+    collect_prefixed(&iceoryx2_root_path(), prefix, &mut out, 0);
+    out.sort();
+    out
+}
+
+fn collect_prefixed(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>, depth: usize) {
+    const MAX_DEPTH: usize = 8;
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let matches = entry.file_name().to_string_lossy().starts_with(prefix);
+        if matches {
+            out.push(path);
+        } else if depth < MAX_DEPTH && entry.file_type().is_ok_and(|t| t.is_dir()) {
+            collect_prefixed(&path, prefix, out, depth + 1);
+        }
+    }
+}
+
+/// Removes what [`leftover_files`] lists for `prefix` (files and whole directories) and returns
+/// how many entries were removed. Call it only after every node of the prefix is gone, e.g. to
+/// drop the `*.global_mgmt` segment iceoryx2 keeps per prefix.
+///
+/// # Errors
+/// The first I/O error other than "not found" (an entry that vanished meanwhile is fine).
+pub fn remove_leftovers(prefix: &str) -> std::io::Result<usize> {
+    let mut removed = 0;
+    for path in leftover_files(prefix) {
+        let result = match std::fs::symlink_metadata(&path) {
+            Ok(meta) if meta.is_dir() => std::fs::remove_dir_all(&path),
+            Ok(_) => std::fs::remove_file(&path),
+            Err(e) => Err(e),
+        };
+        match result {
+            Ok(()) => removed += 1,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(removed)
+}
+
+/// Forwards iceoryx2's log to `tracing` under the target `iceoryx2`.
+struct TracingLogger;
+
+impl iceoryx2_log::Log for TracingLogger {
+    fn log(
+        &self,
+        log_level: iceoryx2_log::LogLevel,
+        origin: std::fmt::Arguments,
+        formatted_message: std::fmt::Arguments,
+    ) {
+        use iceoryx2_log::LogLevel;
+        match log_level {
+            LogLevel::Trace => {
+                tracing::trace!(target: "iceoryx2", origin = %origin, "{formatted_message}")
+            }
+            LogLevel::Debug => {
+                tracing::debug!(target: "iceoryx2", origin = %origin, "{formatted_message}")
+            }
+            LogLevel::Info => {
+                tracing::info!(target: "iceoryx2", origin = %origin, "{formatted_message}")
+            }
+            LogLevel::Warn => {
+                tracing::warn!(target: "iceoryx2", origin = %origin, "{formatted_message}")
+            }
+            LogLevel::Error | LogLevel::Fatal => {
+                tracing::error!(target: "iceoryx2", origin = %origin, "{formatted_message}")
+            }
+        }
+    }
+}
+
+static TRACING_LOGGER: TracingLogger = TracingLogger;
+
+/// Routes iceoryx2's log to `tracing` (once per process) and sets its level from
+/// `IOX2_LOG_LEVEL`, warn by default. If something logged through iceoryx2 before, its console
+/// logger stays installed; the level still applies.
+fn install_logger() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        if !iceoryx2_log::set_logger(&TRACING_LOGGER) {
+            tracing::debug!("iceoryx2 logger was already set; its output is not routed to tracing");
+        }
+        iceoryx2_log::set_log_level_from_env_or(iceoryx2_log::LogLevel::Warn);
+    });
+}
+
+#[cfg(test)]
+pub(crate) mod test_support {
+    //! Helpers shared by the transport tests.
+
+    /// A prefix unique to a test and this process.
+    pub fn prefix(test: &str) -> String {
+        format!("scopetest_{test}_{}", std::process::id())
+    }
+
+    /// A small multi-thread tokio runtime.
+    pub fn runtime() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .unwrap()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_support::prefix;
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn prefixes_are_validated() {
+        assert!(validate_prefix("scope_run-1").is_ok());
+        for bad in ["", "a/b", "a b", "ä", &"x".repeat(65)] {
+            let err = validate_prefix(bad).unwrap_err();
+            assert!(
+                matches!(err, TransportError::InvalidPrefix { .. }),
+                "{bad:?}"
+            );
+        }
+        assert!(TransportNode::new("no/slash").is_err());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn valid_prefixes_are_accepted_by_iceoryx2(p in "[A-Za-z0-9_-]{1,64}") {
+            prop_assert!(validate_prefix(&p).is_ok());
+            prop_assert!(config_for(&p).is_ok());
+        }
+    }
+
+    #[test]
+    fn fd_limit_is_raised_up_to_the_hard_limit() {
+        let (soft, hard) = rlimit::Resource::NOFILE.get().unwrap();
+        let got = raise_fd_limit(soft).unwrap();
+        assert_eq!(got, soft, "asking for the current limit changes nothing");
+        let got = raise_fd_limit(u64::MAX).unwrap();
+        assert_eq!(got, hard.max(soft), "capped at the hard limit");
+        assert_eq!(rlimit::Resource::NOFILE.get_soft().unwrap(), got);
+    }
+
+    #[test]
+    fn a_node_carries_its_prefix_into_the_file_names() {
+        let p = prefix("nodefiles");
+        let node = TransportNode::new(&p).unwrap();
+        assert_eq!(node.prefix(), p);
+        let files = leftover_files(&p);
+        assert!(!files.is_empty(), "a live node has files with its prefix");
+        drop(node);
+        remove_leftovers(&p).unwrap();
+        assert_eq!(leftover_files(&p), Vec::<PathBuf>::new());
+    }
+
+    #[test]
+    fn leftovers_of_an_empty_prefix_are_never_listed() {
+        assert!(leftover_files("").is_empty());
+    }
+}

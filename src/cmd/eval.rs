@@ -1,0 +1,350 @@
+//! `scope eval`: run a set of episodes now — generated houses by default, with the surrogate
+//! VLM — through the actor runtime, with progress bars, a summary table, and a results directory:
+//!
+//! ```text
+//! <out>/config.toml       the resolved configuration of the run
+//! <out>/subtasks.jsonl    one line per subtask (trajectory, decisions, VLM accounting)
+//! <out>/episodes.jsonl    one line per episode (finished or failed with its reason)
+//! <out>/summary.json      the summary printed at the end
+//! ```
+//!
+//! Lines are appended as each episode ends, so an interrupted run keeps what it finished.
+//! Layers: defaults ← `--config` ← the variant's switches ← `--set` ← the flags below.
+
+use super::{Classify as _, CmdResult, bad_input, failed};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use scope_core::ScopeConfig;
+use scope_core::config::{CassetteMode, Schedule, VlmBackendKind};
+use scope_runtime::driver::{Progress, ProgressEvent};
+use scope_runtime::record::EpisodeRecord;
+use scope_runtime::scheduler::{RunPlan, run};
+use scope_runtime::spec::{Benchmark, generated};
+use scope_runtime::summary::RunSummary;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Which VLM answers.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum VlmChoice {
+    /// The in-process surrogate.
+    Surrogate,
+    /// An OpenAI-compatible server (`vlm.openai.*`).
+    Openai,
+    /// Answers from the cassette only (`vlm.gateway.cassette_path`).
+    Replay,
+}
+
+/// Schedules.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ScheduleChoice {
+    /// Many episodes at once, every call of a step in flight together.
+    Concurrent,
+    /// One episode and one call at a time (the reference harness's order).
+    Serial,
+}
+
+/// Benchmarks.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum BenchmarkChoice {
+    /// GOAT-Bench-style multi-goal navigation.
+    Goat,
+    /// A-EQA-style question answering.
+    Aeqa,
+}
+
+/// Arguments of `scope eval`.
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// Method variant (config/variants/: scope, 3dmem, scope-no-fimg, scope-no-pg, scope-no-sr,
+    /// nearest-frontier).
+    #[arg(long, default_value = "scope")]
+    pub variant: String,
+    /// Benchmark of the generated episodes.
+    #[arg(long, value_enum, default_value = "goat")]
+    pub benchmark: BenchmarkChoice,
+    /// Number of generated episodes (houses `seed`, `seed+1`, ... one episode each first).
+    #[arg(long, default_value_t = 4, conflicts_with = "dataset")]
+    pub episodes: usize,
+    /// Run the episodes of a dataset directory instead (real files need their scenes).
+    #[arg(long, value_name = "DIR")]
+    pub dataset: Option<PathBuf>,
+    /// Episodes at once (`runtime.parallel_episodes`).
+    #[arg(long)]
+    pub parallel: Option<u32>,
+    /// Run seed: picks the generated houses and mixes into every episode's randomness.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Schedule (`runtime.schedule`).
+    #[arg(long, value_enum)]
+    pub schedule: Option<ScheduleChoice>,
+    /// VLM backend.
+    #[arg(long, value_enum)]
+    pub vlm: Option<VlmChoice>,
+    /// Results directory (default `results/<variant>-<benchmark>-s<seed>-<unix time>`); it must
+    /// not hold a previous run.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// The configuration of an eval run: the variant's switches go between the file and `--set`.
+///
+/// # Errors
+/// An unknown variant or an invalid key.
+pub fn resolve_config(
+    file: Option<&Path>,
+    sets: &[String],
+    args: &EvalArgs,
+) -> CmdResult<ScopeConfig> {
+    let switches = scope_agent::variants::documented_switches(&args.variant).ok_or_else(|| {
+        bad_input(anyhow::anyhow!(
+            "unknown variant `{}` (known: {})",
+            args.variant,
+            scope_agent::variants::VARIANTS.join(", ")
+        ))
+    })?;
+    let mut all: Vec<String> = switches.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    all.extend(sets.iter().cloned());
+    if let Some(p) = args.parallel {
+        all.push(format!("runtime.parallel_episodes={p}"));
+    }
+    if let Some(s) = args.schedule {
+        let name = match s {
+            ScheduleChoice::Concurrent => "concurrent",
+            ScheduleChoice::Serial => "serial",
+        };
+        all.push(format!("runtime.schedule=\"{name}\""));
+    }
+    match args.vlm {
+        Some(VlmChoice::Surrogate) => all.push("vlm.backend=\"surrogate\"".into()),
+        Some(VlmChoice::Openai) => all.push("vlm.backend=\"openai\"".into()),
+        Some(VlmChoice::Replay) => all.push("vlm.gateway.cassette=\"replay\"".into()),
+        None => {}
+    }
+    ScopeConfig::load(file, &all).input_ctx(|| "invalid configuration".to_owned())
+}
+
+#[derive(Debug)]
+struct Bars {
+    episodes: ProgressBar,
+    subtasks: ProgressBar,
+    vlm: ProgressBar,
+    in_flight: AtomicU64,
+    calls: AtomicU64,
+    tokens: AtomicU64,
+    cost_micro: AtomicU64,
+    plain: bool,
+}
+
+impl Bars {
+    fn vlm_message(&self) {
+        self.vlm.set_message(format!(
+            "VLM: {} in flight, {} calls, {} tokens, ${:.4}",
+            self.in_flight.load(Ordering::Relaxed),
+            self.calls.load(Ordering::Relaxed),
+            self.tokens.load(Ordering::Relaxed),
+            self.cost_micro.load(Ordering::Relaxed) as f64 / 1e6
+        ));
+    }
+}
+
+impl Progress for Bars {
+    fn event(&self, e: ProgressEvent<'_>) {
+        match e {
+            ProgressEvent::EpisodeStarted { .. } | ProgressEvent::Step { .. } => {}
+            ProgressEvent::CallStarted(_) => {
+                self.in_flight.fetch_add(1, Ordering::Relaxed);
+                self.vlm_message();
+            }
+            ProgressEvent::CallFinished {
+                tokens, cost_usd, ..
+            } => {
+                self.in_flight.fetch_sub(1, Ordering::Relaxed);
+                self.calls.fetch_add(1, Ordering::Relaxed);
+                self.tokens.fetch_add(tokens, Ordering::Relaxed);
+                self.cost_micro
+                    .fetch_add((cost_usd * 1e6).round() as u64, Ordering::Relaxed);
+                self.vlm_message();
+            }
+            ProgressEvent::SubtaskFinished(r) => {
+                self.subtasks.inc(1);
+                if self.plain {
+                    eprintln!(
+                        "subtask done: episode {} subtask {} ({}) {:?} in {} steps",
+                        r.episode_index,
+                        r.subtask,
+                        r.goal_type.as_str(),
+                        r.success,
+                        r.steps
+                    );
+                }
+            }
+        }
+    }
+}
+
+fn append_line<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
+    let line = serde_json::to_string(value).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    writeln!(f, "{line}").map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn prepare_out(out: &Path) -> CmdResult<()> {
+    if out.join("episodes.jsonl").exists() || out.join("summary.json").exists() {
+        return Err(bad_input(anyhow::anyhow!(
+            "results directory {} already holds a run (episodes.jsonl / summary.json); choose another --out",
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out)
+        .input_ctx(|| format!("cannot create results directory {}", out.display()))?;
+    let probe = out.join(".write-test");
+    std::fs::write(&probe, b"")
+        .input_ctx(|| format!("results directory {} is not writable", out.display()))?;
+    let _ = std::fs::remove_file(probe);
+    Ok(())
+}
+
+/// Runs `scope eval`.
+///
+/// # Errors
+/// Bad input (exit 2) or a run that cannot start (exit 1). Failed episodes are recorded and
+/// make the exit code 1 at the end.
+pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
+    let benchmark = match args.benchmark {
+        BenchmarkChoice::Goat => Benchmark::Goat,
+        BenchmarkChoice::Aeqa => Benchmark::Aeqa,
+    };
+    if args.episodes == 0 {
+        return Err(bad_input(anyhow::anyhow!("--episodes must be at least 1")));
+    }
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let bench_name = match benchmark {
+        Benchmark::Goat => "goat",
+        Benchmark::Aeqa => "aeqa",
+    };
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("results").join(format!(
+            "{}-{bench_name}-s{}-{stamp}",
+            args.variant, args.seed
+        ))
+    });
+    prepare_out(&out)?;
+    let specs = match &args.dataset {
+        Some(dir) => scope_runtime::spec::from_dataset(dir, benchmark, &cfg)
+            .input_ctx(|| format!("cannot run dataset {}", dir.display()))?,
+        None => {
+            eprintln!(
+                "generating {} {bench_name} episode(s) from houses {}.. (seed {})",
+                args.episodes, args.seed, args.seed
+            );
+            generated(benchmark, args.episodes, args.seed, &cfg)
+                .work_ctx(|| "cannot generate the episodes".to_owned())?
+        }
+    };
+    let toml = cfg
+        .to_toml()
+        .work_ctx(|| "cannot write the config snapshot".to_owned())?;
+    std::fs::write(out.join("config.toml"), toml)
+        .work_ctx(|| format!("cannot write {}", out.join("config.toml").display()))?;
+    let n_sub: usize = specs.iter().map(|s| s.subtasks.len()).sum();
+    let mp = MultiProgress::new();
+    let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    if plain {
+        mp.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let style = ProgressStyle::with_template("{prefix:>9} [{bar:30}] {pos}/{len} {msg}")
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
+    let eb = mp.add(
+        ProgressBar::new(specs.len() as u64)
+            .with_style(style.clone())
+            .with_prefix("episodes"),
+    );
+    let sb = mp.add(
+        ProgressBar::new(n_sub as u64)
+            .with_style(style)
+            .with_prefix("subtasks"),
+    );
+    let vb = mp.add(ProgressBar::new_spinner().with_prefix("vlm"));
+    let bars = Arc::new(Bars {
+        episodes: eb,
+        subtasks: sb,
+        vlm: vb,
+        in_flight: AtomicU64::new(0),
+        calls: AtomicU64::new(0),
+        tokens: AtomicU64::new(0),
+        cost_micro: AtomicU64::new(0),
+        plain,
+    });
+    let plan = RunPlan {
+        cfg: Arc::new(cfg.clone()),
+        seed: args.seed,
+        prefix: format!("scope_{}_{stamp}", std::process::id()),
+    };
+    let (subs_path, eps_path) = (out.join("subtasks.jsonl"), out.join("episodes.jsonl"));
+    let b2 = bars.clone();
+    let mut sink = move |rec: &EpisodeRecord| -> Result<(), String> {
+        for s in &rec.subtasks {
+            append_line(&subs_path, s)?;
+        }
+        let mut slim = rec.clone();
+        slim.subtasks.clear();
+        append_line(&eps_path, &slim)?;
+        b2.episodes.inc(1);
+        if b2.plain {
+            eprintln!("episode {} ({}) done: {:?}", rec.index, rec.id, rec.status);
+        }
+        Ok(())
+    };
+    let vlm_cfg = cfg.vlm.clone();
+    let outcome = run(
+        specs,
+        &plan,
+        move || scope_vlm::Gateway::from_config(&vlm_cfg).map_err(|e| e.to_string()),
+        bars.clone(),
+        &mut sink,
+    )
+    .work_ctx(|| "the run stopped".to_owned())?;
+    bars.episodes.finish();
+    bars.subtasks.finish();
+    bars.vlm.finish();
+    let summary = RunSummary::of(&outcome.episodes, outcome.wall_s);
+    let json = serde_json::to_string_pretty(&summary).work_ctx(|| "summary".to_owned())?;
+    std::fs::write(out.join("summary.json"), json)
+        .work_ctx(|| format!("cannot write {}", out.join("summary.json").display()))?;
+    let mode = match (cfg.vlm.backend, cfg.vlm.gateway.cassette) {
+        (_, CassetteMode::Replay) => "replay".to_owned(),
+        (VlmBackendKind::Surrogate, _) => {
+            format!("surrogate ({:?})", cfg.vlm.surrogate.profile).to_lowercase()
+        }
+        (VlmBackendKind::Openai, _) => format!("openai ({})", cfg.vlm.openai.model),
+    };
+    let sched = match cfg.runtime.schedule {
+        Schedule::Serial => "serial".to_owned(),
+        Schedule::Concurrent => format!("concurrent x{}", cfg.runtime.parallel_episodes),
+    };
+    println!(
+        "scope eval: variant {}, {bench_name}, VLM {mode}, {sched}",
+        args.variant
+    );
+    print!("{}", summary.table());
+    println!("results: {}", out.display());
+    if summary.failed.is_empty() {
+        Ok(())
+    } else {
+        Err(failed(anyhow::anyhow!(
+            "{} of {} episode(s) failed (recorded in {})",
+            summary.failed.len(),
+            summary.episodes,
+            out.join("episodes.jsonl").display()
+        )))
+    }
+}
