@@ -308,6 +308,15 @@ fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
+/// `0.861 ms` above 0.1 ms, `5.2 µs` below.
+fn show(d: Duration) -> String {
+    if ms(d) >= 0.1 {
+        format!("{:.3} ms", ms(d))
+    } else {
+        format!("{:.1} µs", d.as_secs_f64() * 1e6)
+    }
+}
+
 fn main() {
     let prefix = format!("scopebench_transport_{}", std::process::id());
     let node = TransportNode::new(&prefix).unwrap();
@@ -373,8 +382,8 @@ fn main() {
             .iter()
             .map(|(name, d)| {
                 format!(
-                    "{name} {:.3} ms ({:.1}x)",
-                    ms(*d),
+                    "{name} {} ({:.1}x)",
+                    show(*d),
                     clone.as_secs_f64() / d.as_secs_f64().max(1e-12)
                 )
             })
@@ -383,20 +392,20 @@ fn main() {
         if *tag == "11.5MB" {
             let in_place = medians[0].1;
             println!(
-                "  target in place ≤ 0.2 ms at 11.5 MB: {} ({:.3} ms)",
+                "  target in place ≤ 0.2 ms at 11.5 MB: {} ({})",
                 if ms(in_place) <= 0.2 { "met" } else { "MISSED" },
-                ms(in_place)
+                show(in_place)
             );
         }
     }
     println!(
-        "  frame channel 1280² incl. instance (18.0 MB sample) in place: {:.3} ms",
-        ms(frame_in_place)
+        "  frame channel 1280² incl. instance (18.0 MB sample) in place: {}",
+        show(frame_in_place)
     );
     println!(
-        "  loan of 11.5 MB: {:.1} µs without writing (assume_init), {:.3} ms zeroed ({:.0}x)",
-        loan_only.as_secs_f64() * 1e6,
-        ms(loan_zeroed),
+        "  loan of 11.5 MB (loan + drop, unsent): {} without writing (assume_init), {} zeroed ({:.0}x)",
+        show(loan_only),
+        show(loan_zeroed),
         loan_zeroed.as_secs_f64() / loan_only.as_secs_f64().max(1e-12)
     );
     drop(node);

@@ -509,6 +509,11 @@ mod tests {
         let p = prefix("nodefiles");
         let node = TransportNode::new(&p).unwrap();
         assert_eq!(node.prefix(), p);
+        assert_eq!(
+            node.node.signal_handling_mode(),
+            SignalHandlingMode::Disabled,
+            "we own shutdown"
+        );
         let files = leftover_files(&p);
         assert!(!files.is_empty(), "a live node has files with its prefix");
         drop(node);

@@ -1,0 +1,320 @@
+//! End-to-end tests of `scope eval`: the actor runtime on generated houses with the surrogate
+//! VLM, at a tiny image size and time scale so each run takes seconds. They check what a user
+//! relies on: the same seed gives the same results under either schedule and over HTTP, an
+//! actor panic fails its own episode only, shared memory is left clean, and decisions depend
+//! on the VLM (an oracle surrogate beats a weak one).
+#![allow(clippy::expect_used, clippy::unwrap_used)] // the harness fails loudly on a broken setup
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// Small, fast settings: 128² views, latencies ×0.0005, 12 steps per subtask.
+const SMALL: &[&str] = &[
+    "--set",
+    "agent.image_width=128",
+    "--set",
+    "agent.image_height=128",
+    "--set",
+    "map.frontier.snapshot_size_px=128",
+    "--set",
+    "vlm.surrogate.time_scale=0.0005",
+    "--set",
+    "runtime.step_budget_min=12",
+    "--set",
+    "runtime.step_budget_area_factor=0.0",
+];
+
+fn eval(out: &Path, extra: &[&str]) -> (Output, u32) {
+    let mut args = vec!["eval", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(SMALL);
+    args.extend_from_slice(extra);
+    let child = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(&args)
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the scope binary runs");
+    let pid = child.id();
+    (child.wait_with_output().expect("scope eval finishes"), pid)
+}
+
+fn lines(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Subtask rows without what depends on the clock (latencies).
+fn comparable(out: &Path) -> Vec<Value> {
+    let mut rows = lines(&out.join("subtasks.jsonl"));
+    for r in &mut rows {
+        r["vlm"].as_object_mut().unwrap().remove("latency_s");
+    }
+    rows.sort_by_key(|r| (r["episode_index"].as_u64(), r["subtask"].as_u64()));
+    rows
+}
+
+fn ok(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success(),
+        "scope eval failed ({:?}):\n{err}",
+        o.status
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// The run's files in /dev/shm and iceoryx2's root (the CLI names them `scope_<pid>_...`).
+fn shm_left(pid: u32) -> Vec<String> {
+    let mut left = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.contains(&format!("scope_{pid}_")) {
+                    left.push(format!("{dir}/{name}"));
+                }
+            }
+        }
+    }
+    left
+}
+
+#[test]
+fn serial_and_concurrent_schedules_give_identical_results_and_leave_shm_clean() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("concurrent"), tmp.path().join("serial"));
+    let (oa, pa) = eval(
+        &a,
+        &[
+            "--episodes",
+            "2",
+            "--schedule",
+            "concurrent",
+            "--parallel",
+            "2",
+        ],
+    );
+    let table = ok(&oa);
+    let (ob, pb) = eval(&b, &["--episodes", "2", "--schedule", "serial"]);
+    ok(&ob);
+    assert!(table.contains("SR %"), "summary table printed:\n{table}");
+    let (ra, rb) = (comparable(&a), comparable(&b));
+    assert!(ra.len() >= 2, "both episodes recorded subtasks");
+    assert_eq!(
+        ra, rb,
+        "same seed, different schedule: same trajectories and decisions"
+    );
+    let sa: Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    let sb: Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join("summary.json")).unwrap()).unwrap();
+    for k in ["overall", "by_goal", "subtasks", "steps", "finished"] {
+        assert_eq!(sa[k], sb[k], "summary field {k}");
+    }
+    assert!(sa["vlm"]["calls"]["potential"].as_u64().unwrap() > 0);
+    assert!(a.join("config.toml").exists());
+    for pid in [pa, pb] {
+        assert_eq!(
+            shm_left(pid),
+            Vec::<String>::new(),
+            "nothing of the run left in shared memory"
+        );
+    }
+}
+
+#[test]
+fn an_actor_panic_fails_its_episode_only() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("panic");
+    let (o, pid) = eval(
+        &out,
+        &[
+            "--episodes",
+            "3",
+            "--set",
+            "runtime.fault.panic_episode=1",
+            "--set",
+            "runtime.fault.panic_actor=\"perception\"",
+            "--set",
+            "runtime.fault.panic_step=2",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "failed episodes make the exit code 1:\n{err}"
+    );
+    assert!(!err.contains("the run stopped"), "the run went on:\n{err}");
+    let eps = lines(&out.join("episodes.jsonl"));
+    assert_eq!(eps.len(), 3, "every episode recorded exactly once");
+    for e in &eps {
+        let idx = e["index"].as_u64().unwrap();
+        if idx == 1 {
+            assert_eq!(e["status"]["status"], "failed");
+            let reason = e["status"]["reason"].as_str().unwrap();
+            assert!(
+                reason.contains("perception panicked"),
+                "reason names the actor: {reason}"
+            );
+            assert!(
+                reason.contains("injected fault"),
+                "reason carries the panic: {reason}"
+            );
+        } else {
+            assert_eq!(e["status"]["status"], "finished", "episode {idx}: {e}");
+        }
+    }
+    let subs = lines(&out.join("subtasks.jsonl"));
+    assert!(subs.iter().any(|s| s["episode_index"] == 0));
+    assert!(subs.iter().any(|s| s["episode_index"] == 2));
+    assert_eq!(shm_left(pid), Vec::<String>::new());
+}
+
+#[test]
+fn the_openai_backend_against_vlm_sim_matches_the_in_process_surrogate() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let addr = format!("127.0.0.1:{port}");
+    let mut server = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(["vlm-sim", "serve", "--addr", &addr])
+        .args(["--set", "vlm.surrogate.time_scale=0.0005"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for the server to accept connections (bounded, against a hang).
+    let mut up = false;
+    for _ in 0..200 {
+        if std::net::TcpStream::connect(&addr).is_ok() {
+            up = true;
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("inproc"), tmp.path().join("http"));
+    let base = format!("vlm.openai.base_url=\"http://{addr}/v1\"");
+    let result = std::panic::catch_unwind(|| {
+        assert!(up, "vlm-sim came up on {addr}");
+        let (oa, _) = eval(&a, &["--episodes", "1"]);
+        ok(&oa);
+        let (ob, _) = eval(
+            &b,
+            &[
+                "--episodes",
+                "1",
+                "--vlm",
+                "openai",
+                "--set",
+                &base,
+                "--set",
+                "vlm.openai.send_grounding=true",
+                "--set",
+                "vlm.openai.model=\"scope-surrogate\"",
+            ],
+        );
+        let table = ok(&ob);
+        assert!(table.contains("VLM openai"), "{table}");
+        let strip = |mut rows: Vec<Value>| {
+            for r in &mut rows {
+                r["vlm"].as_object_mut().unwrap().remove("cost_usd");
+            }
+            rows
+        };
+        assert_eq!(strip(comparable(&a)), strip(comparable(&b)));
+    });
+    let _ = server.kill();
+    let _ = server.wait();
+    if let Err(p) = result {
+        std::panic::resume_unwind(p);
+    }
+}
+
+#[test]
+fn nearest_frontier_runs_and_an_oracle_vlm_beats_a_weak_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let nf = tmp.path().join("nf");
+    let (o, _) = eval(&nf, &["--episodes", "2", "--variant", "nearest-frontier"]);
+    ok(&o);
+    let rows = lines(&nf.join("subtasks.jsonl"));
+    assert!(!rows.is_empty());
+    assert!(
+        rows.iter()
+            .all(|r| r["vlm"]["calls"].get("potential").is_none()),
+        "nearest-frontier makes no potential calls"
+    );
+    // SR and the share of correct object choices, with 30-step subtasks.
+    let run = |profile: &str| -> (f64, f64) {
+        let out = tmp.path().join(profile);
+        let set = format!("vlm.surrogate.profile=\"{profile}\"");
+        let (o, _) = eval(
+            &out,
+            &[
+                "--episodes",
+                "4",
+                "--set",
+                &set,
+                "--set",
+                "runtime.step_budget_min=30",
+            ],
+        );
+        ok(&o);
+        let s: Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
+                .unwrap();
+        let rows = lines(&out.join("subtasks.jsonl"));
+        let chosen: Vec<bool> = rows
+            .iter()
+            .filter_map(|r| r["chosen_correct"].as_bool())
+            .collect();
+        let correct =
+            100.0 * chosen.iter().filter(|c| **c).count() as f64 / chosen.len().max(1) as f64;
+        (s["overall"]["sr"].as_f64().unwrap(), correct)
+    };
+    let ((oracle_sr, oracle_ok), (weak_sr, weak_ok)) = (run("oracle"), run("weak"));
+    assert!(
+        oracle_sr >= weak_sr + 10.0,
+        "oracle SR {oracle_sr:.1} should clearly beat weak SR {weak_sr:.1}"
+    );
+    assert!(
+        oracle_ok >= weak_ok + 10.0,
+        "oracle picks the right object {oracle_ok:.0}% of the time, weak {weak_ok:.0}%"
+    );
+}
+
+#[test]
+fn bad_eval_input_is_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (o, _) = eval(&tmp.path().join("x"), &["--variant", "nope"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown variant `nope`"));
+    // A results directory that already holds a run is not overwritten.
+    let out = tmp.path().join("used");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("summary.json"), "{}").unwrap();
+    let (o, _) = eval(&out, &["--episodes", "1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert_eq!(
+        std::fs::read_to_string(out.join("summary.json")).unwrap(),
+        "{}"
+    );
+    // A dataset without its scenes says so.
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+    let data = std::env::var("SCOPE_SHARED_DATA").map_or(data, Into::into);
+    let (o, _) = eval(
+        &tmp.path().join("real"),
+        &["--dataset", data.to_str().unwrap()],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("Habitat bridge"), "{err}");
+}
