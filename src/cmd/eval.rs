@@ -65,7 +65,7 @@ pub struct EvalArgs {
     #[arg(long, value_enum, default_value = "goat")]
     pub benchmark: BenchmarkChoice,
     /// Number of generated episodes (houses `seed`, `seed+1`, ... one episode each first).
-    #[arg(long, default_value_t = 4, conflicts_with = "dataset")]
+    #[arg(long, default_value_t = 2, conflicts_with = "dataset")]
     pub episodes: usize,
     /// Run the episodes of a dataset directory instead (real files need their scenes).
     #[arg(long, value_name = "DIR")]

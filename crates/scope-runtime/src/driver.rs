@@ -398,11 +398,14 @@ impl Driver<'_> {
                 Task::Goat(goal)
             }
             SubtaskGoal::Question {
-                question, answer, ..
+                question,
+                answer,
+                answer_instances,
+                ..
             } => Task::Eqa(EqaTask {
                 question: question.clone(),
                 grounding_answer: Some(answer.clone()),
-                grounding_instances: Vec::new(),
+                grounding_instances: answer_instances.clone(),
             }),
         })
     }

@@ -105,6 +105,8 @@ pub enum SubtaskGoal {
         extra_answers: Vec<String>,
         /// The question's category.
         category: String,
+        /// Instances whose sight answers it (grounding for the surrogate).
+        answer_instances: Vec<InstanceId>,
     },
 }
 
@@ -211,6 +213,12 @@ fn question_subtask(q: &EqaQuestion, cfg: &ScopeConfig) -> SubtaskSpec {
             answer: q.answer.clone(),
             extra_answers: q.extra_answers.clone(),
             category: q.category.clone(),
+            answer_instances: q
+                .object_id
+                .as_deref()
+                .and_then(instance_of_object_id)
+                .into_iter()
+                .collect(),
         },
         view_points: Vec::new(),
         budget: cfg.runtime.aeqa_step_budget,

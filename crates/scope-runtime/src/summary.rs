@@ -153,6 +153,11 @@ impl RunSummary {
             );
         };
         if self.overall.scored + self.overall.unreachable > 0 {
+            let _ = writeln!(
+                t,
+                "{:<12} {:>7} {:>7} {:>7} {:>11}",
+                "goal", "scored", "SR %", "SPL %", "unreachable"
+            );
             row(&mut t, "overall", &self.overall);
             for (k, r) in &self.by_goal {
                 row(&mut t, k, r);

@@ -550,6 +550,7 @@ pub fn normalise_aeqa(
             answer: r.answer.clone(),
             extra_answers: r.extra_answers.clone().unwrap_or_default(),
             category: r.category.clone(),
+            object_id: r.object_id.as_ref().map(ToString::to_string),
             start: AgentState {
                 position,
                 yaw_rad: yaw_of(&rotation),

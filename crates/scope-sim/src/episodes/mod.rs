@@ -194,6 +194,8 @@ pub struct EqaQuestion {
     pub extra_answers: Vec<String>,
     /// The category (`object recognition`...).
     pub category: String,
+    /// The object the question is about (`object_id`, printed), when the file names one.
+    pub object_id: Option<String>,
     /// The start (base on the floor, heading from the `[w,x,y,z]` rotation).
     pub start: AgentState,
 }
