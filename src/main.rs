@@ -39,6 +39,10 @@ enum Command {
     /// Run episodes through the actor runtime (the embedded default: generated houses and the
     /// surrogate VLM) and report SR/SPL, VLM calls, tokens and wall time.
     Eval(cmd::eval::EvalArgs),
+    /// Benchmarks of the whole runtime (`throughput`: serial vs concurrent, lower bound,
+    /// memory, projection).
+    #[command(subcommand)]
+    Bench(cmd::bench::BenchCmd),
     /// Show the resolved configuration.
     #[command(subcommand)]
     Config(cmd::config::ConfigCmd),
@@ -71,6 +75,7 @@ fn run_other(command: Command, config: Option<&std::path::Path>, set: &[String])
         Command::Scene(c) => cmd::scene::run(c, &cfg),
         Command::Episodes(c) => cmd::episodes::run(c, &cfg),
         Command::Config(c) => cmd::config::run(c, &cfg),
+        Command::Bench(c) => cmd::bench::run_bench(c, &cfg),
         // Binding or serving failures are failures while working (exit 1).
         Command::VlmSim(a) => cmd::vlm_sim::run(a, &cfg).map_err(cmd::failed),
         Command::Eval(_) => unreachable!("eval resolves its own configuration"),

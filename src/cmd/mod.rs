@@ -1,5 +1,6 @@
 //! The subcommands. Each module owns one command group and only calls library crates.
 
+pub mod bench;
 pub mod config;
 pub mod episodes;
 pub mod eval;

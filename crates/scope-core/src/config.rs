@@ -90,6 +90,8 @@ pub struct ScopeConfig {
     /// The actor runtime: scheduling, episode rules, observation pattern, transport, fault
     /// injection (crate `scope-runtime`, METHOD.md §1–§2, DESIGN.md "Actors").
     pub runtime: RuntimeConfig,
+    /// Evaluation metrics (crate `scope-eval`, METHOD.md §10).
+    pub eval: EvalConfig,
 }
 
 /// The agent's body and camera.
@@ -1389,9 +1391,11 @@ impl Default for RuntimeConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TransportConfig {
-    /// Samples a frame subscriber buffers before the oldest is dropped.
+    /// Samples a frame subscriber buffers; when full, the publisher (the renderer) waits until
+    /// one is taken — nothing is dropped. Every sample of a 1280² frame channel costs 18 MB of
+    /// shared memory once touched, so keep this small.
     pub frame_buffer: u32,
-    /// Samples a publisher may hold on loan at once.
+    /// Samples a publisher may hold on loan (and a subscriber hold received) at once.
     pub max_loaned: u32,
     /// Samples a grid or image subscriber buffers.
     pub small_buffer: u32,
@@ -1404,9 +1408,9 @@ pub struct TransportConfig {
 impl Default for TransportConfig {
     fn default() -> Self {
         Self {
-            frame_buffer: 8,
-            max_loaned: 2,
-            small_buffer: 8,
+            frame_buffer: 1,
+            max_loaned: 1,
+            small_buffer: 4,
             fd_limit: 65536,
             max_grid_cells: 640_000,
         }
@@ -1479,12 +1483,6 @@ impl RuntimeConfig {
             self.transport.frame_buffer,
             self.transport.frame_buffer >= 1,
             "must be at least 1",
-        )?;
-        check(
-            "runtime.transport.frame_buffer",
-            self.transport.frame_buffer,
-            self.transport.frame_buffer >= self.first_views.max(self.views),
-            "must hold every view of a step (at least runtime.first_views and runtime.views)",
         )?;
         check(
             "runtime.event_timeout_s",
@@ -1852,6 +1850,36 @@ impl MethodConfig {
     }
 }
 
+/// Evaluation metrics (crate `scope-eval`, METHOD.md §10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Equal-width confidence bins over [0, 100] % for the expected calibration error and the
+    /// reliability diagram (METHOD.md §10: 10).
+    pub success_bins: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { success_bins: 10 }
+    }
+}
+
+impl EvalConfig {
+    /// Checks the evaluation settings.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the offending key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check(
+            "eval.success_bins",
+            self.success_bins,
+            (1..=1000).contains(&self.success_bins),
+            "must be in 1..=1000",
+        )
+    }
+}
+
 impl ScopeConfig {
     /// Resolves defaults ← `file` ← `overrides` (each `section.key=value`) and validates the
     /// result.
@@ -2062,6 +2090,7 @@ impl ScopeConfig {
         self.map.validate()?;
         self.method.validate()?;
         self.runtime.validate()?;
+        self.eval.validate()?;
         Ok(())
     }
 

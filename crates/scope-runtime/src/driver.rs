@@ -560,11 +560,14 @@ impl Driver<'_> {
         let mut queue: VecDeque<Need> = VecDeque::new();
         let mut inflight: FuturesUnordered<Completion> = FuturesUnordered::new();
         let mut renders: BTreeMap<FrontierId, CallId> = BTreeMap::new();
+        // The step's VLM critical path: the estimate phase runs together, decisions in turn.
+        let (mut phase1_s, mut chain_s) = (0.0f64, 0.0f64);
         loop {
             while let Some(n) = agent.poll_need() {
                 queue.push_back(n);
             }
             if let Some(rep) = agent.poll_outcome() {
+                usage.critical_s += phase1_s + chain_s;
                 return Ok(rep);
             }
             let busy = |inflight: &FuturesUnordered<Completion>, renders: &BTreeMap<_, _>| {
@@ -598,6 +601,12 @@ impl Driver<'_> {
                         usage.completion_tokens += u64::from(out.completion_tokens);
                         usage.cost_usd += out.cost_usd;
                         usage.latency_s += out.latency_s;
+                        match out.kind {
+                            CallKind::Potential | CallKind::Prefilter => {
+                                phase1_s = phase1_s.max(out.latency_s);
+                            }
+                            _ => chain_s += out.latency_s,
+                        }
                         self.ctx.progress.event(ProgressEvent::CallFinished {
                             kind: out.kind,
                             tokens: u64::from(out.prompt_tokens) + u64::from(out.completion_tokens),

@@ -24,5 +24,6 @@ pub mod scheduler;
 pub mod spec;
 pub mod summary;
 pub mod supervise;
+pub mod throughput;
 pub mod transport;
 pub mod wire;

@@ -22,6 +22,11 @@ pub struct VlmUsage {
     pub cost_usd: f64,
     /// Sum of the calls' latencies (seconds, waits included).
     pub latency_s: f64,
+    /// The VLM critical path (seconds): per step, the longest call of the estimate phase
+    /// (potentials and prefilter run together) plus the decision and validation calls, which
+    /// run one after the other; summed over steps.
+    #[serde(default)]
+    pub critical_s: f64,
 }
 
 impl VlmUsage {
@@ -45,6 +50,7 @@ impl VlmUsage {
         self.completion_tokens += o.completion_tokens;
         self.cost_usd += o.cost_usd;
         self.latency_s += o.latency_s;
+        self.critical_s += o.critical_s;
     }
 
     /// Total calls.

@@ -8,6 +8,7 @@
 
 use super::{Svc, TransportError};
 use iceoryx2::node::Node;
+use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -140,7 +141,9 @@ pub(super) fn open<H: BlobHeader>(
         .subscriber_max_buffer_size(buffer)
         .subscriber_max_borrowed_samples(max_loaned)
         .history_size(0)
-        .enable_safe_overflow(true)
+        // No sample is ever dropped: a full subscriber buffer makes the publisher wait (see
+        // the backpressure strategy below), so small buffers are safe.
+        .enable_safe_overflow(false)
         .create()
         .map_err(|e| setup("publish-subscribe service")(&e))?;
     let event = node
@@ -159,6 +162,7 @@ pub(super) fn open<H: BlobHeader>(
         .initial_max_slice_len(max_bytes)
         .allocation_strategy(AllocationStrategy::Static)
         .max_loaned_samples(max_loaned)
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
         .create()
         .map_err(|e| setup("publisher")(&e))?;
     let subscriber = pubsub

@@ -226,7 +226,7 @@ impl TransportNode {
     /// A frame channel `name` (unique within the node, e.g. `ep3/frames`) for frames of up to
     /// `max_width × max_height` pixels (11 bytes per pixel: depth f32, instance u32, RGB8). One
     /// publisher and one subscriber, both returned; the subscriber buffers
-    /// `cfg.frame_buffer` frames (the oldest is dropped when full), the publisher lends at most
+    /// `cfg.frame_buffer` frames (when it is full the publisher waits: no frame is ever dropped), the publisher lends at most
     /// `cfg.max_loaned` at once.
     ///
     /// # Errors

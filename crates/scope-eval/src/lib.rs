@@ -1,0 +1,20 @@
+//! Evaluation of SCOPE-rs runs: the metrics of METHOD.md §10, statistics over seeds and the
+//! SQLite result store.
+//!
+//! - [`metrics`]: SR and SPL (overall, per goal type, success-by-snapshot), LLM-Match and
+//!   LLM-SPL, ECE with its reliability table, VLM calls/tokens/cost per episode. Pure functions
+//!   over the records of `scope-runtime`; never NaN.
+//! - [`stats`]: mean ± sample standard deviation over seeds, Student's and Welch's unpaired
+//!   two-tailed t-tests.
+//! - [`store`]: the result store (SQLite in WAL mode): runs, episodes, subtasks, decisions and
+//!   VLM exchanges; one transaction per episode, so a crash leaves whole episodes only and a run
+//!   can be resumed from [`store::Store::finished_episodes`].
+//!
+//! How to use it: open a [`store::Store`], `create_run`, `record_episode` as episodes finish,
+//! then read `episodes(run_id)` back and feed the subtasks to [`metrics`]. Reports, plots and
+//! the CLI wiring live above this crate.
+#![warn(missing_docs)]
+
+pub mod metrics;
+pub mod stats;
+pub mod store;

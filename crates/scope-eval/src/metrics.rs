@@ -1,0 +1,746 @@
+//! The metrics of METHOD.md §10 over recorded subtasks and episodes.
+//!
+//! - GOAT: SR and SPL (percent) overall and per goal type, unreachable goals excluded and
+//!   counted ([`goat_metrics`]); success-by-snapshot, the share of successes that ended on a
+//!   chosen memory object.
+//! - A-EQA: LLM-Match, the judge's 1–5 mark mapped to 100·(s−1)/4 ([`llm_match_score`]) and
+//!   averaged, and LLM-SPL, each score times d_gt / max(d_gt, path) ([`llm_match`]).
+//! - Calibration: expected calibration error over final choices with its reliability table
+//!   ([`ece`], [`goat_calibration`]).
+//! - VLM calls, tokens and cost per episode ([`vlm_per_episode`], [`vlm_summary`]).
+//!
+//! Nothing here returns NaN: an empty group scores 0 and says how many rows it held.
+
+use scope_runtime::record::{EpisodeRecord, SubtaskRecord, VlmUsage};
+use scope_runtime::spec::GoalKindTag;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Errors of the metrics: inputs outside their documented domain.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum MetricsError {
+    /// A judge mark outside 1..=5.
+    #[error("LLM-Match mark {0} is outside 1..=5")]
+    BadMark(u8),
+    /// A confidence that is not a finite number in [0, 100].
+    #[error("confidence {value} at index {index} is not in [0, 100]")]
+    BadConfidence {
+        /// Index of the value.
+        index: usize,
+        /// The value (percent).
+        value: f64,
+    },
+    /// Confidences and correctness flags of different lengths.
+    #[error("{confidences} confidences but {correct} correctness flags")]
+    LengthMismatch {
+        /// Confidences given.
+        confidences: usize,
+        /// Flags given.
+        correct: usize,
+    },
+    /// Zero calibration bins.
+    #[error("the number of calibration bins must be at least 1")]
+    NoBins,
+}
+
+/// SR and SPL over a group of subtasks.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Rates {
+    /// Subtasks in the group.
+    pub subtasks: u32,
+    /// Subtasks scored (goal reachable from the start).
+    pub scored: u32,
+    /// Subtasks excluded because the goal was unreachable (`success` is `None`).
+    pub unreachable: u32,
+    /// Successes among the scored.
+    pub successes: u32,
+    /// Success rate (percent of scored; 0 when nothing was scored).
+    pub sr: f64,
+    /// Mean SPL (percent of scored; 0 when nothing was scored).
+    pub spl: f64,
+}
+
+impl Rates {
+    fn add(&mut self, r: &SubtaskRecord) {
+        self.subtasks += 1;
+        match r.success {
+            None => self.unreachable += 1,
+            Some(ok) => {
+                self.scored += 1;
+                if ok {
+                    self.successes += 1;
+                }
+                // A success without an SPL value cannot happen in a well-formed record; count
+                // it as 0 rather than inventing an efficiency.
+                let spl = if ok { r.spl.unwrap_or(0.0) } else { 0.0 };
+                // SR/SPL are means of per-subtask values; keep the running sum in `spl`.
+                self.spl += spl.clamp(0.0, 1.0);
+            }
+        }
+    }
+
+    fn finish(&mut self) {
+        if self.scored == 0 {
+            self.sr = 0.0;
+            self.spl = 0.0;
+        } else {
+            let n = f64::from(self.scored);
+            self.sr = 100.0 * f64::from(self.successes) / n;
+            self.spl = 100.0 * self.spl / n;
+        }
+    }
+}
+
+/// Success-by-snapshot: how many successes ended on a chosen memory object.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SnapshotShare {
+    /// Successes.
+    pub successes: u32,
+    /// Successes whose subtask ended with a chosen memory object.
+    pub by_snapshot: u32,
+    /// `by_snapshot / successes` in percent (0 without successes).
+    pub percent: f64,
+}
+
+/// The GOAT metrics of a set of subtasks.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GoatMetrics {
+    /// Over every GOAT subtask.
+    pub overall: Rates,
+    /// Per goal type (only types that occur).
+    pub by_goal: BTreeMap<GoalKindTag, Rates>,
+    /// Success-by-snapshot.
+    pub success_by_snapshot: SnapshotShare,
+}
+
+/// SR, SPL and success-by-snapshot over the GOAT subtasks of `records` (A-EQA questions are
+/// ignored).
+pub fn goat_metrics(records: &[SubtaskRecord]) -> GoatMetrics {
+    let mut m = GoatMetrics::default();
+    for r in records
+        .iter()
+        .filter(|r| r.goal_type != GoalKindTag::Question)
+    {
+        m.overall.add(r);
+        m.by_goal.entry(r.goal_type).or_default().add(r);
+        if r.success == Some(true) {
+            m.success_by_snapshot.successes += 1;
+            if r.chosen_instance.is_some() {
+                m.success_by_snapshot.by_snapshot += 1;
+            }
+        }
+    }
+    m.overall.finish();
+    for rates in m.by_goal.values_mut() {
+        rates.finish();
+    }
+    let s = &mut m.success_by_snapshot;
+    s.percent = if s.successes == 0 {
+        0.0
+    } else {
+        100.0 * f64::from(s.by_snapshot) / f64::from(s.successes)
+    };
+    m
+}
+
+/// The LLM-Match score of a judge mark: 100·(s−1)/4 (1 → 0, 5 → 100).
+///
+/// # Errors
+/// [`MetricsError::BadMark`] for a mark outside 1..=5.
+pub fn llm_match_score(mark: u8) -> Result<f64, MetricsError> {
+    if (1..=5).contains(&mark) {
+        Ok(100.0 * f64::from(mark - 1) / 4.0)
+    } else {
+        Err(MetricsError::BadMark(mark))
+    }
+}
+
+/// One A-EQA question as the LLM-Match metrics see it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct JudgedQuestion {
+    /// The judge's mark (1–5) for the agent's answer; `None` when the agent gave no answer.
+    pub mark: Option<u8>,
+    /// The judge's mark for a blind answer to the same question (the fallback of an unanswered
+    /// question); `None` when there is none.
+    pub blind_mark: Option<u8>,
+    /// Geodesic from the start to the answer's view point (metres); `None` when unknown.
+    pub d_gt_m: Option<f32>,
+    /// Path length the agent took (metres).
+    pub path_m: f32,
+}
+
+impl JudgedQuestion {
+    /// A question from its record and the judge's marks: `mark` is dropped when the record has
+    /// no answer; d_gt and path come from the record.
+    pub fn from_record(r: &SubtaskRecord, mark: Option<u8>, blind_mark: Option<u8>) -> Self {
+        Self {
+            mark: if r.answer.is_some() { mark } else { None },
+            blind_mark,
+            d_gt_m: r.d_gt_m,
+            path_m: r.path_m,
+        }
+    }
+}
+
+/// LLM-Match and LLM-SPL over questions.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LlmMatch {
+    /// Questions.
+    pub questions: u32,
+    /// Questions the agent answered (scored by their own mark).
+    pub answered: u32,
+    /// Unanswered questions scored by their blind answer's mark.
+    pub blind_fallbacks: u32,
+    /// Unanswered questions without a blind mark (scored 0).
+    pub unscored: u32,
+    /// Questions without d_gt whose LLM-SPL term is the score alone.
+    pub without_d_gt: u32,
+    /// Mean LLM-Match score (percent; 0 with no questions).
+    pub llm_match: f64,
+    /// Mean LLM-SPL (percent; 0 with no questions).
+    pub llm_spl: f64,
+}
+
+/// d / max(d, path), with 0/0 (start on the answer, no motion) taken as 1.
+fn efficiency(d_gt_m: f32, path_m: f32) -> f64 {
+    let d = f64::from(d_gt_m.max(0.0));
+    let denom = d.max(f64::from(path_m.max(0.0)));
+    if denom <= 0.0 { 1.0 } else { d / denom }
+}
+
+/// LLM-Match (mean of [`llm_match_score`]) and LLM-SPL (mean of score · d_gt / max(d_gt, path))
+/// over `questions`. An unanswered question takes its blind mark (or 0 without one); a question
+/// without d_gt contributes its score alone to LLM-SPL and is counted in `without_d_gt`.
+///
+/// # Errors
+/// [`MetricsError::BadMark`] when a mark is outside 1..=5.
+pub fn llm_match(questions: &[JudgedQuestion]) -> Result<LlmMatch, MetricsError> {
+    let mut m = LlmMatch::default();
+    let (mut sum, mut spl_sum) = (0.0, 0.0);
+    for q in questions {
+        m.questions += 1;
+        let score = match (q.mark, q.blind_mark) {
+            (Some(mark), _) => {
+                m.answered += 1;
+                llm_match_score(mark)?
+            }
+            (None, Some(blind)) => {
+                m.blind_fallbacks += 1;
+                llm_match_score(blind)?
+            }
+            (None, None) => {
+                m.unscored += 1;
+                0.0
+            }
+        };
+        sum += score;
+        spl_sum += match q.d_gt_m {
+            Some(d) => score * efficiency(d, q.path_m),
+            None => {
+                m.without_d_gt += 1;
+                score
+            }
+        };
+    }
+    if m.questions > 0 {
+        let n = f64::from(m.questions);
+        m.llm_match = sum / n;
+        m.llm_spl = spl_sum / n;
+    }
+    Ok(m)
+}
+
+/// One bin of a reliability diagram.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReliabilityBin {
+    /// Lower edge (percent confidence, inclusive).
+    pub lo_pct: f64,
+    /// Upper edge (percent confidence; exclusive except for the last bin, which holds 100).
+    pub hi_pct: f64,
+    /// Choices in the bin.
+    pub count: u32,
+    /// Mean stated confidence of the bin (percent); `None` when empty.
+    pub mean_confidence_pct: Option<f64>,
+    /// Share of correct choices in the bin (percent); `None` when empty.
+    pub accuracy_pct: Option<f64>,
+}
+
+/// Expected calibration error and its reliability table.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// Choices binned.
+    pub n: u32,
+    /// Rows skipped because confidence or correctness was missing (see [`goat_calibration`]).
+    pub skipped: u32,
+    /// ECE ×100: Σ |B|/N · |acc(B) − conf(B)| in percent points (0 with no choices).
+    pub ece: f64,
+    /// The bins, lowest confidence first.
+    pub bins: Vec<ReliabilityBin>,
+}
+
+/// ECE over final choices: `bins` equal-width bins over [0, 100] percent confidence,
+/// Σ |B|/N · |acc(B) − conf(B)| × 100, with the reliability table.
+///
+/// # Errors
+/// [`MetricsError::NoBins`], [`MetricsError::LengthMismatch`], or
+/// [`MetricsError::BadConfidence`] for a value that is not a finite number in [0, 100].
+pub fn ece(
+    confidences_pct: &[f64],
+    correct: &[bool],
+    bins: usize,
+) -> Result<Calibration, MetricsError> {
+    if bins == 0 {
+        return Err(MetricsError::NoBins);
+    }
+    if confidences_pct.len() != correct.len() {
+        return Err(MetricsError::LengthMismatch {
+            confidences: confidences_pct.len(),
+            correct: correct.len(),
+        });
+    }
+    let mut count = vec![0u32; bins];
+    let mut conf_sum = vec![0.0f64; bins];
+    let mut right = vec![0u32; bins];
+    for (index, (&c, &ok)) in confidences_pct.iter().zip(correct).enumerate() {
+        if !c.is_finite() || !(0.0..=100.0).contains(&c) {
+            return Err(MetricsError::BadConfidence { index, value: c });
+        }
+        // Truncation is the binning; 100 % goes into the last bin.
+        let b = ((c / 100.0 * bins as f64) as usize).min(bins - 1);
+        count[b] += 1;
+        conf_sum[b] += c;
+        if ok {
+            right[b] += 1;
+        }
+    }
+    let n = confidences_pct.len();
+    let width = 100.0 / bins as f64;
+    let mut cal = Calibration {
+        n: count.iter().sum(),
+        ..Calibration::default()
+    };
+    for b in 0..bins {
+        let (mean_conf, acc) = if count[b] == 0 {
+            (None, None)
+        } else {
+            let k = f64::from(count[b]);
+            let mean_conf = conf_sum[b] / k;
+            let acc = 100.0 * f64::from(right[b]) / k;
+            cal.ece += f64::from(count[b]) / n as f64 * (acc - mean_conf).abs();
+            (Some(mean_conf), Some(acc))
+        };
+        cal.bins.push(ReliabilityBin {
+            lo_pct: b as f64 * width,
+            hi_pct: (b + 1) as f64 * width,
+            count: count[b],
+            mean_confidence_pct: mean_conf,
+            accuracy_pct: acc,
+        });
+    }
+    Ok(cal)
+}
+
+/// ECE of the GOAT final choices: each subtask's `final_confidence` against `chosen_correct`;
+/// rows where either is missing (and A-EQA questions) are skipped and counted in `skipped`.
+///
+/// # Errors
+/// As [`ece`] (a recorded confidence outside [0, 100], zero bins).
+pub fn goat_calibration(
+    records: &[SubtaskRecord],
+    bins: usize,
+) -> Result<Calibration, MetricsError> {
+    let mut conf = Vec::new();
+    let mut correct = Vec::new();
+    let mut skipped = 0;
+    for r in records
+        .iter()
+        .filter(|r| r.goal_type != GoalKindTag::Question)
+    {
+        match (r.final_confidence, r.chosen_correct) {
+            (Some(c), Some(ok)) => {
+                conf.push(f64::from(c));
+                correct.push(ok);
+            }
+            _ => skipped += 1,
+        }
+    }
+    let mut cal = ece(&conf, &correct, bins)?;
+    cal.skipped = skipped;
+    Ok(cal)
+}
+
+/// The VLM accounting of one episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeVlm {
+    /// Episode queue index.
+    pub index: u32,
+    /// Episode id.
+    pub id: String,
+    /// Calls made.
+    pub calls: u32,
+    /// Calls that failed for good.
+    pub failed: u32,
+    /// Prompt plus completion tokens.
+    pub tokens: u64,
+    /// Cost (USD).
+    pub cost_usd: f64,
+    /// The full account (calls by kind, latency).
+    pub usage: VlmUsage,
+}
+
+/// VLM calls, tokens and cost of each episode (from [`EpisodeRecord::vlm`]), in input order.
+pub fn vlm_per_episode(episodes: &[EpisodeRecord]) -> Vec<EpisodeVlm> {
+    episodes
+        .iter()
+        .map(|e| {
+            let usage = e.vlm();
+            EpisodeVlm {
+                index: e.index,
+                id: e.id.clone(),
+                calls: usage.total_calls(),
+                failed: usage.failed.values().sum(),
+                tokens: usage.prompt_tokens + usage.completion_tokens,
+                cost_usd: usage.cost_usd,
+                usage,
+            }
+        })
+        .collect()
+}
+
+/// Per-episode means and the total of the VLM accounting.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct VlmSummary {
+    /// Episodes.
+    pub episodes: u32,
+    /// Mean calls per episode (0 with no episodes).
+    pub mean_calls: f64,
+    /// Mean tokens per episode.
+    pub mean_tokens: f64,
+    /// Mean cost per episode (USD).
+    pub mean_cost_usd: f64,
+    /// The sum over episodes.
+    pub total: VlmUsage,
+}
+
+/// Means per episode and the total of [`vlm_per_episode`].
+pub fn vlm_summary(per_episode: &[EpisodeVlm]) -> VlmSummary {
+    let mut s = VlmSummary::default();
+    for e in per_episode {
+        s.episodes += 1;
+        s.total.merge(&e.usage);
+    }
+    if s.episodes > 0 {
+        let n = f64::from(s.episodes);
+        s.mean_calls = f64::from(s.total.total_calls()) / n;
+        s.mean_tokens = (s.total.prompt_tokens + s.total.completion_tokens) as f64 / n;
+        s.mean_cost_usd = s.total.cost_usd / n;
+    }
+    s
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use scope_runtime::record::{DecisionRow, SubtaskEnd};
+    use scope_runtime::spec::Benchmark;
+
+    /// A GOAT subtask record for tests.
+    pub(crate) fn rec(
+        goal_type: GoalKindTag,
+        success: Option<bool>,
+        spl: Option<f64>,
+        chosen: Option<u32>,
+    ) -> SubtaskRecord {
+        SubtaskRecord {
+            episode_index: 0,
+            episode_id: "ep-0".into(),
+            scene: "house-0".into(),
+            subtask: 0,
+            goal_type,
+            goal: "chair".into(),
+            success,
+            spl,
+            d_gt_m: Some(4.0),
+            final_distance_m: Some(0.5),
+            path_m: 5.0,
+            steps: 7,
+            budget: 50,
+            end: SubtaskEnd::Reached,
+            chosen_instance: chosen,
+            chosen_correct: chosen.map(|_| success == Some(true)),
+            final_confidence: Some(80.0),
+            forced: false,
+            answer: None,
+            reference_answer: None,
+            trajectory: vec![[0.0, 0.0, 0.0], [1.0, 0.0, -1.0]],
+            decisions: vec![DecisionRow {
+                step: 0,
+                attempt: 1,
+                choice: "frontier 1".into(),
+                confidence: Some(60.0),
+                verdict: None,
+                reason: "looks promising".into(),
+            }],
+            vlm: VlmUsage::default(),
+        }
+    }
+
+    fn close(a: f64, b: f64) {
+        assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    }
+
+    #[test]
+    fn sr_spl_overall_and_per_goal_with_unreachable_excluded() {
+        use GoalKindTag::*;
+        let rows = vec![
+            rec(Object, Some(true), Some(0.5), Some(3)),
+            rec(Object, Some(false), Some(0.0), None),
+            rec(Object, None, None, None),
+            rec(Image, Some(true), Some(1.0), None),
+            rec(Description, None, None, None),
+            rec(Question, None, None, None),
+        ];
+        let m = goat_metrics(&rows);
+        assert_eq!(m.overall.subtasks, 5);
+        assert_eq!(m.overall.scored, 3);
+        assert_eq!(m.overall.unreachable, 2);
+        assert_eq!(m.overall.successes, 2);
+        close(m.overall.sr, 200.0 / 3.0);
+        close(m.overall.spl, 50.0);
+        let o = &m.by_goal[&Object];
+        assert_eq!((o.scored, o.unreachable, o.successes), (2, 1, 1));
+        close(o.sr, 50.0);
+        close(o.spl, 25.0);
+        close(m.by_goal[&Image].spl, 100.0);
+        // Only unreachable goals: 0, not NaN.
+        let d = &m.by_goal[&Description];
+        assert_eq!((d.scored, d.unreachable, d.sr, d.spl), (0, 1, 0.0, 0.0));
+        assert!(!m.by_goal.contains_key(&Question));
+        assert_eq!(m.success_by_snapshot.successes, 2);
+        assert_eq!(m.success_by_snapshot.by_snapshot, 1);
+        close(m.success_by_snapshot.percent, 50.0);
+        let empty = goat_metrics(&[]);
+        assert_eq!(empty.overall.sr, 0.0);
+        assert_eq!(empty.success_by_snapshot.percent, 0.0);
+    }
+
+    #[test]
+    fn a_failure_never_counts_spl() {
+        // A failed subtask with a (bogus) positive SPL still contributes 0.
+        let m = goat_metrics(&[rec(GoalKindTag::Object, Some(false), Some(0.9), None)]);
+        assert_eq!(m.overall.spl, 0.0);
+    }
+
+    #[test]
+    fn llm_match_mapping() {
+        let got: Vec<f64> = (1..=5).map(|s| llm_match_score(s).unwrap()).collect();
+        assert_eq!(got, vec![0.0, 25.0, 50.0, 75.0, 100.0]);
+        assert_eq!(llm_match_score(0), Err(MetricsError::BadMark(0)));
+        assert_eq!(llm_match_score(6), Err(MetricsError::BadMark(6)));
+    }
+
+    #[test]
+    fn llm_match_and_spl_with_fallbacks() {
+        let q = |mark, blind_mark, d_gt_m, path_m| JudgedQuestion {
+            mark,
+            blind_mark,
+            d_gt_m,
+            path_m,
+        };
+        let qs = vec![
+            q(Some(5), None, Some(2.0), 4.0),    // 100, spl 50
+            q(Some(3), Some(5), Some(3.0), 1.0), // 50 (own mark wins), spl 50
+            q(None, Some(2), Some(1.0), 2.0),    // blind 25, spl 12.5
+            q(None, None, None, 3.0),            // 0, no d_gt
+            q(Some(4), None, None, 9.0),         // 75, no d_gt → spl 75
+        ];
+        let m = llm_match(&qs).unwrap();
+        assert_eq!(m.questions, 5);
+        assert_eq!(m.answered, 3);
+        assert_eq!(m.blind_fallbacks, 1);
+        assert_eq!(m.unscored, 1);
+        assert_eq!(m.without_d_gt, 2);
+        close(m.llm_match, (100.0 + 50.0 + 25.0 + 0.0 + 75.0) / 5.0);
+        close(m.llm_spl, (50.0 + 50.0 + 12.5 + 0.0 + 75.0) / 5.0);
+        assert!(llm_match(&[q(Some(9), None, None, 0.0)]).is_err());
+        assert!(llm_match(&[q(None, Some(0), None, 0.0)]).is_err());
+        assert_eq!(llm_match(&[]).unwrap().llm_match, 0.0);
+        // 0/0 efficiency: started on the answer and never moved.
+        close(
+            llm_match(&[q(Some(5), None, Some(0.0), 0.0)])
+                .unwrap()
+                .llm_spl,
+            100.0,
+        );
+    }
+
+    #[test]
+    fn judged_question_from_record_drops_mark_without_answer() {
+        let mut r = rec(GoalKindTag::Question, None, None, None);
+        let q = JudgedQuestion::from_record(&r, Some(4), Some(2));
+        assert_eq!(q.mark, None);
+        assert_eq!(q.blind_mark, Some(2));
+        assert_eq!(q.d_gt_m, Some(4.0));
+        r.answer = Some("blue".into());
+        assert_eq!(JudgedQuestion::from_record(&r, Some(4), None).mark, Some(4));
+    }
+
+    #[test]
+    fn ece_hand_computed() {
+        // Bin [90,100]: confidences 95, 100 with 1 of 2 correct → conf 97.5, acc 50.
+        // Bin [20,30): confidence 25, correct → conf 25, acc 100.
+        // ECE = 2/3·47.5 + 1/3·75 = 56.666...
+        let cal = ece(&[95.0, 100.0, 25.0], &[true, false, true], 10).unwrap();
+        assert_eq!(cal.n, 3);
+        close(cal.ece, 2.0 / 3.0 * 47.5 + 75.0 / 3.0);
+        assert_eq!(cal.bins.len(), 10);
+        let top = &cal.bins[9];
+        assert_eq!(top.count, 2);
+        close(top.mean_confidence_pct.unwrap(), 97.5);
+        close(top.accuracy_pct.unwrap(), 50.0);
+        assert_eq!(cal.bins[2].count, 1);
+        assert_eq!(cal.bins[0].mean_confidence_pct, None);
+        close(cal.bins[2].lo_pct, 20.0);
+        close(cal.bins[2].hi_pct, 30.0);
+        // Perfectly calibrated: 10 choices at 70 % with 7 correct.
+        let c: Vec<f64> = vec![70.0; 10];
+        let ok: Vec<bool> = (0..10).map(|i| i < 7).collect();
+        close(ece(&c, &ok, 10).unwrap().ece, 0.0);
+        assert_eq!(ece(&[], &[], 10).unwrap().ece, 0.0);
+    }
+
+    #[test]
+    fn ece_rejects_bad_input() {
+        assert_eq!(ece(&[50.0], &[true], 0), Err(MetricsError::NoBins));
+        assert!(matches!(
+            ece(&[50.0], &[], 10),
+            Err(MetricsError::LengthMismatch { .. })
+        ));
+        assert!(matches!(
+            ece(&[10.0, 100.5], &[true, true], 10),
+            Err(MetricsError::BadConfidence { index: 1, .. })
+        ));
+        assert!(ece(&[f64::NAN], &[true], 10).is_err());
+    }
+
+    #[test]
+    fn goat_calibration_skips_missing() {
+        use GoalKindTag::*;
+        let mut no_conf = rec(Object, Some(true), Some(1.0), Some(1));
+        no_conf.final_confidence = None;
+        let rows = vec![
+            rec(Object, Some(true), Some(1.0), Some(1)), // 80 %, correct
+            rec(Image, Some(false), Some(0.0), Some(2)), // 80 %, wrong
+            rec(Object, Some(false), Some(0.0), None),   // no choice → skipped
+            no_conf,                                     // skipped
+        ];
+        let cal = goat_calibration(&rows, 10).unwrap();
+        assert_eq!((cal.n, cal.skipped), (2, 2));
+        close(cal.ece, 30.0);
+    }
+
+    #[test]
+    fn vlm_accounting_per_episode() {
+        let mut a = rec(GoalKindTag::Object, Some(true), Some(1.0), None);
+        a.vlm.calls.insert("potential".into(), 3);
+        a.vlm.calls.insert("decision-goat".into(), 2);
+        a.vlm.failed.insert("potential".into(), 1);
+        a.vlm.prompt_tokens = 1000;
+        a.vlm.completion_tokens = 100;
+        a.vlm.cost_usd = 0.25;
+        let mut b = a.clone();
+        b.subtask = 1;
+        let ep = EpisodeRecord {
+            index: 4,
+            id: "ep-4".into(),
+            scene: "house-1".into(),
+            benchmark: Benchmark::Goat,
+            status: scope_runtime::record::EpisodeStatus::Finished,
+            subtasks: vec![a, b],
+            steps: 14,
+            wall_s: 2.0,
+            map_bytes: 1 << 20,
+        };
+        let empty = EpisodeRecord {
+            index: 5,
+            subtasks: vec![],
+            ..ep.clone()
+        };
+        let per = vlm_per_episode(&[ep, empty]);
+        assert_eq!(per[0].index, 4);
+        assert_eq!(per[0].calls, 10);
+        assert_eq!(per[0].failed, 2);
+        assert_eq!(per[0].tokens, 2200);
+        close(per[0].cost_usd, 0.5);
+        assert_eq!(per[1].calls, 0);
+        let s = vlm_summary(&per);
+        assert_eq!(s.episodes, 2);
+        close(s.mean_calls, 5.0);
+        close(s.mean_tokens, 1100.0);
+        close(s.mean_cost_usd, 0.25);
+        assert_eq!(vlm_summary(&[]).mean_calls, 0.0);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn ece_bounds_and_single_bin(
+            rows in proptest::collection::vec((0.0f64..=100.0, any::<bool>()), 0..40),
+            bins in 1usize..20,
+        ) {
+            let (c, ok): (Vec<f64>, Vec<bool>) = rows.iter().copied().unzip();
+            let cal = ece(&c, &ok, bins).unwrap();
+            prop_assert!((0.0..=100.0 + 1e-9).contains(&cal.ece));
+            prop_assert_eq!(cal.bins.len(), bins);
+            prop_assert_eq!(cal.bins.iter().map(|b| b.count).sum::<u32>() as usize, c.len());
+            // One bin: ECE is |accuracy − mean confidence| of everything.
+            let one = ece(&c, &ok, 1).unwrap();
+            if !c.is_empty() {
+                let n = c.len() as f64;
+                let acc = 100.0 * ok.iter().filter(|&&x| x).count() as f64 / n;
+                let conf = c.iter().sum::<f64>() / n;
+                prop_assert!((one.ece - (acc - conf).abs()).abs() < 1e-9);
+            }
+            // Any binning's ECE is at least the one-bin value (triangle inequality).
+            prop_assert!(cal.ece + 1e-9 >= one.ece);
+        }
+
+        #[test]
+        fn rates_are_bounded(
+            rows in proptest::collection::vec(
+                (proptest::option::of(any::<bool>()), 0.0f64..=1.0, 0u8..3), 0..30),
+        ) {
+            let recs: Vec<SubtaskRecord> = rows
+                .iter()
+                .map(|&(s, spl, g)| {
+                    let g = [GoalKindTag::Object, GoalKindTag::Description, GoalKindTag::Image]
+                        [usize::from(g)];
+                    rec(g, s, s.map(|ok| if ok { spl } else { 0.0 }), None)
+                })
+                .collect();
+            let m = goat_metrics(&recs);
+            prop_assert_eq!(m.overall.scored + m.overall.unreachable, recs.len() as u32);
+            prop_assert!(m.overall.sr.is_finite() && m.overall.spl.is_finite());
+            prop_assert!(m.overall.spl <= m.overall.sr + 1e-9);
+            prop_assert!((0.0..=100.0).contains(&m.overall.sr));
+            let per_goal: u32 = m.by_goal.values().map(|r| r.subtasks).sum();
+            prop_assert_eq!(per_goal, recs.len() as u32);
+        }
+    }
+}
+
+#[cfg(test)]
+mod config_tests {
+    use scope_core::config::ScopeConfig;
+
+    #[test]
+    fn ece_bins_come_from_config() {
+        let mut cfg = ScopeConfig::default();
+        assert_eq!(cfg.eval.success_bins, 10);
+        let cal = super::ece(&[5.0, 95.0], &[false, true], cfg.eval.success_bins).unwrap();
+        assert_eq!(cal.bins.len(), 10);
+        cfg.eval.success_bins = 0;
+        assert!(cfg.validate().is_err());
+    }
+}
