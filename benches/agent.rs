@@ -11,8 +11,10 @@ use scope_agent::policy::{
     snapshot_views,
 };
 use scope_core::InstanceId;
+use scope_core::config::VlmImageFormat;
 use scope_core::config::{GraphConfig, PolicyConfig};
 use scope_map::FrontierId;
+use scope_vlm::encode::ImageEncoder;
 use scope_vlm::prompt::{DecisionGoatPrompt, Goal, PromptSet};
 use scope_vlm::{Image, ImageId, Sampling};
 use std::hint::black_box;
@@ -41,6 +43,46 @@ fn graph_update(g: &mut PotentialGraph, fs: &[([f32; 2], Potentials)]) {
         g.apply(*x, *z, *e);
     }
     g.visit(20.0, 20.0);
+}
+
+/// The baseline of the graph update: a dense update that visits every node of the map for each
+/// frontier (what a grid without a radius query does), with the same blending rule.
+fn dense_update(nodes: &mut [[f32; 2]], fs: &[([f32; 2], Potentials)], radius_m: f32) {
+    let side = (nodes.len() as f64).sqrt() as usize;
+    for ([fx, fz], e) in fs {
+        for (i, n) in nodes.iter_mut().enumerate() {
+            let (x, z) = ((i % side) as f32 + 0.5, (i / side) as f32 + 0.5);
+            let d = ((x - fx).powi(2) + (z - fz).powi(2)).sqrt();
+            let a = (1.0 - d / radius_m).max(0.0);
+            n[0] = (1.0 - a) * n[0] + a * e.p;
+            n[1] += a;
+        }
+    }
+}
+
+/// A camera-like 360² frame from the embedded renderer (image encoding input).
+fn camera_image() -> Image {
+    use scope_core::frame::AgentState;
+    let cfg = scope_core::ScopeConfig::default();
+    let scene = scope_sim::scene::generate::generate(7, &cfg.scene, &cfg.agent).unwrap();
+    let world = scope_sim::sim_world::SimWorld::new(scene, &cfg).unwrap();
+    let [cx, cz] = world.scene().rooms[0].rect.center();
+    let start = world
+        .nav()
+        .snap_point(&scope_core::Point3::new(cx, 0.0, cz))
+        .unwrap();
+    let k = scope_core::PinholeIntrinsics::from_hfov(360, 360, 120.0).unwrap();
+    let frame = world
+        .render_view(
+            &AgentState {
+                position: start,
+                yaw_rad: 0.7,
+            },
+            0.0,
+            &k,
+        )
+        .unwrap();
+    Image::from_rgb(ImageId(42), 360, 360, frame.rgb).unwrap()
 }
 
 fn prompt_inputs() -> (Vec<MemorySnapshot>, Vec<FrontierInput>) {
@@ -121,6 +163,11 @@ fn main() {
         }
     }
     let graph_s = time_per_iter(|| graph_update(&mut g, black_box(&fs)), 2000);
+    let mut dense = vec![[3.0f32, 0.0]; 40 * 40];
+    let dense_s = time_per_iter(
+        || dense_update(black_box(&mut dense), black_box(&fs), cfg.radius_m),
+        2000,
+    );
     let prompts = PromptSet::embedded().unwrap();
     let (snaps, fronts) = prompt_inputs();
     let prompt_s = time_per_iter(
@@ -135,9 +182,66 @@ fn main() {
         graph_s / 1e-3
     );
     println!(
+        "  baseline, dense update of every node per frontier: {:.1} us -> the radius update is {:.1}x faster",
+        dense_s * 1e6,
+        dense_s / graph_s
+    );
+    println!(
         "decision prompt, 20 snapshots x 4 objects, 10 frontiers: {:.1} us (target 1000 us, {:.3}x of target)",
         prompt_s * 1e6,
         prompt_s / 1e-3
+    );
+    // Image encoding: the prompt's images go out once each (the encoder caches by id).
+    let img = camera_image();
+    let enc = |format| {
+        let e = ImageEncoder::with(format, 360, 85, 0);
+        let mut next = 100_000u64;
+        let s = time_per_iter(
+            || {
+                // A new id every time: the encoder's cache never answers.
+                next += 1;
+                let fresh = Image::from_rgb(ImageId(next), 360, 360, img.rgb.clone()).unwrap();
+                black_box(e.encode(&fresh).unwrap());
+            },
+            40,
+        );
+        let bytes = e
+            .encode(&Image::from_rgb(ImageId(9), 360, 360, img.rgb.clone()).unwrap())
+            .unwrap()
+            .bytes;
+        (s, bytes)
+    };
+    let (jpeg_s, jpeg_b) = enc(VlmImageFormat::Jpeg);
+    let (png_s, png_b) = enc(VlmImageFormat::Png);
+    let default_png_s = time_per_iter(
+        || {
+            let mut out = Vec::new();
+            let enc = image::codecs::png::PngEncoder::new(&mut out);
+            image::ImageEncoder::write_image(
+                enc,
+                &img.rgb,
+                360,
+                360,
+                image::ExtendedColorType::Rgb8,
+            )
+            .unwrap();
+            black_box(out.len());
+        },
+        10,
+    );
+    println!(
+        "image encoding, rendered 360² frame: JPEG q85 (the default) {:.2} ms, {} kB; PNG fast {:.2} ms, {} kB; baseline PNG at the image crate's default level {:.2} ms -> JPEG takes {:.1}x the baseline's time for {:.1}x fewer bytes than PNG fast",
+        jpeg_s * 1e3,
+        jpeg_b / 1000,
+        png_s * 1e3,
+        png_b / 1000,
+        default_png_s * 1e3,
+        jpeg_s / default_png_s,
+        png_b as f64 / jpeg_b.max(1) as f64
+    );
+    println!(
+        "decision prompt + encoding its 31 images once (JPEG): {:.1} ms; later steps hit the cache for images already sent",
+        (prompt_s + 31.0 * jpeg_s) * 1e3
     );
 
     let mut c = Criterion::default().configure_from_args();

@@ -318,3 +318,42 @@ fn bad_eval_input_is_named() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("Habitat bridge"), "{err}");
 }
+
+#[test]
+fn throughput_bench_runs_both_schedules_and_reports_the_bound() {
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args([
+            "bench",
+            "throughput",
+            "--episodes",
+            "2",
+            "--parallel",
+            "2",
+            "--steps",
+            "2",
+            "--image-size",
+            "96",
+            "--memory-episodes",
+            "0",
+            "--time-factor",
+            "0.002",
+        ])
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("scope bench runs");
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for want in [
+        "results identical across schedules: yes",
+        "speed-up concurrent vs serial",
+        "lower bound",
+        "mean calls in flight",
+        "projection:",
+    ] {
+        assert!(out.contains(want), "missing `{want}` in:\n{out}");
+    }
+}
