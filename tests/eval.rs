@@ -25,8 +25,20 @@ const SMALL: &[&str] = &[
     "runtime.step_budget_area_factor=0.0",
 ];
 
+/// The result store of a test run: beside its results directory.
+fn db_of(out: &Path) -> std::path::PathBuf {
+    out.with_extension("db")
+}
+
 fn eval(out: &Path, extra: &[&str]) -> (Output, u32) {
-    let mut args = vec!["eval", "--out", out.to_str().unwrap()];
+    let db = db_of(out);
+    let mut args = vec![
+        "eval",
+        "--out",
+        out.to_str().unwrap(),
+        "--db",
+        db.to_str().unwrap(),
+    ];
     args.extend_from_slice(SMALL);
     args.extend_from_slice(extra);
     let child = Command::new(env!("CARGO_BIN_EXE_scope"))
@@ -52,7 +64,9 @@ fn lines(path: &Path) -> Vec<Value> {
 fn comparable(out: &Path) -> Vec<Value> {
     let mut rows = lines(&out.join("subtasks.jsonl"));
     for r in &mut rows {
-        r["vlm"].as_object_mut().unwrap().remove("latency_s");
+        let v = r["vlm"].as_object_mut().unwrap();
+        v.remove("latency_s");
+        v.remove("critical_s");
     }
     rows.sort_by_key(|r| (r["episode_index"].as_u64(), r["subtask"].as_u64()));
     rows
@@ -356,4 +370,109 @@ fn throughput_bench_runs_both_schedules_and_reports_the_bound() {
     ] {
         assert!(out.contains(want), "missing `{want}` in:\n{out}");
     }
+}
+
+/// The run id `scope eval` printed.
+fn run_id_of(stdout: &str) -> String {
+    stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("scope eval: run "))
+        .and_then(|l| l.split_whitespace().next())
+        .expect("the run id is printed")
+        .to_owned()
+}
+
+#[test]
+fn a_run_killed_with_sigkill_resumes_without_redoing_episodes() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The uninterrupted reference.
+    let whole = tmp.path().join("whole");
+    let (o, _) = eval(&whole, &["--episodes", "4", "--parallel", "2"]);
+    ok(&o);
+    // The same run, killed once an episode is recorded.
+    let cut = tmp.path().join("cut");
+    let db = db_of(&cut);
+    let mut args: Vec<String> = ["eval", "--episodes", "4", "--parallel", "2", "--out"]
+        .iter()
+        .map(|s| (*s).to_owned())
+        .collect();
+    args.push(cut.to_str().unwrap().to_owned());
+    args.push("--db".to_owned());
+    args.push(db.to_str().unwrap().to_owned());
+    args.extend(SMALL.iter().map(|s| (*s).to_owned()));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(&args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let lines_now = |p: &Path| std::fs::read_to_string(p).map_or(0, |t| t.lines().count());
+    let mut waited = 0;
+    while lines_now(&cut.join("episodes.jsonl")) < 1 && waited < 1200 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        waited += 1;
+    }
+    child.kill().unwrap(); // SIGKILL
+    let _ = child.wait();
+    let recorded = lines_now(&cut.join("episodes.jsonl"));
+    assert!(
+        (1..4).contains(&recorded),
+        "killed mid-run: {recorded} of 4 episodes recorded"
+    );
+    // The run id is the results directory's run in the store.
+    let store = scope_eval::store::Store::open(&db).unwrap();
+    let runs = store.list_runs().unwrap();
+    assert_eq!(runs.len(), 1);
+    let run_id = runs[0].run_id.clone();
+    drop(store);
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(["eval", "--resume", &run_id, "--db", db.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let out = ok(&o);
+    assert_eq!(run_id_of(&out), run_id);
+    let store = scope_eval::store::Store::open(&db).unwrap();
+    assert!(store.integrity_check().unwrap(), "PRAGMA integrity_check");
+    let eps = store.episodes(&run_id).unwrap();
+    let idx: Vec<u32> = eps.iter().map(|e| e.index).collect();
+    assert_eq!(idx, vec![0, 1, 2, 3], "every episode exactly once");
+    // Metrics equal the uninterrupted run's.
+    let read = |p: &Path| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(p.join("summary.json")).unwrap()).unwrap()
+    };
+    let (a, b) = (read(&whole), read(&cut));
+    for k in ["overall", "by_goal", "subtasks", "steps", "finished"] {
+        assert_eq!(a[k], b[k], "summary field {k}");
+    }
+    assert_eq!(comparable(&whole), comparable(&cut));
+    // An unknown run id is refused, naming it.
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args([
+            "eval",
+            "--resume",
+            "no-such-run",
+            "--db",
+            db.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no-such-run"));
+}
+
+#[test]
+fn a_foreign_or_corrupt_store_is_refused_and_left_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let db = tmp.path().join("notes.db");
+    let junk: Vec<u8> = (0..4096u32).map(|i| (i * 31 % 251) as u8).collect();
+    std::fs::write(&db, &junk).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(["eval", "--episodes", "1", "--db", db.to_str().unwrap()])
+        .args(["--out", tmp.path().join("o").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("notes.db"), "{err}");
+    assert_eq!(std::fs::read(&db).unwrap(), junk, "nothing overwritten");
 }

@@ -15,11 +15,13 @@ use super::{Classify as _, CmdResult, bad_input, failed};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use scope_core::ScopeConfig;
 use scope_core::config::{CassetteMode, Schedule, VlmBackendKind};
+use scope_eval::store::{RunRow, RunStatus, Store};
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_runtime::record::EpisodeRecord;
 use scope_runtime::scheduler::{RunPlan, run};
 use scope_runtime::spec::{Benchmark, generated};
 use scope_runtime::summary::RunSummary;
+use std::collections::BTreeSet;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -82,10 +84,29 @@ pub struct EvalArgs {
     /// VLM backend.
     #[arg(long, value_enum)]
     pub vlm: Option<VlmChoice>,
-    /// Results directory (default `results/<variant>-<benchmark>-s<seed>-<unix time>`); it must
-    /// not hold a previous run.
+    /// Results directory (default `results/<run id>`, the run id being
+    /// `<variant>-<benchmark>-s<seed>-<unix time>`); it must not hold a previous run.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// The result store (SQLite); every episode is committed to it in one transaction when it
+    /// ends.
+    #[arg(long, value_name = "FILE", default_value = "results/scope.db")]
+    pub db: PathBuf,
+    /// Continue run RUN of `--db` after a crash or Ctrl-C: its stored configuration and
+    /// episodes, without redoing the episodes already recorded (other flags are ignored).
+    #[arg(long, value_name = "RUN")]
+    pub resume: Option<String>,
+}
+
+/// What a run executes, stored with it so `--resume` rebuilds the same queue.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct Plan {
+    /// Generated episodes (when no dataset).
+    episodes: usize,
+    /// The dataset directory, if any.
+    dataset: Option<PathBuf>,
+    /// The results directory.
+    out: PathBuf,
 }
 
 /// The configuration of an eval run: the variant's switches go between the file and `--set`.
@@ -210,12 +231,92 @@ fn prepare_out(out: &Path) -> CmdResult<()> {
     Ok(())
 }
 
+fn bench_name(b: Benchmark) -> &'static str {
+    match b {
+        Benchmark::Goat => "goat",
+        Benchmark::Aeqa => "aeqa",
+    }
+}
+
+fn open_store(path: &Path) -> CmdResult<Store> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).input_ctx(|| {
+            format!(
+                "cannot create the directory of result store {}",
+                path.display()
+            )
+        })?;
+    }
+    Store::open(path).input_ctx(|| format!("cannot use result store {}", path.display()))
+}
+
+/// Rewrites the results directory's JSON lines from the store (canonical order, every episode
+/// exactly once), so they match the store after a resume.
+fn export_lines(out: &Path, episodes: &[EpisodeRecord]) -> CmdResult {
+    let subs = out.join("subtasks.jsonl");
+    let eps = out.join("episodes.jsonl");
+    let mut s = String::new();
+    let mut e = String::new();
+    for rec in episodes {
+        for sub in &rec.subtasks {
+            s.push_str(&serde_json::to_string(sub).work_ctx(|| "subtask row".to_owned())?);
+            s.push('\n');
+        }
+        let mut slim = rec.clone();
+        slim.subtasks.clear();
+        e.push_str(&serde_json::to_string(&slim).work_ctx(|| "episode row".to_owned())?);
+        e.push('\n');
+    }
+    std::fs::write(&subs, s).work_ctx(|| format!("cannot write {}", subs.display()))?;
+    std::fs::write(&eps, e).work_ctx(|| format!("cannot write {}", eps.display()))
+}
+
+/// Runs `scope eval --resume RUN`: the stored configuration and plan, the episodes not yet
+/// recorded.
+///
+/// # Errors
+/// An unknown run or store (exit 2), or a run that cannot start (exit 1).
+pub fn resume_eval(args: &EvalArgs, run_id: &str) -> CmdResult {
+    let store = open_store(&args.db)?;
+    let run = store
+        .run(run_id)
+        .input_ctx(|| format!("cannot resume from {}", args.db.display()))?;
+    let cfg: ScopeConfig = toml::from_str(&run.config_toml)
+        .input_ctx(|| format!("run {run_id}: its stored configuration cannot be read"))?;
+    cfg.validate()
+        .input_ctx(|| format!("run {run_id}: its stored configuration is invalid"))?;
+    let plan: Plan = serde_json::from_str(&run.plan)
+        .input_ctx(|| format!("run {run_id}: its stored plan cannot be read"))?;
+    let done = store
+        .finished_episodes(run_id)
+        .work_ctx(|| format!("cannot read run {run_id}"))?;
+    drop(store);
+    eprintln!(
+        "resuming run {run_id}: {} episode(s) already recorded",
+        done.len()
+    );
+    execute(
+        &args.db,
+        run_id,
+        &run.variant,
+        run.benchmark,
+        run.seed,
+        &plan,
+        cfg,
+        &done,
+        false,
+    )
+}
+
 /// Runs `scope eval`.
 ///
 /// # Errors
 /// Bad input (exit 2) or a run that cannot start (exit 1). Failed episodes are recorded and
 /// make the exit code 1 at the end.
 pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
+    if let Some(run_id) = args.resume.clone() {
+        return resume_eval(&args, &run_id);
+    }
     let benchmark = match args.benchmark {
         BenchmarkChoice::Goat => Benchmark::Goat,
         BenchmarkChoice::Aeqa => Benchmark::Aeqa,
@@ -225,35 +326,83 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
     }
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let bench_name = match benchmark {
-        Benchmark::Goat => "goat",
-        Benchmark::Aeqa => "aeqa",
-    };
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("results").join(format!(
-            "{}-{bench_name}-s{}-{stamp}",
-            args.variant, args.seed
-        ))
-    });
+        .map_or(0, |d| d.as_millis());
+    let run_id = format!(
+        "{}-{}-s{}-{stamp}",
+        args.variant,
+        bench_name(benchmark),
+        args.seed
+    );
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&run_id));
     prepare_out(&out)?;
-    let specs = match &args.dataset {
-        Some(dir) => scope_runtime::spec::from_dataset(dir, benchmark, &cfg)
-            .input_ctx(|| format!("cannot run dataset {}", dir.display()))?,
-        None => {
-            eprintln!(
-                "generating {} {bench_name} episode(s) from houses {}.. (seed {})",
-                args.episodes, args.seed, args.seed
-            );
-            generated(benchmark, args.episodes, args.seed, &cfg)
-                .work_ctx(|| "cannot generate the episodes".to_owned())?
-        }
+    let mut store = open_store(&args.db)?;
+    let plan = Plan {
+        episodes: args.episodes,
+        dataset: args.dataset.clone(),
+        out: out.clone(),
     };
     let toml = cfg
         .to_toml()
         .work_ctx(|| "cannot write the config snapshot".to_owned())?;
+    let mut row = RunRow::new(&run_id, toml.clone(), args.seed, &args.variant, benchmark);
+    row.plan = serde_json::to_string(&plan).work_ctx(|| "run plan".to_owned())?;
+    store
+        .create_run(&row)
+        .input_ctx(|| format!("cannot create run {run_id} in {}", args.db.display()))?;
+    drop(store);
     std::fs::write(out.join("config.toml"), toml)
         .work_ctx(|| format!("cannot write {}", out.join("config.toml").display()))?;
+    execute(
+        &args.db,
+        &run_id,
+        &args.variant,
+        benchmark,
+        args.seed,
+        &plan,
+        cfg,
+        &BTreeSet::new(),
+        true,
+    )
+}
+
+#[allow(clippy::too_many_arguments)] // one call per entry point (new run, resume)
+fn execute(
+    db: &Path,
+    run_id: &str,
+    variant: &str,
+    benchmark: Benchmark,
+    seed: u64,
+    plan: &Plan,
+    cfg: ScopeConfig,
+    done: &BTreeSet<u32>,
+    fresh: bool,
+) -> CmdResult {
+    let bench = bench_name(benchmark);
+    let out = plan.out.clone();
+    let all = match &plan.dataset {
+        Some(dir) => scope_runtime::spec::from_dataset(dir, benchmark, &cfg)
+            .input_ctx(|| format!("cannot run dataset {}", dir.display()))?,
+        None => {
+            eprintln!(
+                "generating {} {bench} episode(s) from houses {seed}.. (seed {seed})",
+                plan.episodes
+            );
+            generated(benchmark, plan.episodes, seed, &cfg)
+                .work_ctx(|| "cannot generate the episodes".to_owned())?
+        }
+    };
+    let total = all.len();
+    let specs: Vec<_> = all
+        .into_iter()
+        .filter(|s| !done.contains(&s.index))
+        .collect();
+    if !fresh {
+        std::fs::create_dir_all(&out)
+            .input_ctx(|| format!("cannot create results directory {}", out.display()))?;
+    }
     let n_sub: usize = specs.iter().map(|s| s.subtasks.len()).sum();
     let mp = MultiProgress::new();
     let plain = !std::io::IsTerminal::is_terminal(&std::io::stderr());
@@ -264,10 +413,11 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
         .unwrap_or_else(|_| ProgressStyle::default_bar())
         .progress_chars("=> ");
     let eb = mp.add(
-        ProgressBar::new(specs.len() as u64)
+        ProgressBar::new(total as u64)
             .with_style(style.clone())
             .with_prefix("episodes"),
     );
+    eb.set_position(done.len() as u64);
     let sb = mp.add(
         ProgressBar::new(n_sub as u64)
             .with_style(style)
@@ -284,14 +434,23 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
         cost_micro: AtomicU64::new(0),
         plain,
     });
-    let plan = RunPlan {
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let run_plan = RunPlan {
         cfg: Arc::new(cfg.clone()),
-        seed: args.seed,
+        seed,
         prefix: format!("scope_{}_{stamp}", std::process::id()),
     };
     let (subs_path, eps_path) = (out.join("subtasks.jsonl"), out.join("episodes.jsonl"));
     let b2 = bars.clone();
+    let mut store = open_store(db)?;
+    let run_id_owned = run_id.to_owned();
     let mut sink = move |rec: &EpisodeRecord| -> Result<(), String> {
+        // The store first: it is the record; the JSON lines follow it.
+        store
+            .record_episode(&run_id_owned, rec, &[])
+            .map_err(|e| e.to_string())?;
         for s in &rec.subtasks {
             append_line(&subs_path, s)?;
         }
@@ -307,16 +466,25 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
     let vlm_cfg = cfg.vlm.clone();
     let outcome = run(
         specs,
-        &plan,
+        &run_plan,
         move || scope_vlm::Gateway::from_config(&vlm_cfg).map_err(|e| e.to_string()),
         bars.clone(),
         &mut sink,
     )
     .work_ctx(|| "the run stopped".to_owned())?;
+    drop(sink);
     bars.episodes.finish();
     bars.subtasks.finish();
     bars.vlm.finish();
-    let summary = RunSummary::of(&outcome.episodes, outcome.wall_s);
+    let mut store = open_store(db)?;
+    let episodes = store
+        .episodes(run_id)
+        .work_ctx(|| format!("cannot read run {run_id} back"))?;
+    store
+        .set_run_status(run_id, RunStatus::Finished)
+        .work_ctx(|| format!("cannot finish run {run_id}"))?;
+    export_lines(&out, &episodes)?;
+    let summary = RunSummary::of(&episodes, outcome.wall_s);
     let json = serde_json::to_string_pretty(&summary).work_ctx(|| "summary".to_owned())?;
     std::fs::write(out.join("summary.json"), json)
         .work_ctx(|| format!("cannot write {}", out.join("summary.json").display()))?;
@@ -331,12 +499,9 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
         Schedule::Serial => "serial".to_owned(),
         Schedule::Concurrent => format!("concurrent x{}", cfg.runtime.parallel_episodes),
     };
-    println!(
-        "scope eval: variant {}, {bench_name}, VLM {mode}, {sched}",
-        args.variant
-    );
+    println!("scope eval: run {run_id} (variant {variant}, {bench}, VLM {mode}, {sched})");
     print!("{}", summary.table());
-    println!("results: {}", out.display());
+    println!("results: {} (store {})", out.display(), db.display());
     if summary.failed.is_empty() {
         Ok(())
     } else {
@@ -344,7 +509,7 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
             "{} of {} episode(s) failed (recorded in {})",
             summary.failed.len(),
             summary.episodes,
-            out.join("episodes.jsonl").display()
+            db.display()
         )))
     }
 }

@@ -55,7 +55,8 @@ CREATE TABLE IF NOT EXISTS runs (
     seed            INTEGER NOT NULL,
     variant         TEXT NOT NULL,
     benchmark       TEXT NOT NULL,
-    status          TEXT NOT NULL
+    status          TEXT NOT NULL,
+    plan            TEXT NOT NULL DEFAULT '{}'
 );
 CREATE TABLE IF NOT EXISTS episodes (
     run_id        TEXT NOT NULL REFERENCES runs(run_id) ON DELETE CASCADE,
@@ -273,6 +274,9 @@ pub struct RunRow {
     pub benchmark: Benchmark,
     /// State.
     pub status: RunStatus,
+    /// What the run executes, as JSON chosen by the caller (the episode source, the output
+    /// directory): what `--resume` needs to rebuild the same queue.
+    pub plan: String,
 }
 
 impl RunRow {
@@ -299,6 +303,7 @@ impl RunRow {
             variant: variant.into(),
             benchmark,
             status: RunStatus::Running,
+            plan: "{}".to_owned(),
         }
     }
 }
@@ -596,8 +601,8 @@ impl Store {
         }
         tx.execute(
             "INSERT INTO runs(run_id, created_at, config_toml, config_hash, project_version, seed,
-                              variant, benchmark, status)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                              variant, benchmark, status, plan)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
             params![
                 run.run_id,
                 run.created_at_unix_s,
@@ -608,6 +613,7 @@ impl Store {
                 run.variant,
                 enum_name(&run.benchmark),
                 enum_name(&run.status),
+                run.plan,
             ],
         )
         .map_err(sq(&path))?;
@@ -627,11 +633,12 @@ impl Store {
             variant: r.get(6).map_err(sq(path))?,
             benchmark: enum_col(path, "runs.benchmark", r.get(7).map_err(sq(path))?)?,
             status: enum_col(path, "runs.status", r.get(8).map_err(sq(path))?)?,
+            plan: r.get(9).map_err(sq(path))?,
         })
     }
 
     const RUN_COLUMNS: &'static str = "run_id, created_at, config_toml, config_hash, \
-        project_version, seed, variant, benchmark, status";
+        project_version, seed, variant, benchmark, status, plan";
 
     /// The run `run_id`.
     ///

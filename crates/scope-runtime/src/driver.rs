@@ -335,6 +335,16 @@ impl Driver<'_> {
         }
     }
 
+    /// The first failure an actor's stream loop has already reported, if any.
+    fn root_cause(&mut self) -> Option<ActorError> {
+        while let Ok(ev) = self.inbox.try_recv() {
+            if let DriverEvent::Failed(e) = ev {
+                return Some(e);
+            }
+        }
+        None
+    }
+
     async fn run(&mut self, record: &mut EpisodeRecord) -> Result<(), ActorError> {
         let mut agent: Option<Agent> = None;
         for sub in &self.spec.subtasks {
@@ -437,7 +447,8 @@ impl Driver<'_> {
             message: e.to_string(),
         })?;
         let step = self.step;
-        self.actors
+        let observed = self
+            .actors
             .env
             .send(Observe {
                 step,
@@ -445,7 +456,13 @@ impl Driver<'_> {
                 intrinsics: k,
             })
             .await
-            .map_err(gone("env"))??;
+            .map_err(gone("env"))
+            .and_then(|r| r);
+        if let Err(e) = observed {
+            // A consumer that failed first (its stream loop reported it before dropping its
+            // port) is the cause; the renderer's failed send is only the consequence.
+            return Err(self.root_cause().unwrap_or(e));
+        }
         let (mut perceived, mut fronts) = (None, None);
         while perceived.is_none() || fronts.is_none() {
             match self
