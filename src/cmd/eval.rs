@@ -15,7 +15,7 @@ use super::{Classify as _, CmdResult, bad_input, failed};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use scope_core::ScopeConfig;
 use scope_core::config::{CassetteMode, Schedule, VlmBackendKind};
-use scope_eval::store::{RunRow, RunStatus, Store};
+use scope_eval::store::{Exchange, RunRow, RunStatus, Store};
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_runtime::record::EpisodeRecord;
 use scope_runtime::scheduler::{RunPlan, run};
@@ -264,6 +264,7 @@ fn export_lines(out: &Path, episodes: &[EpisodeRecord]) -> CmdResult {
         }
         let mut slim = rec.clone();
         slim.subtasks.clear();
+        slim.exchanges.clear();
         e.push_str(&serde_json::to_string(&slim).work_ctx(|| "episode row".to_owned())?);
         e.push('\n');
     }
@@ -448,14 +449,29 @@ fn execute(
     let run_id_owned = run_id.to_owned();
     let mut sink = move |rec: &EpisodeRecord| -> Result<(), String> {
         // The store first: it is the record; the JSON lines follow it.
+        let exchanges: Vec<Exchange> = rec
+            .exchanges
+            .iter()
+            .map(|x| Exchange {
+                seq: x.seq,
+                kind: x.kind.clone(),
+                latency_s: x.latency_s,
+                prompt_tokens: x.prompt_tokens,
+                completion_tokens: x.completion_tokens,
+                status: x.status.clone(),
+                response_text: x.response_text.clone(),
+                image_hashes: x.image_hashes.clone(),
+            })
+            .collect();
         store
-            .record_episode(&run_id_owned, rec, &[])
+            .record_episode(&run_id_owned, rec, &exchanges)
             .map_err(|e| e.to_string())?;
         for s in &rec.subtasks {
             append_line(&subs_path, s)?;
         }
         let mut slim = rec.clone();
         slim.subtasks.clear();
+        slim.exchanges.clear();
         append_line(&eps_path, &slim)?;
         b2.episodes.inc(1);
         if b2.plain {

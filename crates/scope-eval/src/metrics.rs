@@ -661,6 +661,7 @@ pub(crate) mod tests {
             steps: 14,
             wall_s: 2.0,
             map_bytes: 1 << 20,
+            exchanges: Vec::new(),
         };
         let empty = EpisodeRecord {
             index: 5,

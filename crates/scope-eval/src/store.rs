@@ -792,6 +792,7 @@ impl Store {
                 benchmark: enum_col(path, "episodes.benchmark", r.get(3).map_err(&e)?)?,
                 status,
                 subtasks: Vec::new(),
+                exchanges: Vec::new(),
                 steps: u32_col(path, "episodes.steps", r.get(6).map_err(&e)?)?,
                 wall_s: r.get(7).map_err(&e)?,
                 map_bytes: usize::try_from(map_bytes).map_err(|_| StoreError::Decode {
@@ -803,6 +804,20 @@ impl Store {
         }
         for ep in &mut out {
             ep.subtasks = self.subtasks(run_id, ep)?;
+            ep.exchanges = self
+                .exchanges(run_id, ep.index)?
+                .into_iter()
+                .map(|x| scope_runtime::record::ExchangeRecord {
+                    seq: x.seq,
+                    kind: x.kind,
+                    latency_s: x.latency_s,
+                    prompt_tokens: x.prompt_tokens,
+                    completion_tokens: x.completion_tokens,
+                    status: x.status,
+                    response_text: x.response_text,
+                    image_hashes: x.image_hashes,
+                })
+                .collect();
         }
         Ok(out)
     }
@@ -1166,6 +1181,7 @@ mod tests {
             steps: 11,
             wall_s: 1.25,
             map_bytes: 123_456,
+            exchanges: Vec::new(),
         }
     }
 
@@ -1788,6 +1804,7 @@ mod tests {
                         steps,
                         wall_s,
                         map_bytes,
+                        exchanges: Vec::new(),
                     }
                 },
             )

@@ -14,7 +14,8 @@ use crate::messages::{
     PlanTarget, RenderFrontier, RenderGoal, Stop,
 };
 use crate::record::{
-    DecisionRow, EpisodeRecord, EpisodeStatus, SubtaskEnd, SubtaskRecord, VlmUsage,
+    DecisionRow, EpisodeRecord, EpisodeStatus, ExchangeRecord, SubtaskEnd, SubtaskRecord,
+    VlmUsage,
 };
 use crate::spec::{EpisodeSpec, SubtaskGoal, SubtaskSpec};
 use crate::supervise::{ActorError, FaultPlan, guarded};
@@ -255,6 +256,7 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
         steps: 0,
         wall_s: 0.0,
         map_bytes: 0,
+        exchanges: Vec::new(),
     };
     let span = tracing::info_span!("episode", index = spec.index, id = %spec.id);
     match start_actors(&spec, &ctx, &fault) {
@@ -271,10 +273,21 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
                 given_up: BTreeSet::new(),
                 fault,
                 map_bytes: 0,
+                exchanges: Vec::new(),
                 usage: VlmUsage::default(),
             };
             let result = d.run(&mut record).instrument(span).await;
             record.map_bytes = d.map_bytes;
+            let mut log = std::mem::take(&mut d.exchanges);
+            log.sort_by_key(|(k, _)| *k);
+            record.exchanges = log
+                .into_iter()
+                .enumerate()
+                .map(|(i, (_, mut x))| {
+                    x.seq = i as u32;
+                    x
+                })
+                .collect();
             if let Err(e) = result {
                 tracing::warn!(episode = spec.index, error = %e, "episode failed");
                 record.status = EpisodeStatus::Failed(e.to_string());
@@ -290,7 +303,7 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
 type Completion = Pin<Box<dyn Future<Output = Done> + Send>>;
 
 enum Done {
-    Vlm(CallId, CallOutcome),
+    Vlm(CallId, CallOutcome, Vec<String>),
     Rendered(CallId, FrontierId, Result<(), ActorError>),
 }
 
@@ -305,6 +318,8 @@ struct Driver<'a> {
     given_up: BTreeSet<FrontierId>,
     fault: FaultPlan,
     map_bytes: usize,
+    /// VLM exchanges keyed by (step, call id), numbered when the episode ends.
+    exchanges: Vec<((u32, u64), ExchangeRecord)>,
     usage: VlmUsage,
 }
 
@@ -497,6 +512,19 @@ impl Driver<'_> {
         Ok(match need {
             Need::Vlm { id, request } => {
                 let kind = request.kind;
+                let hashes: Vec<String> = request
+                    .parts
+                    .iter()
+                    .filter_map(|p| match p {
+                        scope_vlm::Part::Image(img) => Some(
+                            img.content_digest()
+                                .iter()
+                                .map(|b| format!("{b:02x}"))
+                                .collect(),
+                        ),
+                        scope_vlm::Part::Text(_) => None,
+                    })
+                    .collect();
                 self.ctx.progress.event(ProgressEvent::CallStarted(kind));
                 let msg = Ask { step, request };
                 let fut: Pin<Box<dyn Future<Output = Result<CallOutcome, MailboxError>> + Send>> =
@@ -515,7 +543,7 @@ impl Driver<'_> {
                         latency_s: 0.0,
                         panic: Some(format!("actor for {kind} calls is gone: {e}")),
                     });
-                    Done::Vlm(id, out)
+                    Done::Vlm(id, out, hashes)
                 })
             }
             Need::Render { id, frontier } => {
@@ -609,10 +637,26 @@ impl Driver<'_> {
             let secs = self.cfg().runtime.event_timeout_s;
             tokio::select! {
                 done = inflight.next(), if !inflight.is_empty() => match done {
-                    Some(Done::Vlm(id, out)) => {
+                    Some(Done::Vlm(id, out, hashes)) => {
                         if let Some(p) = out.panic {
                             return Err(ActorError::Panicked { actor: "vlm", message: p });
                         }
+                        self.exchanges.push((
+                            (self.step, id.0),
+                            ExchangeRecord {
+                                seq: 0,
+                                kind: out.kind.as_str().to_owned(),
+                                latency_s: out.latency_s,
+                                prompt_tokens: u64::from(out.prompt_tokens),
+                                completion_tokens: u64::from(out.completion_tokens),
+                                status: match &out.text {
+                                    Ok(_) => "ok".to_owned(),
+                                    Err(e) => format!("error: {e}"),
+                                },
+                                response_text: out.text.clone().unwrap_or_default(),
+                                image_hashes: hashes,
+                            },
+                        ));
                         usage.add_call(out.kind, out.text.is_ok());
                         usage.prompt_tokens += u64::from(out.prompt_tokens);
                         usage.completion_tokens += u64::from(out.completion_tokens);

@@ -146,6 +146,28 @@ pub struct SubtaskRecord {
     pub vlm: VlmUsage,
 }
 
+/// One VLM exchange of an episode: what was asked (kind, images by content hash) and what
+/// came back.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ExchangeRecord {
+    /// Order within the episode (by step, then by the agent's call id), from 0.
+    pub seq: u32,
+    /// Call kind (`potential`, `decision-goat`...).
+    pub kind: String,
+    /// Latency, waits included (seconds).
+    pub latency_s: f64,
+    /// Prompt tokens.
+    pub prompt_tokens: u64,
+    /// Completion tokens.
+    pub completion_tokens: u64,
+    /// `ok`, or `error: <why>` for a call that failed for good.
+    pub status: String,
+    /// The answer text (empty for a failed call).
+    pub response_text: String,
+    /// SHA-256 (hex) of each image sent, in prompt order.
+    pub image_hashes: Vec<String>,
+}
+
 /// How an episode ended.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", tag = "status", content = "reason")]
@@ -177,6 +199,9 @@ pub struct EpisodeRecord {
     pub wall_s: f64,
     /// Peak heap bytes of the episode's map and memory (voxel volume, object memory images).
     pub map_bytes: usize,
+    /// Every VLM exchange, in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub exchanges: Vec<ExchangeRecord>,
 }
 
 impl EpisodeRecord {

@@ -86,6 +86,7 @@ fn failed_record(spec: &EpisodeSpec, reason: String) -> EpisodeRecord {
         steps: 0,
         wall_s: 0.0,
         map_bytes: 0,
+        exchanges: Vec::new(),
     }
 }
 
