@@ -43,6 +43,10 @@ enum Command {
     /// memory, projection).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCmd),
+    /// A run's report: Markdown, JSON, plots and trajectory maps.
+    Report(cmd::report::ReportArgs),
+    /// Compare runs: mean ± std over seeds per variant and t-test p-values.
+    Compare(cmd::report::CompareArgs),
     /// Show the resolved configuration.
     #[command(subcommand)]
     Config(cmd::config::ConfigCmd),
@@ -76,6 +80,8 @@ fn run_other(command: Command, config: Option<&std::path::Path>, set: &[String])
         Command::Episodes(c) => cmd::episodes::run(c, &cfg),
         Command::Config(c) => cmd::config::run(c, &cfg),
         Command::Bench(c) => cmd::bench::run_bench(c, &cfg),
+        Command::Report(a) => cmd::report::report(a, &cfg),
+        Command::Compare(a) => cmd::report::compare(a),
         // Binding or serving failures are failures while working (exit 1).
         Command::VlmSim(a) => cmd::vlm_sim::run(a, &cfg).map_err(cmd::failed),
         Command::Eval(_) => unreachable!("eval resolves its own configuration"),

@@ -476,3 +476,87 @@ fn a_foreign_or_corrupt_store_is_refused_and_left_alone() {
     assert!(err.contains("notes.db"), "{err}");
     assert_eq!(std::fs::read(&db).unwrap(), junk, "nothing overwritten");
 }
+
+#[test]
+fn report_and_compare_read_the_store() {
+    let tmp = tempfile::tempdir().unwrap();
+    let db = tmp.path().join("runs.db");
+    let mut ids = Vec::new();
+    for (variant, seed) in [
+        ("scope", "0"),
+        ("scope", "1"),
+        ("3dmem", "0"),
+        ("3dmem", "1"),
+    ] {
+        let out = tmp.path().join(format!("{variant}-{seed}"));
+        let mut args = vec![
+            "eval",
+            "--episodes",
+            "1",
+            "--variant",
+            variant,
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().unwrap(),
+            "--db",
+            db.to_str().unwrap(),
+        ];
+        args.extend_from_slice(SMALL);
+        let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+            .args(&args)
+            .output()
+            .unwrap();
+        ids.push(run_id_of(&ok(&o)));
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(["report", &ids[0], "--db", db.to_str().unwrap()])
+        .output()
+        .unwrap();
+    ok(&o);
+    let dir = tmp.path().join("scope-0").join("report");
+    for f in [
+        "report.md",
+        "report.json",
+        "sr_spl.png",
+        "reliability.png",
+        "latency.png",
+        "tokens.png",
+        "sr_spl.svg",
+    ] {
+        assert!(dir.join(f).exists(), "{f} written");
+    }
+    let img = image::open(dir.join("latency.png")).unwrap();
+    assert_eq!((img.width(), img.height()), (800, 480));
+    assert!(
+        std::fs::read_dir(dir.join("maps")).unwrap().count() >= 1,
+        "a trajectory map"
+    );
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("SR %") && md.contains("ECE"), "{md}");
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    assert!(
+        json["latency"]["decision-goat"][0].as_u64().unwrap() > 0,
+        "latencies from the exchanges"
+    );
+    let mut args = vec!["compare".to_owned()];
+    args.extend(ids.iter().cloned());
+    args.extend(["--db".to_owned(), db.to_str().unwrap().to_owned()]);
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(&args)
+        .output()
+        .unwrap();
+    let out = ok(&o);
+    assert!(
+        out.contains("scope") && out.contains("3dmem") && out.contains('±'),
+        "{out}"
+    );
+    // An unknown run is named.
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(["report", "nope", "--db", db.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
+}

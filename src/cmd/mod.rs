@@ -5,6 +5,7 @@ pub mod config;
 pub mod episodes;
 pub mod eval;
 pub mod logging;
+pub mod report;
 pub mod scene;
 pub mod vlm_sim;
 

@@ -16,5 +16,6 @@
 #![warn(missing_docs)]
 
 pub mod metrics;
+pub mod report;
 pub mod stats;
 pub mod store;

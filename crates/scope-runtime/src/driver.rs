@@ -14,8 +14,7 @@ use crate::messages::{
     PlanTarget, RenderFrontier, RenderGoal, Stop,
 };
 use crate::record::{
-    DecisionRow, EpisodeRecord, EpisodeStatus, ExchangeRecord, SubtaskEnd, SubtaskRecord,
-    VlmUsage,
+    DecisionRow, EpisodeRecord, EpisodeStatus, ExchangeRecord, SubtaskEnd, SubtaskRecord, VlmUsage,
 };
 use crate::spec::{EpisodeSpec, SubtaskGoal, SubtaskSpec};
 use crate::supervise::{ActorError, FaultPlan, guarded};
