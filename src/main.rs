@@ -58,8 +58,12 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     cmd::logging::init(cli.verbose);
     let result = match cli.command {
+        Command::Eval(args) if !args.variants.is_empty() || args.seeds > 1 => {
+            cmd::eval::run_matrix(cli.config.as_deref(), &cli.set, &args)
+        }
         Command::Eval(args) => cmd::eval::resolve_config(cli.config.as_deref(), &cli.set, &args)
-            .and_then(|cfg| cmd::eval::run_eval(args, cfg)),
+            .and_then(|cfg| cmd::eval::run_eval(args, cfg))
+            .map(|_| ()),
         other => run_other(other, cli.config.as_deref(), &cli.set),
     };
     match result {

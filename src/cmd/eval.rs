@@ -96,6 +96,70 @@ pub struct EvalArgs {
     /// episodes, without redoing the episodes already recorded (other flags are ignored).
     #[arg(long, value_name = "RUN")]
     pub resume: Option<String>,
+    /// Run several variants (comma-separated) on the same episodes, then compare them.
+    #[arg(long, value_delimiter = ',', conflicts_with = "resume")]
+    pub variants: Vec<String>,
+    /// Run seeds `seed .. seed + N` of each variant, then compare (mean ± std, t-tests).
+    #[arg(long, default_value_t = 1, conflicts_with = "resume")]
+    pub seeds: u64,
+}
+
+/// `scope eval --variants ... --seeds N`: one run per (variant, seed) into the same store,
+/// then the comparison. A run with failed episodes does not stop the others.
+///
+/// # Errors
+/// Bad input (exit 2), or exit 1 when a run could not start or had failed episodes.
+pub fn run_matrix(file: Option<&Path>, sets: &[String], args: &EvalArgs) -> CmdResult {
+    let variants = if args.variants.is_empty() {
+        vec![args.variant.clone()]
+    } else {
+        args.variants.clone()
+    };
+    let mut ids = Vec::new();
+    let mut failures = 0;
+    for v in &variants {
+        for k in 0..args.seeds.max(1) {
+            let one = EvalArgs {
+                variant: v.clone(),
+                benchmark: args.benchmark,
+                episodes: args.episodes,
+                dataset: args.dataset.clone(),
+                parallel: args.parallel,
+                seed: args.seed + k,
+                schedule: args.schedule,
+                vlm: args.vlm,
+                out: args
+                    .out
+                    .as_ref()
+                    .map(|o| o.join(format!("{v}-s{}", args.seed + k))),
+                db: args.db.clone(),
+                resume: None,
+                variants: Vec::new(),
+                seeds: 1,
+            };
+            let cfg = resolve_config(file, sets, &one)?;
+            match run_eval(one, cfg) {
+                Ok(id) => ids.push(id),
+                Err(e) if e.code == 1 => {
+                    eprintln!("error: {}", e.error);
+                    failures += 1;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+    println!();
+    println!("scope compare {} --db {}", ids.join(" "), args.db.display());
+    if ids.len() >= 2 {
+        super::report::compare(super::report::CompareArgs {
+            runs: ids,
+            db: args.db.clone(),
+        })?;
+    }
+    if failures > 0 {
+        return Err(failed(anyhow::anyhow!("{failures} run(s) had failures")));
+    }
+    Ok(())
 }
 
 /// What a run executes, stored with it so `--resume` rebuilds the same queue.
@@ -277,7 +341,7 @@ fn export_lines(out: &Path, episodes: &[EpisodeRecord]) -> CmdResult {
 ///
 /// # Errors
 /// An unknown run or store (exit 2), or a run that cannot start (exit 1).
-pub fn resume_eval(args: &EvalArgs, run_id: &str) -> CmdResult {
+pub fn resume_eval(args: &EvalArgs, run_id: &str) -> CmdResult<String> {
     let store = open_store(&args.db)?;
     let run = store
         .run(run_id)
@@ -314,7 +378,7 @@ pub fn resume_eval(args: &EvalArgs, run_id: &str) -> CmdResult {
 /// # Errors
 /// Bad input (exit 2) or a run that cannot start (exit 1). Failed episodes are recorded and
 /// make the exit code 1 at the end.
-pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
+pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult<String> {
     if let Some(run_id) = args.resume.clone() {
         return resume_eval(&args, &run_id);
     }
@@ -369,6 +433,75 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult {
     )
 }
 
+/// The evaluation metrics beyond the summary: ECE of the final choices (GOAT) and LLM-Match /
+/// LLM-SPL with the judge (A-EQA).
+#[derive(Debug, serde::Serialize)]
+struct EvalMetrics {
+    goat: scope_eval::metrics::GoatMetrics,
+    calibration: Option<scope_eval::metrics::Calibration>,
+    llm_match: Option<scope_eval::metrics::LlmMatch>,
+    marks: Vec<Option<u8>>,
+    unmarked: usize,
+}
+
+fn evaluation_metrics(cfg: &ScopeConfig, episodes: &[EpisodeRecord]) -> CmdResult<EvalMetrics> {
+    use scope_eval::metrics::{JudgedQuestion, goat_calibration, goat_metrics, llm_match};
+    use scope_runtime::spec::GoalKindTag;
+    let subs: Vec<_> = episodes.iter().flat_map(|e| e.subtasks.clone()).collect();
+    let goat = goat_metrics(&subs);
+    let has_goat = subs.iter().any(|s| s.goal_type != GoalKindTag::Question);
+    let calibration = if has_goat {
+        Some(goat_calibration(&subs, cfg.eval.success_bins).work_ctx(|| "ECE".to_owned())?)
+    } else {
+        None
+    };
+    let questions: Vec<_> = subs
+        .iter()
+        .filter(|s| s.goal_type == GoalKindTag::Question)
+        .cloned()
+        .collect();
+    let (llm, marks) = if questions.is_empty() {
+        (None, Vec::new())
+    } else {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .work_ctx(|| "cannot start the judge's runtime".to_owned())?;
+        let marks = rt.block_on(async {
+            let gateway = scope_vlm::Gateway::from_config(&cfg.vlm)
+                .map_err(|e| failed(anyhow::anyhow!("cannot set up the judge: {e}")))?;
+            let prompts = scope_vlm::prompt::PromptSet::from_config(&cfg.vlm)
+                .map_err(|e| failed(anyhow::anyhow!("cannot load the prompts: {e}")))?;
+            let sampling = scope_vlm::Sampling::judge(&cfg.vlm);
+            Ok::<_, super::Failure>(
+                scope_eval::judge::judge_answers(&gateway, &prompts, &sampling, &questions, 3)
+                    .await,
+            )
+        })?;
+        let judged: Vec<JudgedQuestion> = questions
+            .iter()
+            .zip(&marks)
+            .map(|(q, m)| JudgedQuestion::from_record(q, *m, None))
+            .collect();
+        (
+            Some(llm_match(&judged).work_ctx(|| "LLM-Match".to_owned())?),
+            marks,
+        )
+    };
+    let unmarked = questions
+        .iter()
+        .zip(&marks)
+        .filter(|(q, m)| q.answer.is_some() && m.is_none())
+        .count();
+    Ok(EvalMetrics {
+        goat,
+        calibration,
+        llm_match: llm,
+        marks,
+        unmarked,
+    })
+}
+
 #[allow(clippy::too_many_arguments)] // one call per entry point (new run, resume)
 fn execute(
     db: &Path,
@@ -380,7 +513,7 @@ fn execute(
     cfg: ScopeConfig,
     done: &BTreeSet<u32>,
     fresh: bool,
-) -> CmdResult {
+) -> CmdResult<String> {
     let bench = bench_name(benchmark);
     let out = plan.out.clone();
     let all = match &plan.dataset {
@@ -504,6 +637,10 @@ fn execute(
     let json = serde_json::to_string_pretty(&summary).work_ctx(|| "summary".to_owned())?;
     std::fs::write(out.join("summary.json"), json)
         .work_ctx(|| format!("cannot write {}", out.join("summary.json").display()))?;
+    let metrics = evaluation_metrics(&cfg, &episodes)?;
+    let json = serde_json::to_string_pretty(&metrics).work_ctx(|| "metrics".to_owned())?;
+    std::fs::write(out.join("metrics.json"), json)
+        .work_ctx(|| format!("cannot write {}", out.join("metrics.json").display()))?;
     let mode = match (cfg.vlm.backend, cfg.vlm.gateway.cassette) {
         (_, CassetteMode::Replay) => "replay".to_owned(),
         (VlmBackendKind::Surrogate, _) => {
@@ -517,12 +654,25 @@ fn execute(
     };
     println!("scope eval: run {run_id} (variant {variant}, {bench}, VLM {mode}, {sched})");
     print!("{}", summary.table());
+    if let Some(c) = &metrics.calibration {
+        println!("ECE of final choices {:.1} (n = {})", c.ece, c.n);
+    }
+    if let Some(m) = &metrics.llm_match {
+        println!(
+            "LLM-Match {:.1}, LLM-SPL {:.1} ({} questions, {} unanswered, {} unmarked)",
+            m.llm_match,
+            m.llm_spl,
+            m.questions,
+            m.questions - m.answered,
+            metrics.unmarked
+        );
+    }
     println!("results: {} (store {})", out.display(), db.display());
     if summary.failed.is_empty() {
-        Ok(())
+        Ok(run_id.to_owned())
     } else {
         Err(failed(anyhow::anyhow!(
-            "{} of {} episode(s) failed (recorded in {})",
+            "{} of {} episode(s) failed in run {run_id} (recorded in {})",
             summary.failed.len(),
             summary.episodes,
             db.display()

@@ -15,6 +15,7 @@
 //! the CLI wiring live above this crate.
 #![warn(missing_docs)]
 
+pub mod judge;
 pub mod metrics;
 pub mod report;
 pub mod stats;
