@@ -436,15 +436,18 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult<String> {
 /// The evaluation metrics beyond the summary: ECE of the final choices (GOAT) and LLM-Match /
 /// LLM-SPL with the judge (A-EQA).
 #[derive(Debug, serde::Serialize)]
-struct EvalMetrics {
+pub(crate) struct EvalMetrics {
     goat: scope_eval::metrics::GoatMetrics,
-    calibration: Option<scope_eval::metrics::Calibration>,
-    llm_match: Option<scope_eval::metrics::LlmMatch>,
+    pub(crate) calibration: Option<scope_eval::metrics::Calibration>,
+    pub(crate) llm_match: Option<scope_eval::metrics::LlmMatch>,
     marks: Vec<Option<u8>>,
     unmarked: usize,
 }
 
-fn evaluation_metrics(cfg: &ScopeConfig, episodes: &[EpisodeRecord]) -> CmdResult<EvalMetrics> {
+pub(crate) fn evaluation_metrics(
+    cfg: &ScopeConfig,
+    episodes: &[EpisodeRecord],
+) -> CmdResult<EvalMetrics> {
     use scope_eval::metrics::{JudgedQuestion, goat_calibration, goat_metrics, llm_match};
     use scope_runtime::spec::GoalKindTag;
     let subs: Vec<_> = episodes.iter().flat_map(|e| e.subtasks.clone()).collect();

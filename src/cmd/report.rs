@@ -136,8 +136,8 @@ pub fn report(args: ReportArgs, cfg: &ScopeConfig) -> CmdResult {
 /// An unknown store or run (exit 2).
 pub fn compare(args: CompareArgs) -> CmdResult {
     let store = open(&args.db)?;
-    // variant -> per-run (SR, SPL)
-    let mut by_variant: BTreeMap<String, Vec<(String, f64, f64)>> = BTreeMap::new();
+    // variant -> per-run metrics: SR, SPL, ECE, LLM-Match, LLM-SPL (NaN = not applicable)
+    let mut by_variant: BTreeMap<String, Vec<[f64; 5]>> = BTreeMap::new();
     let mut order: Vec<String> = Vec::new();
     for id in &args.runs {
         let run = store
@@ -146,21 +146,40 @@ pub fn compare(args: CompareArgs) -> CmdResult {
         let eps = store
             .episodes(id)
             .work_ctx(|| format!("cannot read run {id}"))?;
+        let cfg: ScopeConfig = toml::from_str(&run.config_toml)
+            .input_ctx(|| format!("run {id}: its stored configuration cannot be read"))?;
         let subs: Vec<_> = eps.iter().flat_map(|e| e.subtasks.clone()).collect();
-        let m = goat_metrics(&subs);
+        let g = goat_metrics(&subs);
+        let m = super::eval::evaluation_metrics(&cfg, &eps)?;
+        let has_goat = g.overall.scored + g.overall.unreachable > 0;
+        let nan = f64::NAN;
+        let row = [
+            if has_goat { g.overall.sr } else { nan },
+            if has_goat { g.overall.spl } else { nan },
+            m.calibration.as_ref().map_or(nan, |c| c.ece),
+            m.llm_match.as_ref().map_or(nan, |l| l.llm_match),
+            m.llm_match.as_ref().map_or(nan, |l| l.llm_spl),
+        ];
         if !order.contains(&run.variant) {
             order.push(run.variant.clone());
         }
-        by_variant.entry(run.variant.clone()).or_default().push((
-            id.clone(),
-            m.overall.sr,
-            m.overall.spl,
-        ));
+        by_variant.entry(run.variant.clone()).or_default().push(row);
     }
-    println!(
-        "{:<18} {:>5} {:>16} {:>16} {:>10} {:>10}",
-        "variant", "runs", "SR %", "SPL %", "p(SR)", "p(SPL)"
-    );
+    const NAMES: [&str; 5] = ["SR %", "SPL %", "ECE", "LLM-Match", "LLM-SPL"];
+    let present: Vec<usize> = (0..5)
+        .filter(|c| by_variant.values().flatten().any(|r| r[*c].is_finite()))
+        .collect();
+    let col = |rows: &[[f64; 5]], c: usize| -> Vec<f64> {
+        rows.iter()
+            .map(|r| r[c])
+            .filter(|x| x.is_finite())
+            .collect()
+    };
+    let mut head = format!("{:<16} {:>4}", "variant", "runs");
+    for c in &present {
+        head.push_str(&format!(" {:>13} {:>7}", NAMES[*c], "p"));
+    }
+    println!("{head}");
     let base = order
         .first()
         .and_then(|v| by_variant.get(v))
@@ -168,35 +187,28 @@ pub fn compare(args: CompareArgs) -> CmdResult {
         .unwrap_or_default();
     for v in &order {
         let rows = &by_variant[v];
-        let sr: Vec<f64> = rows.iter().map(|r| r.1).collect();
-        let spl: Vec<f64> = rows.iter().map(|r| r.2).collect();
-        let fmt = |x: &[f64]| match mean_std(x) {
-            Ok(m) if x.len() > 1 => format!("{:.1} ± {:.1}", m.mean, m.std),
-            _ => format!("{:.1}", x.iter().sum::<f64>() / x.len().max(1) as f64),
-        };
-        let p = |a: &[f64], b: &[f64]| match student_t_test(a, b) {
-            Ok(t) => format!("{:.3}", t.p),
-            Err(_) => "–".to_owned(),
-        };
-        let (psr, pspl) = if Some(v) == order.first() {
-            ("(base)".to_owned(), "(base)".to_owned())
-        } else {
-            let bsr: Vec<f64> = base.iter().map(|r| r.1).collect();
-            let bspl: Vec<f64> = base.iter().map(|r| r.2).collect();
-            (p(&sr, &bsr), p(&spl, &bspl))
-        };
-        println!(
-            "{:<18} {:>5} {:>16} {:>16} {:>10} {:>10}",
-            v,
-            rows.len(),
-            fmt(&sr),
-            fmt(&spl),
-            psr,
-            pspl
-        );
+        let mut line = format!("{:<16} {:>4}", v, rows.len());
+        for c in &present {
+            let x = col(rows, *c);
+            let cell = match mean_std(&x) {
+                Ok(m) if x.len() > 1 => format!("{:.1} ± {:.1}", m.mean, m.std),
+                _ if !x.is_empty() => format!("{:.1}", x.iter().sum::<f64>() / x.len() as f64),
+                _ => "–".to_owned(),
+            };
+            let p = if Some(v) == order.first() {
+                "base".to_owned()
+            } else {
+                match student_t_test(&x, &col(&base, *c)) {
+                    Ok(t) => format!("{:.3}", t.p),
+                    Err(_) => "–".to_owned(),
+                }
+            };
+            line.push_str(&format!(" {cell:>13} {p:>7}"));
+        }
+        println!("{line}");
     }
     println!(
-        "p: unpaired two-tailed Student t-test against the first variant (needs ≥ 2 runs each)"
+        "mean ± std over the runs (seeds) of each variant; p: unpaired two-tailed Student t-test against the first variant"
     );
     Ok(())
 }
