@@ -237,7 +237,9 @@ impl Bars {
 impl Progress for Bars {
     fn event(&self, e: ProgressEvent<'_>) {
         match e {
-            ProgressEvent::EpisodeStarted { .. } | ProgressEvent::Step { .. } => {}
+            ProgressEvent::EpisodeStarted { .. }
+            | ProgressEvent::Step { .. }
+            | ProgressEvent::Map(_) => {}
             ProgressEvent::CallStarted(_) => {
                 self.in_flight.fetch_add(1, Ordering::Relaxed);
                 self.vlm_message();

@@ -1358,6 +1358,9 @@ pub struct RuntimeConfig {
     /// The driver gives up on an episode when an awaited frame, grid or snapshot has not arrived
     /// after this long (seconds; a hung actor, never a slow VLM — calls have their own deadline).
     pub event_timeout_s: f64,
+    /// Publish a live top-down map (occupancy, frontiers, potential layer, trajectory, goal)
+    /// after every step for dashboards (the daemon turns it on; it costs a grid copy a step).
+    pub live_map: bool,
     /// iceoryx2 transport sizing.
     pub transport: TransportConfig,
     /// Fault injection for supervision tests (off by default).
@@ -1381,6 +1384,7 @@ impl Default for RuntimeConfig {
             stall_steps: 3,
             arrive_distance_m: 0.3,
             event_timeout_s: 600.0,
+            live_map: false,
             transport: TransportConfig::default(),
             fault: RuntimeFaultConfig::default(),
         }

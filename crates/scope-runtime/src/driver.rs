@@ -69,6 +69,8 @@ pub enum ProgressEvent<'a> {
     },
     /// A subtask ended.
     SubtaskFinished(&'a SubtaskRecord),
+    /// The live map after a step (`runtime.live_map` only).
+    Map(Arc<crate::live::LiveMap>),
 }
 
 /// A sink for [`ProgressEvent`]s.
@@ -326,6 +328,7 @@ struct Observation {
     snapshots: Vec<MemorySnapshot>,
     forward: Option<Arc<Image>>,
     frontiers: Vec<FrontierInfo>,
+    live: Option<Arc<crate::live::LiveGrid>>,
 }
 
 impl Driver<'_> {
@@ -477,7 +480,7 @@ impl Driver<'_> {
             // port) is the cause; the renderer's failed send is only the consequence.
             return Err(self.root_cause().unwrap_or(e));
         }
-        let (mut perceived, mut fronts) = (None, None);
+        let (mut perceived, mut fronts, mut live) = (None, None, None);
         while perceived.is_none() || fronts.is_none() {
             match self
                 .next_event("the step's perception and frontiers")
@@ -492,8 +495,13 @@ impl Driver<'_> {
                     self.map_bytes = self.map_bytes.max(map_bytes);
                     perceived = Some((snapshots, forward));
                 }
-                DriverEvent::Frontiers { step: s, frontiers } if s == step => {
-                    fronts = Some(frontiers)
+                DriverEvent::Frontiers {
+                    step: s,
+                    frontiers,
+                    live: l,
+                } if s == step => {
+                    fronts = Some(frontiers);
+                    live = l;
                 }
                 other => tracing::debug!(?other, "event of another step ignored"),
             }
@@ -503,6 +511,7 @@ impl Driver<'_> {
             snapshots,
             forward,
             frontiers: fronts.unwrap_or_default(),
+            live,
         })
     }
 
@@ -765,6 +774,40 @@ impl Driver<'_> {
             .map_err(gone("env"))?
     }
 
+    /// Hands the live map of this step to the progress sink (when the step carried a grid).
+    fn publish_map(&self, agent: &Agent, obs: &Observation, sub: &SubtaskSpec, traj: &[[f32; 3]]) {
+        let Some(grid) = obs.live.clone() else {
+            return;
+        };
+        let graph = agent.graph();
+        let frontiers = grid
+            .frontiers
+            .iter()
+            .map(|f| crate::live::LiveFrontier {
+                id: f.id.0,
+                centroid: [f.centroid.x, f.centroid.y, f.centroid.z],
+                value: graph.policy_value(f.centroid.x, f.centroid.z),
+            })
+            .collect();
+        let goal = match &sub.goal {
+            SubtaskGoal::Goat { category, .. } => category.clone(),
+            SubtaskGoal::Question { question, .. } => question.clone(),
+        };
+        let map = crate::live::LiveMap {
+            episode: self.spec.index,
+            step: self.step,
+            subtask: sub.index as u32,
+            goal,
+            grid,
+            frontiers,
+            layer: graph.scalar_layer(),
+            trajectory: traj.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect(),
+            agent: self.pos,
+            goal_points: sub.view_points.clone(),
+        };
+        self.ctx.progress.event(ProgressEvent::Map(Arc::new(map)));
+    }
+
     async fn run_subtask(
         &mut self,
         agent: &mut Agent,
@@ -798,8 +841,11 @@ impl Driver<'_> {
                 index: self.spec.index,
             });
             let mut target_object = committed.map(|c| c.0);
-            if committed.is_none() {
+            if committed.is_some() {
+                self.publish_map(agent, &obs, sub, &traj);
+            } else {
                 let rep = self.decide(agent, &obs, &mut usage).await?;
+                self.publish_map(agent, &obs, sub, &traj);
                 for d in &rep.decisions {
                     decisions.push(decision_row(self.step, d));
                 }

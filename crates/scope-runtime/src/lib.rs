@@ -18,6 +18,7 @@
 pub mod actors;
 pub mod driver;
 pub mod images;
+pub mod live;
 pub mod messages;
 pub mod record;
 pub mod scheduler;

@@ -192,6 +192,8 @@ pub enum DriverEvent {
         step: u32,
         /// Every current frontier.
         frontiers: Vec<FrontierInfo>,
+        /// The grid and frontiers for the live map (`runtime.live_map` only).
+        live: Option<Arc<crate::live::LiveGrid>>,
     },
     /// A frontier snapshot arrived.
     FrontierImage {

@@ -17,6 +17,7 @@ use scope_vlm::Gateway;
 use scope_vlm::gateway::GatewayStats;
 use scope_vlm::prompt::PromptSet;
 use std::sync::Arc;
+use tracing::Instrument as _;
 
 /// Errors that stop a whole run (per-episode failures never do).
 #[derive(Debug, thiserror::Error)]
@@ -63,13 +64,16 @@ pub struct RunOutcome {
     pub episodes: Vec<EpisodeRecord>,
     /// Wall time of the run (seconds), set-up included.
     pub wall_s: f64,
-    /// The gateway's counters at the end.
+    /// The gateway's counters at the end (cumulative over every run when the gateway is shared).
     pub gateway: GatewayStats,
     /// Files of the run left in shared memory after the clean shutdown (before cleaning them);
     /// empty when iceoryx2 removed everything itself.
     pub leftovers: Vec<std::path::PathBuf>,
     /// Worker threads and arbiters used.
     pub threads: usize,
+    /// The stop level at the end ([`StopLevel::Run`] when nothing asked the run to stop; else
+    /// the episodes not in `episodes` were not run or were dropped unrecorded).
+    pub stopped: StopLevel,
 }
 
 /// A sink for finished episodes (called once per episode, in completion order).
@@ -90,8 +94,72 @@ fn failed_record(spec: &EpisodeSpec, reason: String) -> EpisodeRecord {
     }
 }
 
+/// How far a run has been asked to stop.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord)]
+pub enum StopLevel {
+    /// Run everything.
+    #[default]
+    Run,
+    /// Start no new episode; let the running ones finish and be recorded (graceful shutdown).
+    Drain,
+    /// Start no new episode and drop the running ones unrecorded (cancel): each episode is
+    /// either fully recorded or absent, so a later resume redoes exactly the missing ones.
+    Abort,
+}
+
+/// The handle that stops a run (cloneable; every clone controls the same run).
+#[derive(Clone, Debug)]
+pub struct RunControl {
+    tx: Arc<tokio::sync::watch::Sender<StopLevel>>,
+}
+
+impl Default for RunControl {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl RunControl {
+    /// A control at [`StopLevel::Run`].
+    pub fn new() -> Self {
+        Self {
+            tx: Arc::new(tokio::sync::watch::channel(StopLevel::Run).0),
+        }
+    }
+
+    /// Raises the stop level (it never goes down).
+    pub fn stop(&self, level: StopLevel) {
+        self.tx.send_if_modified(|l| {
+            if level > *l {
+                *l = level;
+                true
+            } else {
+                false
+            }
+        });
+    }
+
+    /// The current level.
+    pub fn level(&self) -> StopLevel {
+        *self.tx.borrow()
+    }
+
+    fn subscribe(&self) -> tokio::sync::watch::Receiver<StopLevel> {
+        self.tx.subscribe()
+    }
+}
+
+async fn reached(rx: &mut tokio::sync::watch::Receiver<StopLevel>, level: StopLevel) {
+    // The sender lives in the control the caller holds; if it were dropped, never stop.
+    if rx.wait_for(|l| *l >= level).await.is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
 /// Runs `episodes` and returns their records. `make_gateway` is called inside the run's async
-/// runtime (HTTP clients need one).
+/// runtime (HTTP clients need one). It builds the run's own actix System over a multi-thread
+/// tokio runtime and blocks until the run ends; see [`run_in_system`] to run inside a System
+/// that already exists (the daemon).
 ///
 /// # Errors
 /// [`RunError`] when the run cannot start or the sink refuses a record; episode failures are
@@ -103,20 +171,51 @@ pub fn run(
     progress: Arc<dyn Progress>,
     on_episode: &mut EpisodeSink<'_>,
 ) -> Result<RunOutcome, RunError> {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(cores.max(2))
+        .enable_all()
+        .build()
+        .map_err(RunError::Runtime)?;
+    let system = actix::System::with_tokio_rt(move || rt);
+    system.block_on(async {
+        let gateway = Arc::new(make_gateway().map_err(RunError::Gateway)?);
+        run_in_system(
+            episodes,
+            plan,
+            gateway,
+            progress,
+            on_episode,
+            &RunControl::new(),
+        )
+        .await
+    })
+}
+
+/// Runs `episodes` inside the current actix System (which must run over a multi-thread tokio
+/// runtime) with a `gateway` that may be shared with other runs (its limits then apply to all
+/// of them). `control` stops the run early: episodes not started, and with
+/// [`StopLevel::Abort`] the running ones too, are simply absent from the outcome.
+///
+/// # Errors
+/// As [`run`].
+pub async fn run_in_system(
+    episodes: Vec<EpisodeSpec>,
+    plan: &RunPlan,
+    gateway: Arc<Gateway>,
+    progress: Arc<dyn Progress>,
+    on_episode: &mut EpisodeSink<'_>,
+    control: &RunControl,
+) -> Result<RunOutcome, RunError> {
     let started = std::time::Instant::now();
     let cfg = plan.cfg.clone();
+    let span = tracing::info_span!("run", prefix = %plan.prefix, seed = plan.seed, episodes = episodes.len());
     match raise_fd_limit(cfg.runtime.transport.fd_limit) {
         Ok(n) => tracing::debug!(soft_limit = n, "RLIMIT_NOFILE"),
         Err(e) => tracing::warn!(error = %e, "cannot raise RLIMIT_NOFILE"),
     }
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let threads = cores.max(2);
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(threads)
-        .enable_all()
-        .build()
-        .map_err(RunError::Runtime)?;
-    let system = actix::System::with_tokio_rt(move || rt);
     let prefix = plan.prefix.clone();
     let node = TransportNode::new(&prefix).map_err(|e| RunError::Transport {
         prefix: prefix.clone(),
@@ -128,8 +227,7 @@ pub fn run(
     } else {
         cfg.runtime.arbiters as usize
     };
-    let result = system.block_on(async {
-        let gateway = Arc::new(make_gateway().map_err(RunError::Gateway)?);
+    let result = async {
         let prompts = Arc::new(
             PromptSet::from_config(&cfg.vlm).map_err(|e| RunError::Gateway(e.to_string()))?,
         );
@@ -150,25 +248,42 @@ pub fn run(
         let sem = Arc::new(tokio::sync::Semaphore::new(parallel));
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<EpisodeRecord>();
         let total = episodes.len();
+        let mut tasks = Vec::with_capacity(total);
         for spec in episodes {
             let ctx = ctx.clone();
             let tx = tx.clone();
             let sem = sem.clone();
+            let mut stop = control.subscribe();
             let fallback = failed_record(&spec, String::new());
-            tokio::spawn(async move {
-                let _permit = sem.acquire_owned().await;
-                let rec = std::panic::AssertUnwindSafe(run_episode(spec, ctx))
-                    .catch_unwind()
-                    .await
-                    .unwrap_or_else(|p| EpisodeRecord {
+            let episode_span = tracing::Span::current();
+            tasks.push(tokio::spawn(
+                async move {
+                    let _permit = tokio::select! {
+                        biased;
+                        () = reached(&mut stop, StopLevel::Drain) => return,
+                        p = sem.acquire_owned() => p,
+                    };
+                    if *stop.borrow() >= StopLevel::Drain {
+                        return;
+                    }
+                    let episode =
+                        std::panic::AssertUnwindSafe(run_episode(spec, ctx)).catch_unwind();
+                    let rec = tokio::select! {
+                        biased;
+                        () = reached(&mut stop, StopLevel::Abort) => return,
+                        r = episode => r,
+                    };
+                    let rec = rec.unwrap_or_else(|p| EpisodeRecord {
                         status: EpisodeStatus::Failed(format!(
                             "episode driver panicked: {}",
                             crate::supervise::panic_message(&*p)
                         )),
                         ..fallback
                     });
-                let _ = tx.send(rec);
-            });
+                    let _ = tx.send(rec);
+                }
+                .instrument(episode_span),
+            ));
         }
         drop(tx);
         let mut records = Vec::with_capacity(total);
@@ -184,18 +299,28 @@ pub fn run(
             }
             records.push(rec);
         }
+        for t in tasks {
+            let _ = t.await;
+        }
         for a in &arbiters {
             a.stop();
         }
-        for a in arbiters {
-            let _ = a.join();
-        }
+        // Joining blocks; the arbiters were told to stop, so this is short, but it must not
+        // hold the System's thread (the daemon's HTTP server may share the process).
+        let _ = tokio::task::spawn_blocking(move || {
+            for a in arbiters {
+                let _ = a.join();
+            }
+        })
+        .await;
         records.sort_by_key(|r| r.index);
         match sink_error {
             Some(e) => Err(e),
             None => Ok((records, gateway.stats())),
         }
-    });
+    }
+    .instrument(span)
+    .await;
     drop(node);
     let leftovers = leftover_files(&prefix);
     if !leftovers.is_empty() {
@@ -211,5 +336,6 @@ pub fn run(
         gateway,
         leftovers,
         threads,
+        stopped: control.level(),
     })
 }

@@ -111,6 +111,7 @@ pub fn grid_of(blob: &ReceivedBlob<OccupancyHeader>) -> Result<OccupancyGrid, Ac
 fn update(
     state: &Mutex<State>,
     blob: ReceivedBlob<OccupancyHeader>,
+    live_map: bool,
 ) -> Result<DriverEvent, ActorError> {
     let h = *blob.header();
     let occ = grid_of(&blob)?;
@@ -138,9 +139,24 @@ fn update(
             image: st.images.get(&f.id).cloned(),
         })
         .collect();
+    let live = live_map.then(|| {
+        Arc::new(crate::live::LiveGrid {
+            occupancy: occ,
+            frontiers: st
+                .tracker
+                .frontiers()
+                .iter()
+                .map(|f| scope_map::Frontier {
+                    image: None,
+                    ..f.clone()
+                })
+                .collect(),
+        })
+    });
     Ok(DriverEvent::Frontiers {
         step: h.step,
         frontiers,
+        live,
     })
 }
 
@@ -151,12 +167,13 @@ impl Actor for FrontierActor {
         if let Some(mut grids) = self.grids.take() {
             let state = self.state.clone();
             let inbox = self.inbox.clone();
+            let live_map = self.cfg.runtime.live_map;
             ctx.spawn(actix::fut::wrap_future(async move {
                 loop {
                     let ev = match grids.recv().await {
                         Ok(blob) => {
                             let st = state.clone();
-                            blocking(NAME, move || update(&st, blob)).await
+                            blocking(NAME, move || update(&st, blob, live_map)).await
                         }
                         Err(e) => Err(ActorError::Transport {
                             actor: NAME,
