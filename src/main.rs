@@ -52,6 +52,9 @@ enum Command {
     Config(cmd::config::ConfigCmd),
     /// The surrogate VLM as an OpenAI-compatible HTTP server.
     VlmSim(cmd::vlm_sim::VlmSimArgs),
+    /// The evaluation daemon: HTTP API, live events, dashboard and /metrics (use
+    /// `--config config/daemon.toml`).
+    Serve(cmd::serve::ServeArgs),
 }
 
 fn main() -> ExitCode {
@@ -88,6 +91,7 @@ fn run_other(command: Command, config: Option<&std::path::Path>, set: &[String])
         Command::Compare(a) => cmd::report::compare(a),
         // Binding or serving failures are failures while working (exit 1).
         Command::VlmSim(a) => cmd::vlm_sim::run(a, &cfg).map_err(cmd::failed),
+        Command::Serve(a) => cmd::serve::run(a, cfg, config.map(Into::into), set.to_vec()),
         Command::Eval(_) => unreachable!("eval resolves its own configuration"),
     })
 }

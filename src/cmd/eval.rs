@@ -587,20 +587,7 @@ fn execute(
     let run_id_owned = run_id.to_owned();
     let mut sink = move |rec: &EpisodeRecord| -> Result<(), String> {
         // The store first: it is the record; the JSON lines follow it.
-        let exchanges: Vec<Exchange> = rec
-            .exchanges
-            .iter()
-            .map(|x| Exchange {
-                seq: x.seq,
-                kind: x.kind.clone(),
-                latency_s: x.latency_s,
-                prompt_tokens: x.prompt_tokens,
-                completion_tokens: x.completion_tokens,
-                status: x.status.clone(),
-                response_text: x.response_text.clone(),
-                image_hashes: x.image_hashes.clone(),
-            })
-            .collect();
+        let exchanges: Vec<Exchange> = rec.exchanges.iter().map(Exchange::of).collect();
         store
             .record_episode(&run_id_owned, rec, &exchanges)
             .map_err(|e| e.to_string())?;

@@ -5,8 +5,10 @@ pub mod config;
 pub mod episodes;
 pub mod eval;
 pub mod logging;
+pub mod metrics;
 pub mod report;
 pub mod scene;
+pub mod serve;
 pub mod vlm_sim;
 
 use scope_core::ScopeConfig;

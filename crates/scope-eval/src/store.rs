@@ -127,6 +127,10 @@ CREATE TABLE IF NOT EXISTS vlm_exchanges (
     FOREIGN KEY (run_id, episode_index) REFERENCES episodes(run_id, episode_index)
         ON DELETE CASCADE
 );
+CREATE TABLE IF NOT EXISTS run_metrics (
+    run_id       TEXT PRIMARY KEY REFERENCES runs(run_id) ON DELETE CASCADE,
+    metrics_json TEXT NOT NULL
+);
 ";
 
 /// Errors of the result store. Every message ends with the store's path.
@@ -243,6 +247,8 @@ pub enum StoreError {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RunStatus {
+    /// Submitted to the daemon, waiting for a free slot.
+    Queued,
     /// Created, episodes being recorded.
     Running,
     /// Every episode recorded.
@@ -333,6 +339,22 @@ pub struct Exchange {
     pub response_text: String,
     /// Hashes of the images sent, in prompt order.
     pub image_hashes: Vec<String>,
+}
+
+impl Exchange {
+    /// The store's row of an exchange the driver recorded.
+    pub fn of(x: &scope_runtime::record::ExchangeRecord) -> Self {
+        Self {
+            seq: x.seq,
+            kind: x.kind.clone(),
+            latency_s: x.latency_s,
+            prompt_tokens: x.prompt_tokens,
+            completion_tokens: x.completion_tokens,
+            status: x.status.clone(),
+            response_text: x.response_text.clone(),
+            image_hashes: x.image_hashes.clone(),
+        }
+    }
 }
 
 /// An open result store.
@@ -701,6 +723,38 @@ impl Store {
             });
         }
         Ok(())
+    }
+
+    /// Stores (or replaces) the metrics of `run_id` as JSON (computed when the run finished).
+    ///
+    /// # Errors
+    /// [`StoreError::UnknownRun`]; [`StoreError::Sqlite`].
+    pub fn set_run_metrics(&mut self, run_id: &str, metrics_json: &str) -> Result<(), StoreError> {
+        self.run(run_id)?;
+        self.conn
+            .execute(
+                "INSERT INTO run_metrics (run_id, metrics_json) VALUES (?1, ?2)
+                 ON CONFLICT(run_id) DO UPDATE SET metrics_json = excluded.metrics_json",
+                params![run_id, metrics_json],
+            )
+            .map_err(sq(&self.path))?;
+        Ok(())
+    }
+
+    /// The metrics JSON of `run_id`, if stored.
+    ///
+    /// # Errors
+    /// [`StoreError::UnknownRun`]; [`StoreError::Sqlite`].
+    pub fn run_metrics(&self, run_id: &str) -> Result<Option<String>, StoreError> {
+        self.run(run_id)?;
+        self.conn
+            .query_row(
+                "SELECT metrics_json FROM run_metrics WHERE run_id = ?1",
+                params![run_id],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(sq(&self.path))
     }
 
     /// Records a finished or failed episode with its subtasks, their decisions and the

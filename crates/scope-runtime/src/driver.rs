@@ -64,6 +64,8 @@ pub enum ProgressEvent<'a> {
         tokens: u64,
         /// Cost (USD).
         cost_usd: f64,
+        /// Latency of the call, retries included (seconds).
+        latency_s: f64,
         /// Whether it failed for good.
         failed: bool,
     },
@@ -680,6 +682,7 @@ impl Driver<'_> {
                             kind: out.kind,
                             tokens: u64::from(out.prompt_tokens) + u64::from(out.completion_tokens),
                             cost_usd: out.cost_usd,
+                            latency_s: out.latency_s,
                             failed: out.text.is_err(),
                         });
                         agent

@@ -1,0 +1,286 @@
+//! Run submissions: the JSON body of `POST /api/runs`, checked and resolved into one run per
+//! seed, each with its complete configuration (the daemon's base configuration, then the
+//! variant's switches, then the submission's overrides).
+
+use scope_core::config::ScopeConfig;
+use scope_runtime::spec::Benchmark;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// What a client submits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunRequest {
+    /// Method variant (`scope`, `3dmem`, `scope-no-pg`, `scope-no-sr`, `scope-no-fimg`,
+    /// `nearest-frontier`).
+    #[serde(default = "default_variant")]
+    pub variant: String,
+    /// `goat` or `aeqa`.
+    #[serde(default = "default_benchmark")]
+    pub benchmark: String,
+    /// Generated episodes per run (ignored with `dataset`).
+    #[serde(default = "default_episodes")]
+    pub episodes: u32,
+    /// A dataset directory on the daemon's machine instead of generated houses.
+    #[serde(default)]
+    pub dataset: Option<PathBuf>,
+    /// First seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Runs `seed .. seed + seeds`, one run each.
+    #[serde(default = "default_seeds")]
+    pub seeds: u32,
+    /// VLM backend: `surrogate`, `openai` or `replay` (default: the daemon's configuration).
+    #[serde(default)]
+    pub vlm: Option<String>,
+    /// Episodes at once within the run (`runtime.parallel_episodes`).
+    #[serde(default)]
+    pub parallel: Option<u32>,
+    /// `concurrent` or `serial`.
+    #[serde(default)]
+    pub schedule: Option<String>,
+    /// Further `section.key=value` overrides (not `daemon.*`, `vlm.openai.*` or the cassette
+    /// path: where keys and files go is the daemon operator's decision).
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+fn default_variant() -> String {
+    "scope".to_owned()
+}
+fn default_benchmark() -> String {
+    "goat".to_owned()
+}
+fn default_episodes() -> u32 {
+    2
+}
+fn default_seeds() -> u32 {
+    1
+}
+
+/// What the daemon stores as a run's plan (the `plan` column): enough to rebuild the queue.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DaemonPlan {
+    /// Always `"daemon"`: the daemon resumes only its own runs.
+    pub source: String,
+    /// Generated episodes.
+    pub episodes: u32,
+    /// Dataset directory, if any.
+    pub dataset: Option<PathBuf>,
+    /// The submission the run came from.
+    pub request: RunRequest,
+}
+
+/// One run a submission resolved into.
+#[derive(Clone, Debug)]
+pub struct PlannedRun {
+    /// The run's seed.
+    pub seed: u64,
+    /// Benchmark.
+    pub benchmark: Benchmark,
+    /// The complete configuration.
+    pub cfg: ScopeConfig,
+    /// The plan to store.
+    pub plan: DaemonPlan,
+}
+
+/// A submission that cannot be run (HTTP 400); the message names the field or value.
+#[derive(Debug, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct RequestError {
+    /// The offending field (`variant`, `set[2]`, ...).
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+fn bad(field: impl Into<String>, message: impl Into<String>) -> RequestError {
+    RequestError {
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+/// Override prefixes a client may not set.
+const RESERVED: [&str; 3] = ["daemon.", "vlm.openai.", "vlm.gateway.cassette_path"];
+
+/// Limits a submission is checked against.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Largest `episodes`.
+    pub max_episodes: u32,
+    /// Largest `seeds`.
+    pub max_seeds: u32,
+}
+
+/// Checks `req` and resolves it over the daemon's base configuration (`base_file` and
+/// `base_sets`, as given to `scope serve`). Every run gets `runtime.live_map = true`.
+///
+/// # Errors
+/// [`RequestError`] naming the field: unknown variant or benchmark, counts out of range, a
+/// reserved or invalid override (the configuration's own message names the key), a dataset
+/// directory that does not exist.
+pub fn resolve(
+    req: &RunRequest,
+    base_file: Option<&Path>,
+    base_sets: &[String],
+    limits: Limits,
+) -> Result<Vec<PlannedRun>, RequestError> {
+    let switches = scope_agent::variants::documented_switches(&req.variant).ok_or_else(|| {
+        bad(
+            "variant",
+            format!(
+                "unknown variant `{}` (known: {})",
+                req.variant,
+                scope_agent::variants::VARIANTS.join(", ")
+            ),
+        )
+    })?;
+    let benchmark = match req.benchmark.as_str() {
+        "goat" => Benchmark::Goat,
+        "aeqa" => Benchmark::Aeqa,
+        other => {
+            return Err(bad(
+                "benchmark",
+                format!("`{other}`: expected goat or aeqa"),
+            ));
+        }
+    };
+    if req.dataset.is_none() && !(1..=limits.max_episodes).contains(&req.episodes) {
+        return Err(bad(
+            "episodes",
+            format!("{} is not in 1..={}", req.episodes, limits.max_episodes),
+        ));
+    }
+    if !(1..=limits.max_seeds).contains(&req.seeds) {
+        return Err(bad(
+            "seeds",
+            format!("{} is not in 1..={}", req.seeds, limits.max_seeds),
+        ));
+    }
+    if req.seed.checked_add(u64::from(req.seeds)).is_none() {
+        return Err(bad("seed", "seed + seeds overflows"));
+    }
+    if let Some(d) = &req.dataset
+        && !d.is_dir()
+    {
+        return Err(bad(
+            "dataset",
+            format!("{} is not a directory on the daemon's machine", d.display()),
+        ));
+    }
+    let mut sets: Vec<String> = base_sets.to_vec();
+    sets.extend(switches.iter().map(|(k, v)| format!("{k}={v}")));
+    for (i, s) in req.set.iter().enumerate() {
+        let key = s.split('=').next().unwrap_or_default().trim();
+        if RESERVED.iter().any(|r| key.starts_with(r)) {
+            return Err(bad(
+                format!("set[{i}]"),
+                format!("`{key}` is the daemon operator's setting, not a run's"),
+            ));
+        }
+        sets.push(s.clone());
+    }
+    if let Some(p) = req.parallel {
+        if p == 0 {
+            return Err(bad("parallel", "must be at least 1"));
+        }
+        sets.push(format!("runtime.parallel_episodes={p}"));
+    }
+    match req.schedule.as_deref() {
+        None => {}
+        Some(s @ ("concurrent" | "serial")) => sets.push(format!("runtime.schedule=\"{s}\"")),
+        Some(other) => {
+            return Err(bad(
+                "schedule",
+                format!("`{other}`: expected concurrent or serial"),
+            ));
+        }
+    }
+    match req.vlm.as_deref() {
+        None => {}
+        Some(b @ ("surrogate" | "openai")) => sets.push(format!("vlm.backend=\"{b}\"")),
+        Some("replay") => sets.push("vlm.gateway.cassette=\"replay\"".to_owned()),
+        Some(other) => {
+            return Err(bad(
+                "vlm",
+                format!("`{other}`: expected surrogate, openai or replay"),
+            ));
+        }
+    }
+    sets.push("runtime.live_map=true".to_owned());
+    let cfg = ScopeConfig::load(base_file, &sets).map_err(|e| bad("set", e.to_string()))?;
+    let plan = DaemonPlan {
+        source: "daemon".to_owned(),
+        episodes: req.episodes,
+        dataset: req.dataset.clone(),
+        request: req.clone(),
+    };
+    Ok((0..u64::from(req.seeds))
+        .map(|k| PlannedRun {
+            seed: req.seed + k,
+            benchmark,
+            cfg: cfg.clone(),
+            plan: plan.clone(),
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn req(json: &str) -> RunRequest {
+        serde_json::from_str(json).unwrap()
+    }
+
+    const LIM: Limits = Limits {
+        max_episodes: 10,
+        max_seeds: 3,
+    };
+
+    #[test]
+    fn defaults_resolve_to_one_live_run() {
+        let runs = resolve(&req("{}"), None, &[], LIM).unwrap();
+        assert_eq!(runs.len(), 1);
+        assert!(runs[0].cfg.runtime.live_map);
+        assert_eq!(runs[0].plan.source, "daemon");
+    }
+
+    #[test]
+    fn seeds_make_one_run_each_and_variant_switches_apply() {
+        let runs = resolve(
+            &req(r#"{"variant":"3dmem","seed":5,"seeds":3}"#),
+            None,
+            &[],
+            LIM,
+        )
+        .unwrap();
+        assert_eq!(runs.iter().map(|r| r.seed).collect::<Vec<_>>(), [5, 6, 7]);
+        let plain = resolve(&req("{}"), None, &[], LIM).unwrap();
+        assert_ne!(runs[0].cfg.method, plain[0].cfg.method);
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let e = |j: &str| resolve(&req(j), None, &[], LIM).unwrap_err().field;
+        assert_eq!(e(r#"{"variant":"nope"}"#), "variant");
+        assert_eq!(e(r#"{"benchmark":"x"}"#), "benchmark");
+        assert_eq!(e(r#"{"episodes":0}"#), "episodes");
+        assert_eq!(e(r#"{"episodes":11}"#), "episodes");
+        assert_eq!(e(r#"{"seeds":4}"#), "seeds");
+        assert_eq!(e(r#"{"vlm":"gpt"}"#), "vlm");
+        assert_eq!(
+            e(r#"{"set":["agent.hfov_deg=90","daemon.bind=\"0.0.0.0:1\""]}"#),
+            "set[1]"
+        );
+        assert_eq!(
+            e(r#"{"set":["vlm.openai.api_key_env=\"HOME\""]}"#),
+            "set[0]"
+        );
+        assert_eq!(e(r#"{"dataset":"/definitely/not/here"}"#), "dataset");
+        let err = resolve(&req(r#"{"set":["agent.hfov_deg=400"]}"#), None, &[], LIM).unwrap_err();
+        assert!(err.message.contains("agent.hfov_deg"), "{err}");
+        assert!(serde_json::from_str::<RunRequest>(r#"{"episdoes":3}"#).is_err());
+    }
+}
