@@ -92,6 +92,8 @@ pub struct ScopeConfig {
     pub runtime: RuntimeConfig,
     /// Evaluation metrics (crate `scope-eval`, METHOD.md §10).
     pub eval: EvalConfig,
+    /// The evaluation daemon `scope serve` (crate `scope-serve`; config/daemon.toml).
+    pub daemon: DaemonConfig,
 }
 
 /// The agent's body and camera.
@@ -1884,6 +1886,112 @@ impl EvalConfig {
     }
 }
 
+/// The evaluation daemon (`scope serve`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// Address the HTTP API and dashboard listen on (`host:port`; port 0 picks a free one).
+    /// Anything but a loopback address requires a bearer token (see `token_env`).
+    pub bind: String,
+    /// The SQLite result store the daemon's runs live in.
+    pub db: PathBuf,
+    /// Name of the environment variable holding the bearer token. Required (non-empty) when
+    /// `bind` is not loopback; when set it is checked on every request except `/healthz`.
+    pub token_env: String,
+    /// Largest accepted request body (bytes).
+    pub max_body_bytes: usize,
+    /// Runs executing at once; further submitted runs wait in the queue.
+    pub max_running_runs: u32,
+    /// Largest number of episodes one submitted run may ask for.
+    pub max_episodes_per_run: u32,
+    /// Largest number of seeds one submission may ask for.
+    pub max_seeds: u32,
+    /// On SIGTERM/SIGINT: how long in-flight episodes may take to finish and be recorded before
+    /// the daemon exits anyway (seconds; episodes cut off are redone on restart).
+    pub drain_timeout_s: f64,
+    /// Events buffered per live-event (SSE) subscriber before a slow one misses some.
+    pub event_buffer: usize,
+    /// Pixels per map cell of the live map images.
+    pub map_px_per_cell: u32,
+    /// Recent errors kept for the dashboard.
+    pub recent_errors: usize,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        Self {
+            bind: "127.0.0.1:8642".to_owned(),
+            db: PathBuf::from("results/daemon.db"),
+            token_env: "SCOPE_DAEMON_TOKEN".to_owned(),
+            max_body_bytes: 64 * 1024,
+            max_running_runs: 2,
+            max_episodes_per_run: 10_000,
+            max_seeds: 50,
+            drain_timeout_s: 120.0,
+            event_buffer: 1024,
+            map_px_per_cell: 2,
+            recent_errors: 50,
+        }
+    }
+}
+
+impl DaemonConfig {
+    /// Checks the daemon settings.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the offending key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check(
+            "daemon.bind",
+            &self.bind,
+            self.bind.parse::<std::net::SocketAddr>().is_ok(),
+            "must be an `ip:port` socket address",
+        )?;
+        check(
+            "daemon.max_body_bytes",
+            self.max_body_bytes,
+            (1024..=64 << 20).contains(&self.max_body_bytes),
+            "must be in 1024..=67108864",
+        )?;
+        check(
+            "daemon.max_running_runs",
+            self.max_running_runs,
+            self.max_running_runs >= 1,
+            "must be at least 1",
+        )?;
+        check(
+            "daemon.max_episodes_per_run",
+            self.max_episodes_per_run,
+            self.max_episodes_per_run >= 1,
+            "must be at least 1",
+        )?;
+        check(
+            "daemon.max_seeds",
+            self.max_seeds,
+            self.max_seeds >= 1,
+            "must be at least 1",
+        )?;
+        check(
+            "daemon.drain_timeout_s",
+            self.drain_timeout_s,
+            self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0,
+            "must be a finite number of seconds >= 0",
+        )?;
+        check(
+            "daemon.event_buffer",
+            self.event_buffer,
+            (16..=1 << 20).contains(&self.event_buffer),
+            "must be in 16..=1048576",
+        )?;
+        check(
+            "daemon.map_px_per_cell",
+            self.map_px_per_cell,
+            (1..=16).contains(&self.map_px_per_cell),
+            "must be in 1..=16",
+        )
+    }
+}
+
 impl ScopeConfig {
     /// Resolves defaults ← `file` ← `overrides` (each `section.key=value`) and validates the
     /// result.
@@ -2095,6 +2203,7 @@ impl ScopeConfig {
         self.method.validate()?;
         self.runtime.validate()?;
         self.eval.validate()?;
+        self.daemon.validate()?;
         Ok(())
     }
 
