@@ -92,6 +92,8 @@ pub struct ScopeConfig {
     pub runtime: RuntimeConfig,
     /// Evaluation metrics (crate `scope-eval`, METHOD.md §10).
     pub eval: EvalConfig,
+    /// Tracing and metrics exporters: OTLP, histogram buckets (DESIGN.md "Observability").
+    pub telemetry: TelemetryConfig,
 }
 
 /// The agent's body and camera.
@@ -2091,6 +2093,7 @@ impl ScopeConfig {
         self.method.validate()?;
         self.runtime.validate()?;
         self.eval.validate()?;
+        self.telemetry.validate()?;
         Ok(())
     }
 
@@ -2254,6 +2257,73 @@ fn merge(base: &mut toml::Table, layer: toml::Table) {
     }
 }
 
+/// Tracing and metrics exporters (DESIGN.md "Observability"). The stderr log and the Chrome
+/// trace are chosen on the command line (`-v`, `--trace-chrome FILE`); this section configures
+/// what outlives a run: the OTLP trace export and the Prometheus histograms.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// OTLP/HTTP (protobuf) traces endpoint, e.g. `http://127.0.0.1:4318/v1/traces`; empty
+    /// turns OTLP export off. An unreachable collector never fails or slows a run.
+    pub otlp_endpoint: String,
+    /// The `service.name` resource attribute of exported traces.
+    pub service_name: String,
+    /// Longest wait at exit for the OTLP exporter to flush and shut down (milliseconds); what a
+    /// dead collector costs.
+    pub otlp_shutdown_timeout_ms: u64,
+    /// Bucket upper bounds of every `*_seconds` Prometheus histogram (seconds, strictly
+    /// increasing).
+    pub latency_buckets_s: Vec<f64>,
+}
+
+impl Default for TelemetryConfig {
+    fn default() -> Self {
+        Self {
+            otlp_endpoint: String::new(),
+            service_name: "scope".into(),
+            otlp_shutdown_timeout_ms: 500,
+            latency_buckets_s: vec![0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0],
+        }
+    }
+}
+
+impl TelemetryConfig {
+    /// Checks the exporter settings.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] naming the offending key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let e = &self.otlp_endpoint;
+        check(
+            "telemetry.otlp_endpoint",
+            format!("{e:?}"),
+            e.is_empty() || e.starts_with("http://") || e.starts_with("https://"),
+            "must be empty (off) or an http:// or https:// URL",
+        )?;
+        check(
+            "telemetry.service_name",
+            format!("{:?}", self.service_name),
+            !self.service_name.trim().is_empty(),
+            "must not be empty",
+        )?;
+        check(
+            "telemetry.otlp_shutdown_timeout_ms",
+            self.otlp_shutdown_timeout_ms,
+            (1..=60_000).contains(&self.otlp_shutdown_timeout_ms),
+            "must be in 1..=60000",
+        )?;
+        let b = &self.latency_buckets_s;
+        check(
+            "telemetry.latency_buckets_s",
+            format!("{b:?}"),
+            !b.is_empty()
+                && b.iter().all(|v| v.is_finite() && *v > 0.0)
+                && b.windows(2).all(|w| w[0] < w[1]),
+            "must be a non-empty list of positive, finite, strictly increasing numbers",
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -2382,6 +2452,22 @@ mod tests {
             ScopeConfig::default(),
             "config/default.toml drifted from the defaults"
         );
+    }
+
+    #[test]
+    fn bad_telemetry_values_are_named() {
+        for set in [
+            "telemetry.otlp_shutdown_timeout_ms=-3",
+            "telemetry.otlp_shutdown_timeout_ms=0",
+            "telemetry.latency_buckets_s=[1.0, 0.5]",
+            "telemetry.otlp_endpoint=\"127.0.0.1:4318\"",
+        ] {
+            let err = ScopeConfig::load(None, &[set.into()])
+                .unwrap_err()
+                .to_string();
+            let key = set.split('=').next().unwrap();
+            assert!(err.contains(key), "{set}: {err}");
+        }
     }
 
     #[test]
