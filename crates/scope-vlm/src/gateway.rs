@@ -11,6 +11,13 @@
 //! ends answered or failed, never lost.
 //!
 //! All waiting uses `tokio::time`, so tests run with paused time.
+//!
+//! Metrics (the `metrics` facade; no-ops until the binary installs a recorder), names relied on
+//! by the daemon and the Grafana dashboard: `scope_vlm_calls_in_flight{kind}`,
+//! `scope_vlm_calls_total{kind,status=ok|failed|cassette}`, `scope_vlm_latency_seconds{kind}`
+//! (calls answered by the backend), `scope_vlm_tokens_total{kind,direction=input|output}`,
+//! `scope_vlm_cost_usd_total{kind}`, `scope_vlm_retries_total{kind,reason}`,
+//! `scope_vlm_breaker_open` (0/1) and `scope_vlm_breaker_opened_total`.
 
 use crate::backend::{BackendError, VlmBackend};
 use crate::parse::ParseError;
@@ -255,6 +262,9 @@ impl Breaker {
     }
 
     fn success(&mut self) {
+        if !matches!(self.state, BreakerState::Closed { .. }) {
+            metrics::gauge!("scope_vlm_breaker_open").set(0.0);
+        }
         self.state = BreakerState::Closed { failures: 0 };
     }
 
@@ -291,6 +301,60 @@ impl Breaker {
         if let BreakerState::HalfOpen { .. } = self.state {
             self.state = BreakerState::HalfOpen { probe_since: None };
         }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Metrics
+
+/// Counts a call in `scope_vlm_calls_in_flight` while it lives: dropped on every path out of
+/// [`Gateway::call`] (answer, failure, or the caller dropping the future).
+struct InFlight(&'static str);
+
+impl InFlight {
+    fn start(kind: &'static str) -> Self {
+        metrics::gauge!("scope_vlm_calls_in_flight", "kind" => kind).increment(1.0);
+        Self(kind)
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        metrics::gauge!("scope_vlm_calls_in_flight", "kind" => self.0).decrement(1.0);
+    }
+}
+
+/// Emits the per-call metrics of a finished call.
+fn record_call_metrics(kind: &'static str, res: &Result<GatewayAnswer, VlmError>) {
+    let status = match res {
+        Ok(a) if a.from_cassette => "cassette",
+        Ok(_) => "ok",
+        Err(_) => "failed",
+    };
+    metrics::counter!("scope_vlm_calls_total", "kind" => kind, "status" => status).increment(1);
+    if let Ok(a) = res
+        && !a.from_cassette
+    {
+        metrics::histogram!("scope_vlm_latency_seconds", "kind" => kind)
+            .record(a.latency.as_secs_f64());
+        let u = &a.response.usage;
+        metrics::counter!("scope_vlm_tokens_total", "kind" => kind, "direction" => "input")
+            .increment(u64::from(u.prompt_tokens));
+        metrics::counter!("scope_vlm_tokens_total", "kind" => kind, "direction" => "output")
+            .increment(u64::from(u.completion_tokens));
+        metrics::gauge!("scope_vlm_cost_usd_total", "kind" => kind).increment(a.cost_usd);
+    }
+}
+
+/// The `error.type` of a failed call (OpenTelemetry semantic conventions): the backend's
+/// failure label, or what else ended the call.
+fn error_type(e: &VlmError) -> &'static str {
+    match e {
+        VlmError::Backend { source, .. } => source.label(),
+        VlmError::Deadline { .. } => "deadline",
+        VlmError::CassetteMiss { .. } => "cassette_miss",
+        VlmError::Cassette { .. } => "cassette",
+        VlmError::Setup(_) => "setup",
     }
 }
 
@@ -491,6 +555,7 @@ impl Gateway {
                 Some(Cassette::open(Path::new(&g.cassette_path), true)?)
             }
         };
+        metrics::gauge!("scope_vlm_breaker_open").set(0.0);
         Ok(Self {
             backend,
             cfg: g.clone(),
@@ -609,27 +674,47 @@ impl Gateway {
     /// [`VlmError`]; every failure is also in [`GatewayStats::failures`].
     ///
     /// Each call runs in a `vlm.call` span with the OpenTelemetry GenAI attribute names
-    /// (`gen_ai.operation.name`, `gen_ai.request.model`, `gen_ai.usage.input_tokens`,
-    /// `gen_ai.usage.output_tokens`) plus `scope.call_kind` and `scope.attempts`.
+    /// (`gen_ai.operation.name`, `gen_ai.request.model`, `gen_ai.response.model`,
+    /// `gen_ai.response.finish_reasons`, `gen_ai.usage.input_tokens`,
+    /// `gen_ai.usage.output_tokens`, and `error.type` on failure) plus `scope.call_kind`,
+    /// `scope.attempts` and `scope.from_cassette`. No request header or key is ever recorded.
     pub async fn call(&self, req: &VlmRequest) -> Result<GatewayAnswer, VlmError> {
         use tracing::Instrument as _;
+        let kind = req.kind.as_str();
         let span = tracing::info_span!(
             "vlm.call",
             gen_ai.operation.name = "chat",
             gen_ai.request.model = self.backend.model(),
+            gen_ai.response.model = tracing::field::Empty,
+            gen_ai.response.finish_reasons = tracing::field::Empty,
             gen_ai.usage.input_tokens = tracing::field::Empty,
             gen_ai.usage.output_tokens = tracing::field::Empty,
-            scope.call_kind = req.kind.as_str(),
+            "error.type" = tracing::field::Empty,
+            scope.call_kind = kind,
             scope.attempts = tracing::field::Empty,
+            scope.from_cassette = tracing::field::Empty,
         );
+        let in_flight = InFlight::start(kind);
         let res = self.call_inner(req).instrument(span.clone()).await;
-        if let Ok(a) = &res {
-            span.record("gen_ai.usage.input_tokens", a.response.usage.prompt_tokens);
-            span.record(
-                "gen_ai.usage.output_tokens",
-                a.response.usage.completion_tokens,
-            );
-            span.record("scope.attempts", a.attempts);
+        drop(in_flight);
+        record_call_metrics(kind, &res);
+        match &res {
+            Ok(a) => {
+                span.record("gen_ai.response.model", a.response.model.as_str());
+                if let Some(r) = &a.response.finish_reason {
+                    span.record("gen_ai.response.finish_reasons", r.as_str());
+                }
+                span.record("gen_ai.usage.input_tokens", a.response.usage.prompt_tokens);
+                span.record(
+                    "gen_ai.usage.output_tokens",
+                    a.response.usage.completion_tokens,
+                );
+                span.record("scope.attempts", a.attempts);
+                span.record("scope.from_cassette", a.from_cassette);
+            }
+            Err(e) => {
+                span.record("error.type", error_type(e));
+            }
         }
         res
     }
@@ -816,6 +901,8 @@ impl Gateway {
                         *s.attempt_failures.entry(e.label()).or_default() += 1;
                         if opened {
                             s.breaker_opens += 1;
+                            metrics::gauge!("scope_vlm_breaker_open").set(1.0);
+                            metrics::counter!("scope_vlm_breaker_opened_total").increment(1);
                             tracing::warn!(
                                 backend = self.backend.model(),
                                 "circuit breaker opened"
@@ -839,11 +926,18 @@ impl Gateway {
                         _ => self.backoff(attempt),
                     };
                     tracing::debug!(kind = %kind, attempt, wait_s = wait.as_secs_f64(), error = %e, "vlm attempt failed; retrying");
+                    let reason = e.label();
                     last = Some(e);
                     if now + wait >= deadline {
                         tokio::time::sleep_until(deadline).await;
                         return Err(missed(attempt, last));
                     }
+                    metrics::counter!(
+                        "scope_vlm_retries_total",
+                        "kind" => kind.as_str(),
+                        "reason" => reason
+                    )
+                    .increment(1);
                     tokio::time::sleep(wait).await;
                 }
             }
