@@ -4,7 +4,13 @@
 //! VLM calls to the actors, all at once or one at a time by schedule), move — checks success
 //! against the ground truth, and records everything. It then stops the actors, which drops the
 //! episode's iceoryx2 ports.
+//!
+//! Tracing: `episode` ⊃ `subtask` ⊃ `step` info spans; every message to an actor carries the
+//! current span so the actors' `actor.*` spans (and the gateway's `vlm.call`) nest under the
+//! step that caused them. Metrics: `scope_steps_total` (one per step taken) and
+//! `scope_subtasks_total{goal_type, success=true|false|none}` (one per finished subtask).
 
+use crate::actors::StepSpan;
 use crate::actors::env::EnvActor;
 use crate::actors::frontiers::FrontierActor;
 use crate::actors::perception::PerceptionActor;
@@ -111,6 +117,8 @@ struct Actors {
     potential: Addr<PotentialEstimator>,
     policy: Addr<PolicyActor>,
     validator: Addr<ValidatorActor>,
+    /// The current step, for the stream loops of perception and frontiers.
+    step_span: StepSpan,
 }
 
 impl Actors {
@@ -187,6 +195,7 @@ fn start_actors(
     let (tx, rx) = unbounded_channel();
     let arb = |k: usize| ctx.arbiters[(i as usize * 6 + k) % ctx.arbiters.len()].clone();
     let seed = ctx.seed ^ id_hash(&spec.id);
+    let step_span = StepSpan::default();
     let perception = PerceptionActor::new(
         i,
         seed,
@@ -197,6 +206,7 @@ fn start_actors(
         grids_pub,
         tx.clone(),
         fault.clone(),
+        step_span.clone(),
     )?;
     let env = EnvActor::new(
         i,
@@ -216,6 +226,7 @@ fn start_actors(
         snaps_sub,
         tx,
         fault.clone(),
+        step_span.clone(),
     );
     let g = ctx.gateway.clone();
     let actors = Actors {
@@ -234,6 +245,7 @@ fn start_actors(
             let f = fault.clone();
             ValidatorActor::start_in_arbiter(&arb(5), move |_| ValidatorActor::new(g, f))
         },
+        step_span,
     };
     Ok((actors, rx))
 }
@@ -379,6 +391,17 @@ impl Driver<'_> {
                 continue;
             };
             let rec = self.run_subtask(a, sub).instrument(span).await?;
+            let success = match rec.success {
+                Some(true) => "true",
+                Some(false) => "false",
+                None => "none",
+            };
+            metrics::counter!(
+                "scope_subtasks_total",
+                "goal_type" => rec.goal_type.as_str(),
+                "success" => success
+            )
+            .increment(1);
             self.ctx
                 .progress
                 .event(ProgressEvent::SubtaskFinished(&rec));
@@ -401,6 +424,7 @@ impl Driver<'_> {
                         self.actors
                             .env
                             .send(RenderGoal {
+                                parent: tracing::Span::current(),
                                 subtask: sub.index as u32,
                                 goal: g.clone(),
                             })
@@ -465,6 +489,7 @@ impl Driver<'_> {
             .actors
             .env
             .send(Observe {
+                parent: tracing::Span::current(),
                 step,
                 poses,
                 intrinsics: k,
@@ -525,7 +550,11 @@ impl Driver<'_> {
                     })
                     .collect();
                 self.ctx.progress.event(ProgressEvent::CallStarted(kind));
-                let msg = Ask { step, request };
+                let msg = Ask {
+                    parent: tracing::Span::current(),
+                    step,
+                    request,
+                };
                 let fut: Pin<Box<dyn Future<Output = Result<CallOutcome, MailboxError>> + Send>> =
                     match kind {
                         CallKind::Potential => Box::pin(self.actors.potential.send(msg)),
@@ -561,6 +590,7 @@ impl Driver<'_> {
                     cfg.agent.camera_tilt_deg.to_radians(),
                 );
                 let fut = self.actors.env.send(RenderFrontier {
+                    parent: tracing::Span::current(),
                     step,
                     frontier,
                     pose,
@@ -717,6 +747,7 @@ impl Driver<'_> {
         self.actors
             .perception
             .send(PlanHop {
+                parent: tracing::Span::current(),
                 step: self.step,
                 from: self.pos,
                 target,
@@ -732,6 +763,7 @@ impl Driver<'_> {
             .actors
             .env
             .send(Move {
+                parent: tracing::Span::current(),
                 step: self.step,
                 from: self.pos,
                 to: hop.to,
@@ -747,7 +779,10 @@ impl Driver<'_> {
         let bytes = self
             .actors
             .perception
-            .send(Moved { position: self.pos })
+            .send(Moved {
+                parent: tracing::Span::current(),
+                position: self.pos,
+            })
             .await
             .map_err(gone("perception"))??;
         self.map_bytes = self.map_bytes.max(bytes);
@@ -758,6 +793,7 @@ impl Driver<'_> {
         self.actors
             .env
             .send(Geodesic {
+                parent: tracing::Span::current(),
                 from: self.pos,
                 targets: targets.to_vec(),
             })
@@ -791,15 +827,22 @@ impl Driver<'_> {
                 break SubtaskEnd::Budget;
             }
             guarded("driver", || self.fault.check("driver", self.step))?;
-            let span = tracing::debug_span!("step", step = self.step);
-            let obs = self.observe().instrument(span).await?;
+            // Every await of the step runs in its span; the slot lends it to the stream loops
+            // until the iteration ends (on every path: continue, break, error).
+            let span = tracing::info_span!("step", step = self.step);
+            let _current = self.actors.step_span.set(&span);
+            let obs = self.observe().instrument(span.clone()).await?;
             steps += 1;
+            metrics::counter!("scope_steps_total").increment(1);
             self.ctx.progress.event(ProgressEvent::Step {
                 index: self.spec.index,
             });
             let mut target_object = committed.map(|c| c.0);
             if committed.is_none() {
-                let rep = self.decide(agent, &obs, &mut usage).await?;
+                let rep = self
+                    .decide(agent, &obs, &mut usage)
+                    .instrument(span.clone())
+                    .await?;
                 for d in &rep.decisions {
                     decisions.push(decision_row(self.step, d));
                 }
@@ -810,7 +853,8 @@ impl Driver<'_> {
                             self.step += 1;
                             continue;
                         };
-                        match self.plan(PlanTarget::Point(f.nav_point)).await? {
+                        let plan = self.plan(PlanTarget::Point(f.nav_point));
+                        match plan.instrument(span.clone()).await? {
                             None => {
                                 self.given_up.insert(id);
                             }
@@ -830,7 +874,8 @@ impl Driver<'_> {
                                     }
                                     _ => progress = Some((id, dist, 0)),
                                 }
-                                let moved = self.go(&hop, &mut traj).await?;
+                                let moved =
+                                    self.go(&hop, &mut traj).instrument(span.clone()).await?;
                                 path_m += moved;
                                 if moved < 0.05 {
                                     self.given_up.insert(id);
@@ -878,7 +923,11 @@ impl Driver<'_> {
                 }
             }
             if let Some(inst) = target_object {
-                match self.plan(PlanTarget::Object(inst)).await? {
+                match self
+                    .plan(PlanTarget::Object(inst))
+                    .instrument(span.clone())
+                    .await?
+                {
                     None => {
                         self.step += 1;
                         break SubtaskEnd::Unreachable;
@@ -888,7 +937,7 @@ impl Driver<'_> {
                         break SubtaskEnd::Reached;
                     }
                     Some(hop) => {
-                        path_m += self.go(&hop, &mut traj).await?;
+                        path_m += self.go(&hop, &mut traj).instrument(span.clone()).await?;
                         if (hop.goal - self.pos).norm() <= cfg.runtime.arrive_distance_m {
                             self.step += 1;
                             break SubtaskEnd::Reached;

@@ -2,6 +2,10 @@
 //! direction. Bulk data — frames, occupancy grids, frontier snapshot frames — travels over
 //! iceoryx2 (see [`crate::transport`]); what the driver needs back from those streams arrives
 //! as [`DriverEvent`]s on its inbox.
+//!
+//! Every request from the driver carries `parent`, the driver's current span (a step, or the
+//! subtask between steps): actix runs handlers on other arbiters, where the driver's span is
+//! not current, so each handler opens its `actor.*` span under the carried one.
 
 use crate::supervise::ActorError;
 use scope_agent::policy::MemorySnapshot;
@@ -18,6 +22,8 @@ use std::sync::Arc;
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<(), ActorError>")]
 pub struct Observe {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// The step.
     pub step: u32,
     /// Camera poses `world_from_camera`, in integration order.
@@ -30,6 +36,8 @@ pub struct Observe {
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<(), ActorError>")]
 pub struct RenderFrontier {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// The step.
     pub step: u32,
     /// The frontier.
@@ -42,6 +50,8 @@ pub struct RenderFrontier {
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<Arc<Image>, ActorError>")]
 pub struct RenderGoal {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// Subtask index (keys the image id).
     pub subtask: u32,
     /// Where the picture was taken.
@@ -52,6 +62,8 @@ pub struct RenderGoal {
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<MoveOutcome, ActorError>")]
 pub struct Move {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// The step.
     pub step: u32,
     /// From (floor point, metres, habitat frame).
@@ -67,6 +79,8 @@ pub struct Move {
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<Option<f32>, ActorError>")]
 pub struct Geodesic {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// From.
     pub from: Point3,
     /// Targets.
@@ -99,6 +113,8 @@ pub struct Hop {
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<Option<Hop>, ActorError>")]
 pub struct PlanHop {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// The step.
     pub step: u32,
     /// The agent (floor point).
@@ -113,6 +129,8 @@ pub struct PlanHop {
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<usize, ActorError>")]
 pub struct Moved {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// The new floor position.
     pub position: Point3,
 }
@@ -123,6 +141,8 @@ pub struct Moved {
 #[derive(Debug, actix::Message)]
 #[rtype(result = "CallOutcome")]
 pub struct Ask {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
     /// The step (fault injection).
     pub step: u32,
     /// The request.

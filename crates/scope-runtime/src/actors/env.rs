@@ -1,11 +1,13 @@
 //! The Env actor: the simulator. It renders the step's views straight into loaned iceoryx2
 //! samples of the frame channel (no copy on the path), frontier snapshots into the snapshot
 //! channel, goal pictures, and moves the agent. Rendering runs on the blocking pool (the
-//! renderer itself fans out over rayon), never on the actor's arbiter thread.
+//! renderer itself fans out over rayon), never on the actor's arbiter thread. Each handler runs
+//! in an `actor.env` span under the driver's span carried in the message.
 
+use crate::actors::traced_blocking;
 use crate::images::{ImageRole, image_id, vlm_image};
 use crate::messages::{Geodesic, Move, Observe, RenderFrontier, RenderGoal, Stop};
-use crate::supervise::{ActorError, FaultPlan, blocking};
+use crate::supervise::{ActorError, FaultPlan};
 use crate::transport::{FrameHeader, FramePublisher};
 use actix::prelude::*;
 use scope_core::PinholeIntrinsics;
@@ -98,7 +100,9 @@ impl Handler<Observe> for EnvActor {
         let (episode, fault) = (self.episode, self.fault.clone());
         let first = self.seq;
         self.seq += msg.poses.len() as u64;
-        Box::pin(blocking(NAME, move || {
+        let span = tracing::info_span!(parent: &msg.parent, "actor.env", kind = "observe",
+            episode, step = msg.step, views = msg.poses.len());
+        Box::pin(traced_blocking(NAME, span, move || {
             fault.check(NAME, msg.step);
             let n = msg.poses.len() as u32;
             for (i, pose) in msg.poses.iter().enumerate() {
@@ -129,7 +133,9 @@ impl Handler<RenderFrontier> for EnvActor {
         let hfov = self.hfov_deg;
         let seq = self.seq;
         self.seq += 1;
-        Box::pin(blocking(NAME, move || {
+        let span = tracing::info_span!(parent: &msg.parent, "actor.env", kind = "render_frontier",
+            episode, step = msg.step, frontier = msg.frontier.0);
+        Box::pin(traced_blocking(NAME, span, move || {
             let k = PinholeIntrinsics::from_hfov(size, size, hfov).map_err(world_err)?;
             let h = FrameHeader::new(seq, episode, msg.step, msg.frontier.0, 1, &msg.pose, &k);
             render_into_sample(&world, &snaps, h)
@@ -144,7 +150,9 @@ impl Handler<RenderGoal> for EnvActor {
         let world = self.world.clone();
         let id = image_id(self.episode, ImageRole::Goal(msg.subtask));
         let size = self.vlm_image_size;
-        Box::pin(blocking(NAME, move || {
+        let span = tracing::info_span!(parent: &msg.parent, "actor.env", kind = "render_goal",
+            episode = self.episode, subtask = msg.subtask);
+        Box::pin(traced_blocking(NAME, span, move || {
             let g = &msg.goal;
             let k =
                 PinholeIntrinsics::from_hfov(g.width, g.height, g.hfov_deg).map_err(world_err)?;
@@ -177,7 +185,9 @@ impl Handler<Move> for EnvActor {
 
     fn handle(&mut self, msg: Move, _ctx: &mut Context<Self>) -> Self::Result {
         let world = self.world.clone();
-        Box::pin(blocking(NAME, move || {
+        let span = tracing::info_span!(parent: &msg.parent, "actor.env", kind = "move",
+            episode = self.episode, step = msg.step);
+        Box::pin(traced_blocking(NAME, span, move || {
             world
                 .move_towards(&msg.from, &msg.to, msg.max_hop_m)
                 .map_err(world_err)
@@ -190,7 +200,9 @@ impl Handler<Geodesic> for EnvActor {
 
     fn handle(&mut self, msg: Geodesic, _ctx: &mut Context<Self>) -> Self::Result {
         let world = self.world.clone();
-        Box::pin(blocking(NAME, move || {
+        let span = tracing::info_span!(parent: &msg.parent, "actor.env", kind = "geodesic",
+            episode = self.episode, targets = msg.targets.len());
+        Box::pin(traced_blocking(NAME, span, move || {
             if msg.targets.is_empty() {
                 return Ok(None);
             }

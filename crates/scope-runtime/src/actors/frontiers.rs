@@ -1,11 +1,14 @@
 //! The FrontierExtractor actor: takes each step's occupancy grid off the grid channel, tracks
 //! frontiers across steps (stable ids, §4), tells the driver the current frontiers, and turns
 //! frontier snapshot frames from the snapshot channel into grounded VLM images the moment they
-//! arrive (so each potential call can start as soon as its own image exists).
+//! arrive (so each potential call can start as soon as its own image exists). Each grid update
+//! and each snapshot runs in an `actor.frontiers` span (kind `grid` / `snapshot`) under the
+//! driver's current step ([`StepSpan`]).
 
+use crate::actors::{StepSpan, traced_blocking};
 use crate::images::{ImageRole, image_id, vlm_image};
 use crate::messages::{DriverEvent, FrontierInfo, Stop};
-use crate::supervise::{ActorError, FaultPlan, blocking};
+use crate::supervise::{ActorError, FaultPlan};
 use crate::transport::{BlobSubscriber, FrameSubscriber, ReceivedBlob};
 use crate::wire::{GRID_EXPLORED, GRID_ISLAND, GRID_NAVIGABLE, OccupancyHeader};
 use actix::prelude::*;
@@ -36,6 +39,7 @@ pub struct FrontierActor {
     world: Arc<SimWorld>,
     cfg: Arc<ScopeConfig>,
     inbox: UnboundedSender<DriverEvent>,
+    step_span: StepSpan,
 }
 
 impl std::fmt::Debug for FrontierActor {
@@ -45,7 +49,9 @@ impl std::fmt::Debug for FrontierActor {
 }
 
 impl FrontierActor {
-    /// A FrontierExtractor reading `grids` and `snapshots`, reporting to `inbox`.
+    /// A FrontierExtractor reading `grids` and `snapshots`, reporting to `inbox`; its work is
+    /// traced under the step in `step_span`.
+    #[allow(clippy::too_many_arguments)] // the actor's whole configuration, built once
     pub fn new(
         episode: u32,
         cfg: Arc<ScopeConfig>,
@@ -54,6 +60,7 @@ impl FrontierActor {
         snapshots: FrameSubscriber,
         inbox: UnboundedSender<DriverEvent>,
         fault: FaultPlan,
+        step_span: StepSpan,
     ) -> Self {
         Self {
             state: Arc::new(Mutex::new(State {
@@ -68,6 +75,7 @@ impl FrontierActor {
             world,
             cfg,
             inbox,
+            step_span,
         }
     }
 }
@@ -151,12 +159,17 @@ impl Actor for FrontierActor {
         if let Some(mut grids) = self.grids.take() {
             let state = self.state.clone();
             let inbox = self.inbox.clone();
+            let step_span = self.step_span.clone();
             ctx.spawn(actix::fut::wrap_future(async move {
                 loop {
                     let ev = match grids.recv().await {
                         Ok(blob) => {
                             let st = state.clone();
-                            blocking(NAME, move || update(&st, blob)).await
+                            let h = *blob.header();
+                            let span = tracing::info_span!(parent: &step_span.current(),
+                                "actor.frontiers", kind = "grid", episode = h.episode,
+                                step = h.step);
+                            traced_blocking(NAME, span, move || update(&st, blob)).await
                         }
                         Err(e) => Err(ActorError::Transport {
                             actor: NAME,
@@ -176,6 +189,7 @@ impl Actor for FrontierActor {
             let inbox = self.inbox.clone();
             let world = self.world.clone();
             let size = self.cfg.vlm.image_size;
+            let step_span = self.step_span.clone();
             ctx.spawn(actix::fut::wrap_future(async move {
                 loop {
                     let frame = match snaps.recv().await {
@@ -190,7 +204,11 @@ impl Actor for FrontierActor {
                     };
                     let st = state.clone();
                     let world = world.clone();
-                    let made = blocking(NAME, move || {
+                    let fh = *frame.header();
+                    let span = tracing::info_span!(parent: &step_span.current(),
+                        "actor.frontiers", kind = "snapshot", episode = fh.episode,
+                        step = fh.step, frontier = fh.view);
+                    let made = traced_blocking(NAME, span, move || {
                         let h = *frame.header();
                         let episode = lock(&st).episode;
                         let id = FrontierId(h.view);

@@ -3,11 +3,14 @@
 //! the object memory and its snapshot images, and after a step's last view publishes the
 //! occupancy grid on the grid channel and tells the driver what memory holds. It also answers
 //! planning queries on the agent's own map. Frames are processed strictly in order by one
-//! receive loop; the CPU work runs on the blocking pool.
+//! receive loop; the CPU work runs on the blocking pool. Every frame is processed in an
+//! `actor.perception` span (kind `frame`) under the driver's current step ([`StepSpan`]), every
+//! planning query in one under the span its message carries.
 
+use crate::actors::{StepSpan, traced_blocking};
 use crate::images::{ImageRole, image_id, room_type_at, visible_instances};
 use crate::messages::{DriverEvent, Hop, Moved, PlanHop, PlanTarget, Stop};
-use crate::supervise::{ActorError, FaultPlan, blocking};
+use crate::supervise::{ActorError, FaultPlan};
 use crate::transport::{BlobPublisher, FrameSubscriber, ReceivedFrame};
 use crate::wire::{GRID_EXPLORED, GRID_ISLAND, GRID_NAVIGABLE, OccupancyHeader};
 use actix::prelude::*;
@@ -75,11 +78,12 @@ pub struct PerceptionActor {
     state: Arc<Mutex<State>>,
     frames: Option<FrameSubscriber>,
     inbox: UnboundedSender<DriverEvent>,
+    step_span: StepSpan,
 }
 
 impl PerceptionActor {
     /// A Perception actor starting at `start` (floor point), reading `frames`, publishing on
-    /// `grids`, reporting to `inbox`.
+    /// `grids`, reporting to `inbox`; frames are traced under the step in `step_span`.
     ///
     /// # Errors
     /// [`ActorError::Map`] when the map cannot be set up.
@@ -94,6 +98,7 @@ impl PerceptionActor {
         grids: BlobPublisher<OccupancyHeader>,
         inbox: UnboundedSender<DriverEvent>,
         fault: FaultPlan,
+        step_span: StepSpan,
     ) -> Result<Self, ActorError> {
         use rand::SeedableRng as _;
         let map = FreeSpaceMap::new(&cfg.map, &cfg.agent, &start).map_err(map_err)?;
@@ -114,6 +119,7 @@ impl PerceptionActor {
             state: Arc::new(Mutex::new(state)),
             frames: Some(frames),
             inbox,
+            step_span,
         })
     }
 }
@@ -260,6 +266,7 @@ impl Actor for PerceptionActor {
         };
         let state = self.state.clone();
         let inbox = self.inbox.clone();
+        let step_span = self.step_span.clone();
         ctx.spawn(actix::fut::wrap_future(async move {
             loop {
                 let frame = match frames.recv().await {
@@ -273,7 +280,10 @@ impl Actor for PerceptionActor {
                     }
                 };
                 let st = state.clone();
-                match blocking(NAME, move || process(&st, frame)).await {
+                let h = *frame.header();
+                let span = tracing::info_span!(parent: &step_span.current(), "actor.perception",
+                    kind = "frame", episode = h.episode, step = h.step, view = h.view);
+                match traced_blocking(NAME, span, move || process(&st, frame)).await {
                     Ok(Some(ev)) => {
                         if inbox.send(ev).is_err() {
                             return;
@@ -295,7 +305,9 @@ impl Handler<PlanHop> for PerceptionActor {
 
     fn handle(&mut self, msg: PlanHop, _ctx: &mut Context<Self>) -> Self::Result {
         let state = self.state.clone();
-        Box::pin(blocking(NAME, move || {
+        let span = tracing::info_span!(parent: &msg.parent, "actor.perception", kind = "plan_hop",
+            step = msg.step);
+        Box::pin(traced_blocking(NAME, span, move || {
             let st = lock(&state);
             let Some(pg) = &st.planning else {
                 return Ok(None);
@@ -332,7 +344,8 @@ impl Handler<Moved> for PerceptionActor {
 
     fn handle(&mut self, msg: Moved, _ctx: &mut Context<Self>) -> Self::Result {
         let state = self.state.clone();
-        Box::pin(blocking(NAME, move || {
+        let span = tracing::info_span!(parent: &msg.parent, "actor.perception", kind = "moved");
+        Box::pin(traced_blocking(NAME, span, move || {
             let mut st = lock(&state);
             st.map.mark_explored_near(&msg.position);
             Ok(st.map.heap_bytes() + st.memory.image_bytes())

@@ -3,6 +3,8 @@
 //! share one shape — a call through the process-wide gateway — and differ by role, so they are
 //! one generic actor with a role marker. Handlers return a non-atomic future: the mailbox keeps
 //! answering while many calls are in flight (DESIGN.md: `AtomicResponse` would serialise them).
+//! Each call runs in an `actor.vlm` span (under the driver's step span carried in the message),
+//! which encloses the gateway's `vlm.call` span.
 
 use crate::messages::{Ask, CallOutcome, Stop};
 use crate::supervise::{FaultPlan, panic_message};
@@ -11,6 +13,7 @@ use futures_util::FutureExt as _;
 use scope_vlm::Gateway;
 use std::marker::PhantomData;
 use std::sync::Arc;
+use tracing::Instrument as _;
 
 /// A role of a VLM-calling actor.
 pub trait Role: Unpin + 'static {
@@ -76,6 +79,8 @@ impl<R: Role> Handler<Ask> for VlmActor<R> {
         let gateway = self.gateway.clone();
         let fault = self.fault.clone();
         let kind = msg.request.kind;
+        let span = tracing::info_span!(parent: &msg.parent, "actor.vlm", kind = kind.as_str(),
+            role = R::NAME, step = msg.step);
         let fut = async move {
             fault.check(R::NAME, msg.step);
             let started = tokio::time::Instant::now();
@@ -99,7 +104,8 @@ impl<R: Role> Handler<Ask> for VlmActor<R> {
                     panic: None,
                 },
             }
-        };
+        }
+        .instrument(span);
         Box::pin(
             std::panic::AssertUnwindSafe(fut)
                 .catch_unwind()
