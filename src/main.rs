@@ -24,6 +24,9 @@ struct Cli {
     /// More logging (-v info, -vv debug); RUST_LOG overrides.
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
     verbose: u8,
+    /// Write a Chrome trace (JSON, open in Perfetto) of the run's spans to FILE.
+    #[arg(long, global = true, value_name = "FILE")]
+    trace_chrome: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -56,8 +59,32 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    cmd::logging::init(cli.verbose);
-    let result = match cli.command {
+    let telemetry = cmd::telemetry::load(cli.config.as_deref(), &cli.set)
+        .and_then(|cfg| cmd::telemetry::init(cli.verbose, cli.trace_chrome.as_deref(), &cfg));
+    let guard = match telemetry {
+        Ok(g) => g,
+        Err(err) => return report(&err),
+    };
+    let code = match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => report(&err),
+    };
+    // Flushes the Chrome trace and shuts OTLP down (bounded) on every path out of `main`.
+    drop(guard);
+    code
+}
+
+/// Prints a failure with its context chain and maps it to its exit code.
+fn report(err: &cmd::Failure) -> ExitCode {
+    eprintln!("error: {}", err.error);
+    for cause in err.error.chain().skip(1) {
+        eprintln!("  caused by: {cause}");
+    }
+    ExitCode::from(err.code)
+}
+
+fn run(cli: Cli) -> cmd::CmdResult {
+    match cli.command {
         Command::Eval(args) if !args.variants.is_empty() || args.seeds > 1 => {
             cmd::eval::run_matrix(cli.config.as_deref(), &cli.set, &args)
         }
@@ -65,16 +92,6 @@ fn main() -> ExitCode {
             .and_then(|cfg| cmd::eval::run_eval(args, cfg))
             .map(|_| ()),
         other => run_other(other, cli.config.as_deref(), &cli.set),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(err) => {
-            eprintln!("error: {}", err.error);
-            for cause in err.error.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
-            }
-            ExitCode::from(err.code)
-        }
     }
 }
 

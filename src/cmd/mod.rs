@@ -4,9 +4,9 @@ pub mod bench;
 pub mod config;
 pub mod episodes;
 pub mod eval;
-pub mod logging;
 pub mod report;
 pub mod scene;
+pub mod telemetry;
 pub mod vlm_sim;
 
 use scope_core::ScopeConfig;
