@@ -210,7 +210,7 @@ fn chrome_trace_holds_the_span_tree_of_a_run() {
         "actor.vlm",
     ] {
         assert!(
-            contained(&evs, "step", |e| e.name == actor) >= 1,
+            contained(&evs, "step", |e| in_step(e) && e.name == actor) >= 1,
             "no `{actor}` span inside a step"
         );
     }
