@@ -1,13 +1,17 @@
-//! The Prometheus recorder for `scope serve` (placeholder until the telemetry module lands).
+//! The Prometheus recorder behind `scope serve`'s `/metrics`.
 
-use super::CmdResult;
+use super::{Classify as _, CmdResult};
+use std::sync::Arc;
 
-/// Installs the process's metrics recorder and returns its renderer.
+/// Installs the process's metrics recorder (explicit histogram buckets from `[telemetry]`) and
+/// returns its renderer.
 ///
 /// # Errors
-/// When a recorder is already installed.
-pub fn recorder() -> CmdResult<scope_serve::api::MetricsRender> {
-    Err(super::failed(anyhow::anyhow!(
-        "metrics recorder not wired yet"
-    )))
+/// When a recorder is already installed (exit 1).
+pub fn recorder(
+    cfg: &scope_core::config::TelemetryConfig,
+) -> CmdResult<scope_serve::api::MetricsRender> {
+    let handle = super::telemetry::install_prometheus(cfg)
+        .work_ctx(|| "cannot install the metrics recorder".to_owned())?;
+    Ok(Arc::new(move || handle.render()))
 }

@@ -4,11 +4,11 @@ pub mod bench;
 pub mod config;
 pub mod episodes;
 pub mod eval;
-pub mod logging;
 pub mod metrics;
 pub mod report;
 pub mod scene;
 pub mod serve;
+pub mod telemetry;
 pub mod vlm_sim;
 
 use scope_core::ScopeConfig;

@@ -42,7 +42,7 @@ pub fn run(
     let token = std::env::var(&cfg.daemon.token_env)
         .ok()
         .filter(|t| !t.is_empty());
-    let metrics = super::metrics::recorder()?;
+    let metrics = super::metrics::recorder(&cfg.telemetry)?;
     let opts = scope_serve::ServeOptions {
         base_file: file,
         base_sets: sets,
