@@ -586,6 +586,9 @@ pub struct SurrogateConfig {
     pub latency_validate_s: f32,
     /// Mean latency of an answer-judge call (seconds; not measured, assumed 2.0).
     pub latency_judge_s: f32,
+    /// Mean latency of a blind-answer call, the question alone with no images (seconds; not
+    /// measured, assumed 2.0 like the judge's, another short text-only call).
+    pub latency_blind_s: f32,
     /// The `oracle` profile.
     pub oracle: NoiseProfile,
     /// The `strong` profile.
@@ -609,6 +612,7 @@ impl Default for SurrogateConfig {
             latency_prefilter_s: 1.7,
             latency_validate_s: 3.4,
             latency_judge_s: 2.0,
+            latency_blind_s: 2.0,
             oracle: NoiseProfile::default(),
             strong: NoiseProfile {
                 miss_rate: 0.1,
@@ -771,6 +775,7 @@ impl VlmConfig {
             ("vlm.surrogate.latency_prefilter_s", s.latency_prefilter_s),
             ("vlm.surrogate.latency_validate_s", s.latency_validate_s),
             ("vlm.surrogate.latency_judge_s", s.latency_judge_s),
+            ("vlm.surrogate.latency_blind_s", s.latency_blind_s),
         ] {
             check(key, v, v.is_finite() && v >= 0.0, "must be >= 0")?;
         }
@@ -1857,11 +1862,17 @@ pub struct EvalConfig {
     /// Equal-width confidence bins over [0, 100] % for the expected calibration error and the
     /// reliability diagram (METHOD.md §10: 10).
     pub success_bins: usize,
+    /// Asks per answer-judge or blind-answer call of A-EQA scoring, counting re-asks after an
+    /// unusable answer (at least 1).
+    pub judge_max_asks: u32,
 }
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { success_bins: 10 }
+        Self {
+            success_bins: 10,
+            judge_max_asks: 3,
+        }
     }
 }
 
@@ -1876,6 +1887,12 @@ impl EvalConfig {
             self.success_bins,
             (1..=1000).contains(&self.success_bins),
             "must be in 1..=1000",
+        )?;
+        check(
+            "eval.judge_max_asks",
+            self.judge_max_asks,
+            (1..=20).contains(&self.judge_max_asks),
+            "must be in 1..=20",
         )
     }
 }

@@ -840,6 +840,29 @@ pub fn parse_judge(text: &str) -> Result<u8, ParseError> {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Blind answer
+
+/// Parses a blind answer: the text after an `Answer:` label, or else the last line of the
+/// answer (a preamble comes first, the answer last). Quotes and emphasis are trimmed.
+///
+/// # Errors
+/// [`ParseError`] when the answer is empty.
+pub fn parse_blind_answer(text: &str) -> Result<String, ParseError> {
+    let all = lines(text);
+    let answer = labelled(&all, &["answer"]).or_else(|| {
+        all.last()
+            .map(|l| trim_answer(after_label(l).map_or(l.as_str(), |(_, rest)| rest)))
+    });
+    match answer.filter(|a| !a.is_empty()) {
+        Some(a) => Ok(a),
+        None => Err(err(
+            "blind answer is empty",
+            "Give your best guess as `Answer: <a short answer>`.",
+        )),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1118,6 +1141,32 @@ mod tests {
         assert!(parse_judge("Mark: 2.5").is_err());
     }
 
+    #[test]
+    fn blind_answer_corpus() {
+        for (t, a) in [
+            ("Answer: In the kitchen", "In the kitchen"),
+            ("**Answer:** Two", "Two"),
+            ("Sure! Here is my guess.\nAnswer: \"Yes\"", "Yes"),
+            ("ANSWER: WOOD", "WOOD"),
+            ("Probably the living room", "Probably the living room"),
+            ("I cannot see the house.\nMy guess: white", "white"),
+        ] {
+            assert_eq!(
+                parse_blind_answer(t).unwrap_or_else(|e| panic!("{t}: {e}")),
+                a,
+                "{t}"
+            );
+        }
+        assert!(parse_blind_answer("").is_err());
+        assert!(
+            parse_blind_answer("Answer:")
+                .unwrap_err()
+                .note
+                .contains("Answer:")
+        );
+        assert!(parse_blind_answer("**  **").is_err());
+    }
+
     fn decorate(core: &str, style: u8, preamble: bool) -> String {
         let c = match style % 4 {
             0 => core.to_owned(),
@@ -1143,6 +1192,7 @@ mod tests {
             let _ = parse_decision_eqa(&s, 2, 2);
             let _ = parse_validate(&s);
             let _ = parse_judge(&s);
+            let _ = parse_blind_answer(&s);
         }
 
         #[test]
@@ -1161,6 +1211,7 @@ mod tests {
             let _ = parse_decision_eqa(&s, 2, 2);
             let _ = parse_validate(&s);
             let _ = parse_judge(&s);
+            let _ = parse_blind_answer(&s);
         }
 
         #[test]

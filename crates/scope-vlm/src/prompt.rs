@@ -74,6 +74,7 @@ fn embedded_source(kind: CallKind) -> &'static str {
         CallKind::DecisionEqa => include_str!("../../../prompts/decision-eqa.j2"),
         CallKind::Validate => include_str!("../../../prompts/validate.j2"),
         CallKind::AnswerJudge => include_str!("../../../prompts/answer-judge.j2"),
+        CallKind::BlindAnswer => include_str!("../../../prompts/blind-answer.j2"),
     }
 }
 
@@ -267,6 +268,15 @@ pub struct JudgePrompt {
     pub extra_answers: Vec<String>,
     /// The answer to mark.
     pub candidate: String,
+}
+
+/// A blind-answer call (METHOD.md §10): the question alone, with no images, for an A-EQA
+/// question the agent left unanswered. It carries no reference answer, so not even a surrogate
+/// can ground its answer.
+#[derive(Clone, Debug)]
+pub struct BlindAnswerPrompt {
+    /// The question.
+    pub question: String,
 }
 
 /// Images a prompt places, by id.
@@ -493,10 +503,28 @@ impl Prompt for JudgePrompt {
     }
 }
 
+impl Prompt for BlindAnswerPrompt {
+    fn kind(&self) -> CallKind {
+        CallKind::BlindAnswer
+    }
+    fn build(&self, _images: &mut ImageTable) -> (Value, Grounding) {
+        let ctx = json!({ "question": self.question });
+        let g = Grounding {
+            question: Some(QuestionGrounding {
+                question: self.question.clone(),
+                answer: None,
+                instances: Vec::new(),
+            }),
+            ..Grounding::default()
+        };
+        (ctx, g)
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The set
 
-/// The six compiled templates.
+/// The compiled templates, one per call kind.
 #[derive(Debug)]
 pub struct PromptSet {
     env: Environment<'static>,
@@ -826,6 +854,9 @@ pub fn samples() -> Vec<Box<dyn Prompt>> {
         extra_answers: vec!["navy".into()],
         candidate: "dark blue".into(),
     }));
+    out.push(Box::new(BlindAnswerPrompt {
+        question: "What colour is the sofa?".into(),
+    }));
     out
 }
 
@@ -919,6 +950,25 @@ mod tests {
         let e = PromptSet::from_dir(dir.path()).unwrap_err();
         assert!(matches!(e, PromptError::Read { .. }), "{e}");
         assert!(e.to_string().contains("validate.j2"), "{e}");
+    }
+
+    #[test]
+    fn blind_answer_renders_the_question_with_no_images_and_no_reference() {
+        let set = PromptSet::embedded().unwrap();
+        let p = BlindAnswerPrompt {
+            question: "How many chairs are there in the kitchen?".into(),
+        };
+        let r = set.request(&p, Sampling::default()).unwrap();
+        assert_eq!(r.kind, CallKind::BlindAnswer);
+        assert_eq!(r.image_count(), 0);
+        assert!(r.parts.iter().all(|p| matches!(p, Part::Text(_))));
+        assert!(texts(&r).contains("How many chairs are there in the kitchen?"));
+        assert!(texts(&r).contains("Answer:"));
+        assert!(r.grounding.images.is_empty());
+        let q = r.grounding.question.as_ref().unwrap();
+        assert_eq!(q.answer, None);
+        assert!(q.instances.is_empty());
+        assert!(r.grounding.references.is_empty() && r.grounding.candidate.is_none());
     }
 
     #[test]

@@ -8,7 +8,7 @@ use sha2::{Digest, Sha256};
 use std::fmt;
 use std::sync::{Arc, OnceLock};
 
-/// The six kinds of VLM call (METHOD.md §6–§10).
+/// The seven kinds of VLM call (METHOD.md §6–§10).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum CallKind {
@@ -24,17 +24,21 @@ pub enum CallKind {
     Validate,
     /// LLM-Match judge: a mark 1–5 (§10).
     AnswerJudge,
+    /// Blind answer: the question alone, no images; the fallback of an A-EQA question the agent
+    /// left unanswered (§10).
+    BlindAnswer,
 }
 
 impl CallKind {
     /// Every kind, in a fixed order.
-    pub const ALL: [CallKind; 6] = [
+    pub const ALL: [CallKind; 7] = [
         CallKind::Potential,
         CallKind::Prefilter,
         CallKind::DecisionGoat,
         CallKind::DecisionEqa,
         CallKind::Validate,
         CallKind::AnswerJudge,
+        CallKind::BlindAnswer,
     ];
 
     /// The kind's name (`decision-goat`), also its template's file stem.
@@ -46,6 +50,7 @@ impl CallKind {
             CallKind::DecisionEqa => "decision-eqa",
             CallKind::Validate => "validate",
             CallKind::AnswerJudge => "answer-judge",
+            CallKind::BlindAnswer => "blind-answer",
         }
     }
 }
@@ -244,6 +249,12 @@ impl Sampling {
         }
     }
 
+    /// Blind-answer sampling from `[vlm]`: the navigation sampling, since a blind answer stands
+    /// in for the answer the agent did not give.
+    pub fn blind(cfg: &scope_core::config::VlmConfig) -> Self {
+        Self::navigation(cfg)
+    }
+
     /// Answer-judge sampling from `[vlm]`.
     pub fn judge(cfg: &scope_core::config::VlmConfig) -> Self {
         Self {
@@ -367,7 +378,8 @@ pub struct Grounding {
     pub top_k: u32,
     /// Validate: the chosen object.
     pub chosen: Option<ChosenGrounding>,
-    /// A-EQA decision and judge: the question.
+    /// A-EQA decision, judge and blind answer: the question (a blind answer's carries neither the
+    /// reference answer nor instances).
     pub question: Option<QuestionGrounding>,
     /// Judge: the reference answer and extra answers.
     pub references: Vec<String>,

@@ -9,6 +9,9 @@
 //!   `time_scale`, slept with `tokio::time::sleep` (so paused-time tests run instantly).
 //! - **Faults**: 429 with `Retry-After`, 500, hangs (timeouts), truncated bodies, drawn per
 //!   attempt.
+//! - **Blind answers** ([`CallKind::BlindAnswer`]): a guess from the question's wording and the
+//!   priors alone (the request carries no reference answer, and the surrogate ignores one if it
+//!   is there), so an unanswered question's fallback scores what a model that cannot see scores.
 //! - **Determinism**: the answer and latency are functions of `(seed, request)` only
 //!   ([`VlmRequest::surrogate_key`], which names images by id so the HTTP server gives the same
 //!   answers); faults are functions of `(seed, request, attempt number)`.
@@ -44,6 +47,12 @@ pub enum Fault {
 const STRUCTURE: &[&str] = &[
     "wall", "floor", "ceiling", "door", "doorway", "window", "rug", "carpet",
 ];
+
+/// Colours a blind guess picks from (the commonest furniture colours).
+const BLIND_COLOURS: &[&str] = &["White", "Brown", "Black", "Grey"];
+
+/// Materials a blind guess picks from.
+const BLIND_MATERIALS: &[&str] = &["Wood", "Metal", "Fabric"];
 
 /// The grounded surrogate VLM.
 #[derive(Debug)]
@@ -90,6 +99,7 @@ impl Surrogate {
             CallKind::Prefilter => self.cfg.latency_prefilter_s,
             CallKind::Validate => self.cfg.latency_validate_s,
             CallKind::AnswerJudge => self.cfg.latency_judge_s,
+            CallKind::BlindAnswer => self.cfg.latency_blind_s,
         } as f64
             * self.cfg.time_scale as f64;
         if mean <= 0.0 {
@@ -260,6 +270,7 @@ impl Answerer<'_> {
             CallKind::DecisionEqa => self.decision_eqa(rng),
             CallKind::Validate => self.validate(rng),
             CallKind::AnswerJudge => self.judge(rng),
+            CallKind::BlindAnswer => self.blind(rng),
         };
         self.style(lines, rng)
     }
@@ -778,6 +789,108 @@ impl Answerer<'_> {
         ]
     }
 
+    /// A blind answer: a guess from the question's wording and the priors only. The grounding's
+    /// reference answer and answer instances are never read, so the guess is right only when
+    /// commonsense is (a bed is in the bedroom), never because the surrogate knows the house.
+    fn blind(&self, rng: &mut ChaCha8Rng) -> Vec<String> {
+        let question = self.g.question.as_ref().map_or("", |q| q.question.as_str());
+        let w: Vec<String> = question
+            .split(|c: char| !c.is_alphanumeric())
+            .filter(|x| !x.is_empty())
+            .map(str::to_lowercase)
+            .collect();
+        let has = |x: &str| w.iter().any(|y| y == x);
+        let first = w.first().map_or("", String::as_str);
+        let category = self.mentioned_category(&w);
+        let room = self.mentioned_room(&w);
+        let unknown = || "I cannot tell without seeing the house".to_owned();
+        let guess = if first == "where" {
+            category
+                .and_then(|c| self.likeliest_room(c))
+                .map_or_else(unknown, |r| format!("In the {}", r.replace('_', " ")))
+        } else if first == "how" && w.get(1).is_some_and(|x| x == "many") {
+            let u: f32 = rng.random();
+            if u < 0.6 {
+                "One"
+            } else if u < 0.9 {
+                "Two"
+            } else {
+                "Three"
+            }
+            .to_owned()
+        } else if matches!(first, "is" | "are" | "does" | "do" | "can" | "was") {
+            if rng.random::<bool>() { "Yes" } else { "No" }.to_owned()
+        } else if has("colour") || has("color") {
+            BLIND_COLOURS[rng.random_range(0..BLIND_COLOURS.len())].to_owned()
+        } else if has("made") {
+            BLIND_MATERIALS[rng.random_range(0..BLIND_MATERIALS.len())].to_owned()
+        } else if has("standing") {
+            let on = category.and_then(|c| {
+                c.placement.iter().find_map(|p| match p {
+                    scope_core::priors::Placement::On(list) => list.first().cloned(),
+                    _ => None,
+                })
+            });
+            format!(
+                "On the {}",
+                on.unwrap_or_else(|| "floor".into()).replace('_', " ")
+            )
+        } else if first == "what"
+            && category.is_none()
+            && let Some(room) = room
+        {
+            self.commonest_in(room)
+                .map_or_else(unknown, |c| format!("The {}", c.replace('_', " ")))
+        } else {
+            unknown()
+        };
+        vec![format!("Answer: {guess}")]
+    }
+
+    /// The first category the question names (two-word names first, plurals accepted).
+    fn mentioned_category(&self, w: &[String]) -> Option<&scope_core::priors::CategoryPrior> {
+        let resolve = |name: &str| {
+            self.priors
+                .resolve(name)
+                .or_else(|| name.strip_suffix('s').and_then(|n| self.priors.resolve(n)))
+        };
+        (0..w.len()).find_map(|i| {
+            w.get(i + 1)
+                .and_then(|next| resolve(&format!("{} {next}", w[i])))
+                .or_else(|| resolve(&w[i]))
+        })
+    }
+
+    /// The room type the question names, if any (`living room` → `living_room`).
+    fn mentioned_room(&self, w: &[String]) -> Option<&str> {
+        let rooms = &self.priors.room_region_counts;
+        (0..w.len()).find_map(|i| {
+            let two = w.get(i + 1).map(|next| format!("{}_{next}", w[i]));
+            two.and_then(|k| rooms.get_key_value(&k))
+                .or_else(|| rooms.get_key_value(&w[i]))
+                .map(|(k, _)| k.as_str())
+        })
+    }
+
+    /// The room type where a category is most often present.
+    fn likeliest_room<'p>(&self, c: &'p scope_core::priors::CategoryPrior) -> Option<&'p str> {
+        c.p_present
+            .iter()
+            .filter(|(_, p)| **p > 0.0)
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(k, _)| k.as_str())
+    }
+
+    /// The category most often present in a room type.
+    fn commonest_in(&self, room: &str) -> Option<&str> {
+        self.priors
+            .categories
+            .iter()
+            .filter(|c| c.p_in(room) > 0.0 && !STRUCTURE.contains(&c.category.as_str()))
+            .max_by(|a, b| a.p_in(room).total_cmp(&b.p_in(room)))
+            .map(|c| c.category.as_str())
+    }
+
     fn malformed(&self, kind: CallKind, rng: &mut ChaCha8Rng) -> String {
         let alt = rng.random::<bool>();
         match kind {
@@ -804,6 +917,7 @@ impl Answerer<'_> {
             }
             CallKind::Validate => "It is hard to say from this picture.".into(),
             CallKind::AnswerJudge => "Mark: 9".into(),
+            CallKind::BlindAnswer => "Answer:".into(),
         }
     }
 
@@ -1183,6 +1297,105 @@ mod tests {
             .count();
         assert!((150..250).contains(&none), "{none}");
         assert!((60..140).contains(&rl), "{rl}");
+    }
+
+    #[test]
+    fn blind_answers_are_deterministic_guesses_that_never_see_the_reference() {
+        let set = set();
+        let blind = |s: &Surrogate, q: &str| {
+            let r = set
+                .request(
+                    &BlindAnswerPrompt { question: q.into() },
+                    Sampling::default(),
+                )
+                .unwrap();
+            parse_blind_answer(&s.answer(&r).text).unwrap()
+        };
+        let q = "What colour is the sofa in the living room?";
+        // Grounded, the surrogate knows the sofa is turquoise; blind, it cannot.
+        let oracle = Surrogate::new(&cfg(NoiseProfileKind::Oracle));
+        let grounded = set
+            .request(
+                &DecisionEqaPrompt {
+                    question: q.into(),
+                    answer: Some("Turquoise".into()),
+                    answer_instances: vec![InstanceId(3)],
+                    forward: None,
+                    snapshots: goat(Goal::object("sofa")).snapshots,
+                    frontiers: vec![],
+                    note: None,
+                },
+                Sampling::default(),
+            )
+            .unwrap();
+        assert!(oracle.answer(&grounded).text.contains("Turquoise"));
+        for seed in 0..20 {
+            for profile in [NoiseProfileKind::Strong, NoiseProfileKind::Weak] {
+                let mut c = cfg(profile);
+                c.seed = seed;
+                let (a, b) = (Surrogate::new(&c), Surrogate::new(&c));
+                let r = set
+                    .request(
+                        &BlindAnswerPrompt { question: q.into() },
+                        Sampling::default(),
+                    )
+                    .unwrap();
+                assert_eq!(a.answer(&r), b.answer(&r), "seed {seed}");
+                assert!(
+                    !a.answer(&r).text.to_lowercase().contains("turquoise"),
+                    "seed {seed}: {}",
+                    a.answer(&r).text
+                );
+            }
+        }
+        // Even a blind request that (wrongly) carries the reference and the answer's view in its
+        // grounding is answered from the question alone.
+        let mut leaky = set
+            .request(
+                &BlindAnswerPrompt { question: q.into() },
+                Sampling::default(),
+            )
+            .unwrap();
+        let answer_view = img(1, &[(3, "sofa", 0.3)], Some("living_room"));
+        leaky.grounding.images = vec![answer_view.grounding()];
+        if let Some(g) = leaky.grounding.question.as_mut() {
+            g.answer = Some("Turquoise".into());
+            g.instances = vec![InstanceId(3)];
+        }
+        leaky.grounding.references = vec!["Turquoise".into()];
+        assert!(!oracle.answer(&leaky).text.contains("Turquoise"));
+        // Commonsense still answers what commonsense can.
+        assert_eq!(blind(&oracle, "Where is the bed?"), "In the bedroom");
+        assert_eq!(
+            blind(&oracle, "What is the lamp in the bedroom standing on?"),
+            "On the nightstand"
+        );
+        assert!(
+            ["Yes", "No"]
+                .contains(&blind(&oracle, "Is the tv in the living room switched on?").as_str())
+        );
+        assert!(
+            ["One", "Two", "Three"]
+                .contains(&blind(&oracle, "How many chairs are there in the kitchen?").as_str())
+        );
+        assert_eq!(
+            blind(
+                &oracle,
+                "What is the red wooden object next to the sofa in the living room?"
+            ),
+            "I cannot tell without seeing the house"
+        );
+        // Blind calls have their own latency mean.
+        let mut slow = cfg(NoiseProfileKind::Oracle);
+        slow.latency_blind_s = 0.0;
+        let r = set
+            .request(
+                &BlindAnswerPrompt { question: q.into() },
+                Sampling::default(),
+            )
+            .unwrap();
+        assert_eq!(Surrogate::new(&slow).latency(&r), Duration::ZERO);
+        assert!(oracle.latency(&r) > Duration::ZERO);
     }
 
     #[test]
