@@ -434,74 +434,32 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult<String> {
 }
 
 /// The evaluation metrics beyond the summary: ECE of the final choices (GOAT) and LLM-Match /
-/// LLM-SPL with the judge (A-EQA).
-#[derive(Debug, serde::Serialize)]
-pub(crate) struct EvalMetrics {
-    goat: scope_eval::metrics::GoatMetrics,
-    pub(crate) calibration: Option<scope_eval::metrics::Calibration>,
-    pub(crate) llm_match: Option<scope_eval::metrics::LlmMatch>,
-    marks: Vec<Option<u8>>,
-    unmarked: usize,
-}
+/// LLM-SPL with the judge and the blind-answer fallback (A-EQA); computed by the library.
+pub(crate) type EvalMetrics = scope_eval::evaluation::Evaluation;
 
+/// [`scope_eval::evaluation::evaluate`] for the CLI: builds the judge's gateway and prompts from
+/// `cfg.vlm` and a current-thread runtime to drive it, only when the records hold A-EQA
+/// questions (otherwise no VLM is needed).
 pub(crate) fn evaluation_metrics(
     cfg: &ScopeConfig,
     episodes: &[EpisodeRecord],
 ) -> CmdResult<EvalMetrics> {
-    use scope_eval::metrics::{JudgedQuestion, goat_calibration, goat_metrics, llm_match};
-    use scope_runtime::spec::GoalKindTag;
-    let subs: Vec<_> = episodes.iter().flat_map(|e| e.subtasks.clone()).collect();
-    let goat = goat_metrics(&subs);
-    let has_goat = subs.iter().any(|s| s.goal_type != GoalKindTag::Question);
-    let calibration = if has_goat {
-        Some(goat_calibration(&subs, cfg.eval.success_bins).work_ctx(|| "ECE".to_owned())?)
-    } else {
-        None
-    };
-    let questions: Vec<_> = subs
-        .iter()
-        .filter(|s| s.goal_type == GoalKindTag::Question)
-        .cloned()
-        .collect();
-    let (llm, marks) = if questions.is_empty() {
-        (None, Vec::new())
-    } else {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .work_ctx(|| "cannot start the judge's runtime".to_owned())?;
-        let marks = rt.block_on(async {
-            let gateway = scope_vlm::Gateway::from_config(&cfg.vlm)
-                .map_err(|e| failed(anyhow::anyhow!("cannot set up the judge: {e}")))?;
-            let prompts = scope_vlm::prompt::PromptSet::from_config(&cfg.vlm)
-                .map_err(|e| failed(anyhow::anyhow!("cannot load the prompts: {e}")))?;
-            let sampling = scope_vlm::Sampling::judge(&cfg.vlm);
-            Ok::<_, super::Failure>(
-                scope_eval::judge::judge_answers(&gateway, &prompts, &sampling, &questions, 3)
-                    .await,
-            )
-        })?;
-        let judged: Vec<JudgedQuestion> = questions
-            .iter()
-            .zip(&marks)
-            .map(|(q, m)| JudgedQuestion::from_record(q, *m, None))
-            .collect();
-        (
-            Some(llm_match(&judged).work_ctx(|| "LLM-Match".to_owned())?),
-            marks,
-        )
-    };
-    let unmarked = questions
-        .iter()
-        .zip(&marks)
-        .filter(|(q, m)| q.answer.is_some() && m.is_none())
-        .count();
-    Ok(EvalMetrics {
-        goat,
-        calibration,
-        llm_match: llm,
-        marks,
-        unmarked,
+    use scope_eval::evaluation::{evaluate, evaluate_offline, needs_vlm};
+    if !needs_vlm(episodes) {
+        return evaluate_offline(cfg, episodes).work_ctx(|| "evaluation metrics".to_owned());
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .work_ctx(|| "cannot start the judge's runtime".to_owned())?;
+    rt.block_on(async {
+        let gateway = scope_vlm::Gateway::from_config(&cfg.vlm)
+            .map_err(|e| failed(anyhow::anyhow!("cannot set up the judge: {e}")))?;
+        let prompts = scope_vlm::prompt::PromptSet::from_config(&cfg.vlm)
+            .map_err(|e| failed(anyhow::anyhow!("cannot load the prompts: {e}")))?;
+        evaluate(cfg, &gateway, &prompts, episodes)
+            .await
+            .work_ctx(|| "evaluation metrics".to_owned())
     })
 }
 
@@ -662,12 +620,13 @@ fn execute(
     }
     if let Some(m) = &metrics.llm_match {
         println!(
-            "LLM-Match {:.1}, LLM-SPL {:.1} ({} questions, {} unanswered, {} unmarked)",
+            "LLM-Match {:.1}, LLM-SPL {:.1} ({} questions, {} unanswered, {} scored by a blind answer, {} unmarked)",
             m.llm_match,
             m.llm_spl,
             m.questions,
             m.questions - m.answered,
-            metrics.unmarked
+            m.blind_fallbacks,
+            m.unscored
         );
     }
     println!("results: {} (store {})", out.display(), db.display());

@@ -4,6 +4,10 @@
 //! - [`metrics`]: SR and SPL (overall, per goal type, success-by-snapshot), LLM-Match and
 //!   LLM-SPL, ECE with its reliability table, VLM calls/tokens/cost per episode. Pure functions
 //!   over the records of `scope-runtime`; never NaN.
+//! - [`judge`] and [`blind`]: the A-EQA judge's marks through the VLM gateway, and the blind
+//!   answers (question only, no images) that score the questions the agent left unanswered.
+//! - [`evaluation`]: everything above over a run's episodes in one `async` call
+//!   ([`evaluation::evaluate`]), on the caller's runtime, as `metrics.json` holds it.
 //! - [`stats`]: mean ± sample standard deviation over seeds, Student's and Welch's unpaired
 //!   two-tailed t-tests.
 //! - [`store`]: the result store (SQLite in WAL mode): runs, episodes, subtasks, decisions and
@@ -11,10 +15,12 @@
 //!   can be resumed from [`store::Store::finished_episodes`].
 //!
 //! How to use it: open a [`store::Store`], `create_run`, `record_episode` as episodes finish,
-//! then read `episodes(run_id)` back and feed the subtasks to [`metrics`]. Reports, plots and
-//! the CLI wiring live above this crate.
+//! then read `episodes(run_id)` back and pass them to [`evaluation::evaluate`] (or feed the
+//! subtasks to [`metrics`] directly). Reports, plots and the CLI wiring live above this crate.
 #![warn(missing_docs)]
 
+pub mod blind;
+pub mod evaluation;
 pub mod judge;
 pub mod metrics;
 pub mod report;
