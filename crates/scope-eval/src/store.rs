@@ -1252,6 +1252,24 @@ mod tests {
         }
     }
 
+    /// `ep` as the store reads it back after recording it with `xs`: with those exchanges.
+    fn with_exchanges(mut ep: EpisodeRecord, xs: &[Exchange]) -> EpisodeRecord {
+        ep.exchanges = xs
+            .iter()
+            .map(|x| scope_runtime::record::ExchangeRecord {
+                seq: x.seq,
+                kind: x.kind.clone(),
+                latency_s: x.latency_s,
+                prompt_tokens: x.prompt_tokens,
+                completion_tokens: x.completion_tokens,
+                status: x.status.clone(),
+                response_text: x.response_text.clone(),
+                image_hashes: x.image_hashes.clone(),
+            })
+            .collect();
+        ep
+    }
+
     fn tmp() -> (tempfile::TempDir, PathBuf) {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("results.sqlite");
@@ -1315,7 +1333,8 @@ mod tests {
             .unwrap();
         store.record_episode("r1", &b, &[]).unwrap();
         // Read back by queue index, equal to what was written.
-        assert_eq!(store.episodes("r1").unwrap(), vec![b.clone(), a.clone()]);
+        let a_back = with_exchanges(a.clone(), &[exchange(0), exchange(1)]);
+        assert_eq!(store.episodes("r1").unwrap(), vec![b.clone(), a_back.clone()]);
         assert_eq!(
             store.finished_episodes("r1").unwrap(),
             BTreeSet::from([0, 3])
@@ -1329,7 +1348,7 @@ mod tests {
         drop(store);
         // Survives closing and reopening.
         let store = Store::open(&path).unwrap();
-        assert_eq!(store.episodes("r1").unwrap(), vec![b, a]);
+        assert_eq!(store.episodes("r1").unwrap(), vec![b, a_back]);
         assert_eq!(store.list_runs().unwrap(), vec![run]);
         let mode: String = store
             .conn
@@ -1425,7 +1444,10 @@ mod tests {
             ),
             "{err}"
         );
-        assert_eq!(store.episodes("r").unwrap(), vec![first]);
+        assert_eq!(
+            store.episodes("r").unwrap(),
+            vec![with_exchanges(first, &[exchange(0)])]
+        );
         assert_eq!(store.exchanges("r", 5).unwrap().len(), 1);
         // The same index in another run is a different episode.
         store.create_run(&run_row("r2")).unwrap();
@@ -1487,7 +1509,10 @@ mod tests {
         drop(store);
         // Not even a reopened connection sees the rolled-back work.
         let store = Store::open(&path).unwrap();
-        assert_eq!(store.episodes("r").unwrap(), vec![episode(0, 3)]);
+        assert_eq!(
+            store.episodes("r").unwrap(),
+            vec![with_exchanges(episode(0, 3), &[exchange(0)])]
+        );
     }
 
     #[test]
