@@ -457,11 +457,16 @@ fn dashboard_shows_the_live_map_and_refreshes_it_in_headless_chromium() {
     assert!(
         dom.contains(r#"class="live-map""#),
         "the rendered DOM has no live map: {}",
-        &dom[..dom.len().min(2000)]
+        dom.chars().take(2000).collect::<String>()
     );
 
     if let Ok(dest) = std::env::var("SCOPE_DASHBOARD_SHOT") {
-        std::fs::copy(&shot2_file, &dest).unwrap();
+        let dest = Path::new(&dest);
+        if let Some(parent) = dest.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).unwrap();
+        }
+        std::fs::copy(&shot2_file, dest)
+            .unwrap_or_else(|e| panic!("SCOPE_DASHBOARD_SHOT={}: {e}", dest.display()));
     }
 
     for (name, shot) in [("first", &shot1), ("second", &shot2)] {
