@@ -332,7 +332,7 @@ fn submit_streams_events_and_finishes_with_metrics() {
     assert_eq!(ep["state"], "recorded");
     let subs = ep["episode"]["subtasks"].as_array().unwrap();
     assert!(!subs.is_empty());
-    assert!(subs[0]["trajectory"].as_array().unwrap().len() >= 1);
+    assert!(!subs[0]["trajectory"].as_array().unwrap().is_empty());
     assert!(!ep["transcript"].as_array().unwrap().is_empty());
     // The event stream saw the run from queue to finish.
     wait_for(Duration::from_secs(10), "the finished event", || {

@@ -35,7 +35,7 @@ use tracing_subscriber::{Layer, Registry};
 /// scheduler / daemon gauges), the names the Grafana dashboard (config/grafana/scope.json) may
 /// use. Histograms are listed by their base name (`_bucket`, `_sum`, `_count` are added by the
 /// exporter).
-#[allow(dead_code)] // read by the dashboard test and by the daemon (not in this binary yet)
+#[cfg_attr(not(test), allow(dead_code))] // the list the Grafana dashboard test checks against
 pub const METRIC_NAMES: &[&str] = &[
     "scope_vlm_calls_in_flight",
     "scope_vlm_calls_total",
@@ -201,7 +201,6 @@ fn otlp_provider(cfg: &TelemetryConfig) -> anyhow::Result<SdkTracerProvider> {
 ///
 /// # Errors
 /// When the buckets are empty or a global recorder is already installed.
-#[allow(dead_code)] // called by the daemon (`scope serve`), which is not in this binary yet
 pub fn install_prometheus(cfg: &TelemetryConfig) -> anyhow::Result<PrometheusHandle> {
     PrometheusBuilder::new()
         .set_buckets_for_metric(

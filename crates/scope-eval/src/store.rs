@@ -1334,7 +1334,10 @@ mod tests {
         store.record_episode("r1", &b, &[]).unwrap();
         // Read back by queue index, equal to what was written.
         let a_back = with_exchanges(a.clone(), &[exchange(0), exchange(1)]);
-        assert_eq!(store.episodes("r1").unwrap(), vec![b.clone(), a_back.clone()]);
+        assert_eq!(
+            store.episodes("r1").unwrap(),
+            vec![b.clone(), a_back.clone()]
+        );
         assert_eq!(
             store.finished_episodes("r1").unwrap(),
             BTreeSet::from([0, 3])

@@ -76,15 +76,14 @@ fn control_error(e: ControlError) -> HttpResponse {
     error(status, e)
 }
 
-fn check_id(id: &str) -> Result<(), HttpResponse> {
-    if crate::auth::valid_run_id(id) {
-        Ok(())
-    } else {
-        Err(error(
+/// The 400 response for a malformed run id, or `None` when it is well formed.
+fn bad_id(id: &str) -> Option<HttpResponse> {
+    (!crate::auth::valid_run_id(id)).then(|| {
+        error(
             StatusCode::BAD_REQUEST,
             "run id must be 1-128 characters of [A-Za-z0-9_-]",
-        ))
-    }
+        )
+    })
 }
 
 fn store_error(e: scope_eval::store::StoreError) -> HttpResponse {
@@ -96,33 +95,27 @@ fn store_error(e: scope_eval::store::StoreError) -> HttpResponse {
     }
 }
 
-/// The metrics of a finished run: the summary (SR/SPL overall and per goal type, VLM usage),
-/// the GOAT metrics and the calibration of the final choices.
+/// The metrics of a finished run: the summary (SR/SPL overall and per goal type, VLM usage,
+/// wall time) and the evaluation (GOAT metrics, ECE of the final choices, and for A-EQA the
+/// judge's marks with blind-answer fallbacks, LLM-Match and LLM-SPL — judged through `gateway`,
+/// the run's shared gateway).
 ///
 /// # Errors
-/// A message when a metric cannot be computed.
+/// A message when the prompts cannot be loaded or a metric cannot be computed.
 pub async fn run_metrics(
     cfg: &ScopeConfig,
-    _gateway: &Gateway,
+    gateway: &Gateway,
     episodes: &[EpisodeRecord],
     wall_s: f64,
 ) -> Result<serde_json::Value, String> {
-    use scope_eval::metrics::{goat_calibration, goat_metrics};
-    let subs: Vec<_> = episodes.iter().flat_map(|e| e.subtasks.clone()).collect();
     let summary = RunSummary::of(episodes, wall_s);
-    let goat = goat_metrics(&subs);
-    let calibration = if subs
-        .iter()
-        .any(|s| s.goal_type != scope_runtime::spec::GoalKindTag::Question)
-    {
-        Some(goat_calibration(&subs, cfg.eval.success_bins).map_err(|e| e.to_string())?)
-    } else {
-        None
-    };
+    let prompts = scope_vlm::prompt::PromptSet::from_config(&cfg.vlm).map_err(|e| e.to_string())?;
+    let evaluation = scope_eval::evaluation::evaluate(cfg, gateway, &prompts, episodes)
+        .await
+        .map_err(|e| e.to_string())?;
     Ok(serde_json::json!({
         "summary": summary,
-        "goat": goat,
-        "calibration": calibration,
+        "evaluation": evaluation,
     }))
 }
 
@@ -248,7 +241,7 @@ struct EpisodeRow {
 }
 
 async fn get_run(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse {
-    if let Err(r) = check_id(&id) {
+    if let Some(r) = bad_id(&id) {
         return r;
     }
     let s = lock_store(&st.store);
@@ -295,7 +288,7 @@ async fn get_run(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse {
 }
 
 async fn list_episodes(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse {
-    if let Err(r) = check_id(&id) {
+    if let Some(r) = bad_id(&id) {
         return r;
     }
     match lock_store(&st.store).episodes(&id) {
@@ -319,7 +312,7 @@ async fn list_episodes(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse 
 
 async fn get_episode(st: Data<AppState>, path: UrlPath<(String, u32)>) -> HttpResponse {
     let (id, index) = path.into_inner();
-    if let Err(r) = check_id(&id) {
+    if let Some(r) = bad_id(&id) {
         return r;
     }
     let s = lock_store(&st.store);
@@ -347,7 +340,7 @@ async fn get_episode(st: Data<AppState>, path: UrlPath<(String, u32)>) -> HttpRe
 
 async fn live_map(st: Data<AppState>, path: UrlPath<(String, u32)>) -> HttpResponse {
     let (id, index) = path.into_inner();
-    if let Err(r) = check_id(&id) {
+    if let Some(r) = bad_id(&id) {
         return r;
     }
     match st.hub.live_png(&id, index) {
@@ -364,7 +357,7 @@ async fn live_map(st: Data<AppState>, path: UrlPath<(String, u32)>) -> HttpRespo
 }
 
 async fn cancel(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse {
-    if let Err(r) = check_id(&id) {
+    if let Some(r) = bad_id(&id) {
         return r;
     }
     match st.engine.cancel(&id).await {
@@ -374,7 +367,7 @@ async fn cancel(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse {
 }
 
 async fn resume(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse {
-    if let Err(r) = check_id(&id) {
+    if let Some(r) = bad_id(&id) {
         return r;
     }
     match st.engine.resume(&id).await {
@@ -390,7 +383,7 @@ struct EventsQuery {
 
 async fn events(st: Data<AppState>, q: Query<EventsQuery>) -> HttpResponse {
     if let Some(r) = &q.run
-        && let Err(resp) = check_id(r)
+        && let Some(resp) = bad_id(r)
     {
         return resp;
     }

@@ -2,7 +2,7 @@
 //! latest live map of every running episode (with its PNG rendered once per step, on demand),
 //! VLM calls in flight and latency by kind, recent errors, and the event stream the SSE route
 //! and the dashboard read. It also emits the daemon's Prometheus gauges and counters
-//! (`scope_episodes_*`, `scope_run_queue_depth`, `scope_runs`).
+//! (`scope_episodes_*`, `scope_run_queue_depth`).
 
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_runtime::live::{LiveFrontier, LiveMap};
