@@ -481,6 +481,7 @@ pub(crate) mod tests {
                 confidence: Some(60.0),
                 verdict: None,
                 reason: "looks promising".into(),
+                potentials: Vec::new(),
             }],
             vlm: VlmUsage::default(),
         }

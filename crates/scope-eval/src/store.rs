@@ -108,6 +108,7 @@ CREATE TABLE IF NOT EXISTS decisions (
     confidence    REAL,
     verdict       TEXT,
     reason        TEXT NOT NULL,
+    potentials_json TEXT NOT NULL DEFAULT '[]',
     PRIMARY KEY (run_id, episode_index, subtask, seq),
     FOREIGN KEY (run_id, episode_index, subtask)
         REFERENCES subtasks(run_id, episode_index, subtask) ON DELETE CASCADE
@@ -576,6 +577,22 @@ impl Store {
             .map_err(open_err)?;
         let tx = c.transaction().map_err(sq(&path))?;
         tx.execute_batch(SCHEMA).map_err(sq(&path))?;
+        // Stores made before the potentials were recorded lack the column: add it (old rows
+        // read back with no potentials).
+        let has_potentials: bool = tx
+            .query_row(
+                "SELECT count(*) FROM pragma_table_info('decisions') WHERE name = 'potentials_json'",
+                [],
+                |r| r.get::<_, i64>(0),
+            )
+            .map_err(sq(&path))?
+            > 0;
+        if !has_potentials {
+            tx.execute_batch(
+                "ALTER TABLE decisions ADD COLUMN potentials_json TEXT NOT NULL DEFAULT '[]'",
+            )
+            .map_err(sq(&path))?;
+        }
         if version < SCHEMA_VERSION {
             // Version 1 is the first schema: nothing to migrate from.
             tx.pragma_update(None, "user_version", SCHEMA_VERSION)
@@ -934,7 +951,7 @@ impl Store {
         let mut st = self
             .conn
             .prepare_cached(
-                "SELECT subtask, step, attempt, choice, confidence, verdict, reason
+                "SELECT subtask, step, attempt, choice, confidence, verdict, reason, potentials_json
                  FROM decisions WHERE run_id = ?1 AND episode_index = ?2
                  ORDER BY subtask, seq",
             )
@@ -949,6 +966,11 @@ impl Store {
                 confidence: r.get::<_, Option<f64>>(4).map_err(&e)?.map(|v| v as f32),
                 verdict: r.get(5).map_err(&e)?,
                 reason: r.get(6).map_err(&e)?,
+                potentials: json_col::<Vec<(u32, f32)>>(
+                    path,
+                    "decisions.potentials_json",
+                    &r.get::<_, String>(7).map_err(&e)?,
+                )?,
             };
             // The foreign key guarantees the subtask row exists.
             if let Some(s) = out
@@ -1121,8 +1143,8 @@ fn write_episode(
     let mut dec = tx
         .prepare_cached(
             "INSERT INTO decisions(run_id, episode_index, subtask, seq, step, attempt, choice,
-                                   confidence, verdict, reason)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+                                   confidence, verdict, reason, potentials_json)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
         )
         .map_err(&e)?;
     for s in &ep.subtasks {
@@ -1163,6 +1185,7 @@ fn write_episode(
                 d.confidence.map(f64::from),
                 d.verdict,
                 d.reason,
+                to_json(path, "decisions.potentials_json", &d.potentials)?,
             ])
             .map_err(&e)?;
         }
@@ -1305,6 +1328,7 @@ mod tests {
             confidence: None,
             verdict: Some("reject".into()),
             reason: String::new(),
+            potentials: vec![(1, 3.25), (4, -0.5)],
         });
         s.vlm.calls.insert("decision-eqa".into(), 4);
         s.vlm.failed.insert("decision-eqa".into(), 1);
@@ -1316,6 +1340,28 @@ mod tests {
         ep.subtasks[2].decisions.clear();
         ep.subtasks[2].trajectory = vec![[f32::MIN_POSITIVE, -0.0, 1.0e30], [0.1, 0.2, 0.3]];
         ep
+    }
+
+    #[test]
+    fn a_store_from_before_the_potentials_column_is_upgraded_in_place() {
+        let (_dir, path) = tmp();
+        {
+            let mut store = Store::open(&path).unwrap();
+            store.create_run(&run_row("old")).unwrap();
+            store
+                .conn
+                .execute_batch("ALTER TABLE decisions DROP COLUMN potentials_json")
+                .unwrap();
+        }
+        let mut store = Store::open(&path).unwrap();
+        let ep = awkward_episode();
+        store.record_episode("old", &ep, &[]).unwrap();
+        let back = store.episodes("old").unwrap();
+        assert_eq!(
+            back[0].subtasks[1].decisions[1].potentials,
+            [(1, 3.25), (4, -0.5)]
+        );
+        assert!(store.integrity_check().unwrap());
     }
 
     #[test]
@@ -1697,6 +1743,7 @@ mod tests {
                     confidence: Some(55.0),
                     verdict: None,
                     reason: "the hallway leads on".into(),
+                    potentials: vec![(i, 2.0), (i + 1, 3.5)],
                 })
                 .collect();
         }
@@ -1743,6 +1790,7 @@ mod tests {
                     confidence,
                     verdict,
                     reason,
+                    potentials: vec![(step % 7, 2.5), (3, f32::MIN_POSITIVE)],
                 },
             )
     }

@@ -892,8 +892,14 @@ impl Driver<'_> {
                     .instrument(span.clone())
                     .await?;
                 self.publish_map(agent, &obs, sub, &traj);
+                let graph = agent.graph();
+                let shown: Vec<(u32, f32)> = obs
+                    .frontiers
+                    .iter()
+                    .map(|f| (f.id.0, graph.policy_value(f.centroid.x, f.centroid.z)))
+                    .collect();
                 for d in &rep.decisions {
-                    decisions.push(decision_row(self.step, d));
+                    decisions.push(decision_row(self.step, d, &shown));
                 }
                 match rep.outcome {
                     StepOutcome::Frontier { id, .. } => {
@@ -1052,7 +1058,11 @@ impl Driver<'_> {
     }
 }
 
-fn decision_row(step: u32, d: &scope_agent::step::DecisionRecord) -> DecisionRow {
+fn decision_row(
+    step: u32,
+    d: &scope_agent::step::DecisionRecord,
+    potentials: &[(u32, f32)],
+) -> DecisionRow {
     let choice = match &d.choice {
         RecordedChoice::Frontier(f) => format!("frontier {}", f.0),
         RecordedChoice::Snapshot {
@@ -1070,6 +1080,7 @@ fn decision_row(step: u32, d: &scope_agent::step::DecisionRecord) -> DecisionRow
         confidence: d.confidence,
         verdict: d.verdict.map(|v| format!("{v:?}").to_lowercase()),
         reason: d.reason.clone(),
+        potentials: potentials.to_vec(),
     }
 }
 

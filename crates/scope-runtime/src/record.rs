@@ -92,6 +92,10 @@ pub struct DecisionRow {
     pub verdict: Option<String>,
     /// The model's reason.
     pub reason: String,
+    /// The potentials shown: `(frontier id, policy value)` of every current frontier when the
+    /// decision was made — the values the decision prompt lists next to the frontiers it shows.
+    #[serde(default)]
+    pub potentials: Vec<(u32, f32)>,
 }
 
 /// One subtask's result.
