@@ -528,11 +528,31 @@ fn report_and_compare_read_the_store() {
     }
     let img = image::open(dir.join("latency.png")).unwrap();
     assert_eq!((img.width(), img.height()), (800, 480));
-    assert!(
-        std::fs::read_dir(dir.join("maps")).unwrap().count() >= 1,
-        "a trajectory map"
-    );
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    let maps: Vec<String> = std::fs::read_dir(dir.join("maps"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        maps.iter().any(|m| !m.contains("-agent")),
+        "a ground-truth trajectory map in {maps:?}"
+    );
+    // The agent's own map of every subtask: occupancy, frontiers, potential layer, path, goals.
+    let agent: Vec<&String> = maps.iter().filter(|m| m.ends_with("-agent.png")).collect();
+    assert!(!agent.is_empty(), "no agent maps in {maps:?}");
+    let a = image::open(dir.join("maps").join(agent[0]))
+        .unwrap()
+        .to_rgb8();
+    let colours: std::collections::BTreeSet<[u8; 3]> = a.pixels().map(|p| p.0).collect();
+    assert!(
+        colours.len() >= 4,
+        "an agent map with {} colours",
+        colours.len()
+    );
+    assert!(
+        md.contains("-agent.png"),
+        "agent maps linked from report.md"
+    );
     assert!(md.contains("SR %") && md.contains("ECE"), "{md}");
     let json: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();

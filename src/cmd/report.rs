@@ -45,11 +45,31 @@ fn open(db: &Path) -> CmdResult<Store> {
     Store::open(db).input_ctx(|| format!("cannot use result store {}", db.display()))
 }
 
-/// Top-down maps of the episodes whose scene the embedded generator can rebuild (`gen-<seed>`).
+/// Top-down maps per episode: the agent's own map at the end of each subtask (occupancy,
+/// frontiers with ids, potential layer, trajectory, agent, goal view points; stored with the
+/// subtask when `runtime.live_map` was on), and, for scenes the embedded generator can rebuild
+/// (`gen-<seed>`), the ground-truth house with the whole path and each subtask's end point.
 fn maps(cfg: &ScopeConfig, episodes: &[EpisodeRecord]) -> Vec<(String, image::RgbImage)> {
     use scope_sim::topdown::{Overlay, render_topdown_with};
     let mut out = Vec::new();
     for e in episodes {
+        for s in &e.subtasks {
+            let Some(png) = &s.agent_map_png else {
+                continue;
+            };
+            match image::load_from_memory(png) {
+                Ok(img) => out.push((
+                    format!("episode-{:04}-subtask-{:02}-agent.png", e.index, s.subtask),
+                    img.to_rgb8(),
+                )),
+                Err(err) => tracing::warn!(
+                    episode = e.index,
+                    subtask = s.subtask,
+                    error = %err,
+                    "stored agent map is not a readable PNG; skipped"
+                ),
+            }
+        }
         let Some(seed) = e
             .scene
             .strip_prefix("gen-")

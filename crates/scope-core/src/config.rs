@@ -1367,9 +1367,12 @@ pub struct RuntimeConfig {
     /// The driver gives up on an episode when an awaited frame, grid or snapshot has not arrived
     /// after this long (seconds; a hung actor, never a slow VLM — calls have their own deadline).
     pub event_timeout_s: f64,
-    /// Publish a live top-down map (occupancy, frontiers, potential layer, trajectory, goal)
-    /// after every step for dashboards (the daemon turns it on; it costs a grid copy a step).
+    /// Keep the agent's top-down map (occupancy, frontiers, potential layer, trajectory, goal)
+    /// after every step: published for dashboards and, at each subtask's end, stored as a PNG
+    /// with the subtask for reports (a grid copy a step and one PNG per subtask).
     pub live_map: bool,
+    /// Pixels per map cell of the stored agent maps.
+    pub map_px_per_cell: u32,
     /// iceoryx2 transport sizing.
     pub transport: TransportConfig,
     /// Fault injection for supervision tests (off by default).
@@ -1393,7 +1396,8 @@ impl Default for RuntimeConfig {
             stall_steps: 3,
             arrive_distance_m: 0.3,
             event_timeout_s: 600.0,
-            live_map: false,
+            live_map: true,
+            map_px_per_cell: 2,
             transport: TransportConfig::default(),
             fault: RuntimeFaultConfig::default(),
         }
@@ -1467,6 +1471,12 @@ impl RuntimeConfig {
         )?;
         positive("runtime.success_distance_m", self.success_distance_m)?;
         positive("runtime.arrive_distance_m", self.arrive_distance_m)?;
+        check(
+            "runtime.map_px_per_cell",
+            self.map_px_per_cell,
+            (1..=16).contains(&self.map_px_per_cell),
+            "must be in 1..=16",
+        )?;
         check(
             "runtime.step_budget_min",
             self.step_budget_min,

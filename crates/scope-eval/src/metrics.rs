@@ -484,6 +484,7 @@ pub(crate) mod tests {
                 potentials: Vec::new(),
             }],
             vlm: VlmUsage::default(),
+            agent_map_png: None,
         }
     }
 

@@ -92,6 +92,7 @@ CREATE TABLE IF NOT EXISTS subtasks (
     answer           TEXT,
     reference_answer TEXT,
     trajectory_json  TEXT NOT NULL,
+    agent_map_png    BLOB,
     vlm_json         TEXT NOT NULL,
     PRIMARY KEY (run_id, episode_index, subtask),
     FOREIGN KEY (run_id, episode_index) REFERENCES episodes(run_id, episode_index)
@@ -587,6 +588,18 @@ impl Store {
             )
             .map_err(sq(&path))?
             > 0;
+        let has_maps: bool = tx
+            .query_row(
+                "SELECT count(*) FROM pragma_table_info('subtasks') WHERE name = 'agent_map_png'",
+                [],
+                |r| r.get::<_, i64>(0),
+            )
+            .map_err(sq(&path))?
+            > 0;
+        if !has_maps {
+            tx.execute_batch("ALTER TABLE subtasks ADD COLUMN agent_map_png BLOB")
+                .map_err(sq(&path))?;
+        }
         if !has_potentials {
             tx.execute_batch(
                 "ALTER TABLE decisions ADD COLUMN potentials_json TEXT NOT NULL DEFAULT '[]'",
@@ -902,7 +915,7 @@ impl Store {
                 "SELECT subtask, goal_type, goal, success, spl, d_gt_m, final_distance_m, path_m,
                         steps, budget, end_reason, chosen_instance, chosen_correct,
                         final_confidence, forced, answer, reference_answer, trajectory_json,
-                        vlm_json
+                        vlm_json, agent_map_png
                  FROM subtasks WHERE run_id = ?1 AND episode_index = ?2 ORDER BY subtask",
             )
             .map_err(&e)?;
@@ -946,6 +959,7 @@ impl Store {
                 trajectory: json_col(path, "subtasks.trajectory_json", &trajectory)?,
                 decisions: Vec::new(),
                 vlm: json_col::<VlmUsage>(path, "subtasks.vlm_json", &vlm)?,
+                agent_map_png: r.get(19).map_err(&e)?,
             });
         }
         let mut st = self
@@ -1135,9 +1149,10 @@ fn write_episode(
             "INSERT INTO subtasks(run_id, episode_index, subtask, goal_type, goal, success, spl,
                                   d_gt_m, final_distance_m, path_m, steps, budget, end_reason,
                                   chosen_instance, chosen_correct, final_confidence, forced,
-                                  answer, reference_answer, trajectory_json, vlm_json)
+                                  answer, reference_answer, trajectory_json, vlm_json,
+                                  agent_map_png)
              VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17,
-                     ?18, ?19, ?20, ?21)",
+                     ?18, ?19, ?20, ?21, ?22)",
         )
         .map_err(&e)?;
     let mut dec = tx
@@ -1171,6 +1186,7 @@ fn write_episode(
             s.reference_answer,
             to_json(path, "subtasks.trajectory_json", &s.trajectory)?,
             to_json(path, "subtasks.vlm_json", &s.vlm)?,
+            s.agent_map_png,
         ])
         .map_err(&e)?;
         for (seq, d) in s.decisions.iter().enumerate() {
@@ -1890,6 +1906,7 @@ mod tests {
                         latency_s,
                         critical_s,
                     },
+                    agent_map_png: (steps % 3 == 0).then(|| vec![0x89, b'P', 0, 255]),
                 }
             },
         )

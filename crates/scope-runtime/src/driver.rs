@@ -814,10 +814,14 @@ impl Driver<'_> {
     }
 
     /// Hands the live map of this step to the progress sink (when the step carried a grid).
-    fn publish_map(&self, agent: &Agent, obs: &Observation, sub: &SubtaskSpec, traj: &[[f32; 3]]) {
-        let Some(grid) = obs.live.clone() else {
-            return;
-        };
+    fn publish_map(
+        &self,
+        agent: &Agent,
+        obs: &Observation,
+        sub: &SubtaskSpec,
+        traj: &[[f32; 3]],
+    ) -> Option<Arc<crate::live::LiveMap>> {
+        let grid = obs.live.clone()?;
         let graph = agent.graph();
         let frontiers = grid
             .frontiers
@@ -844,7 +848,9 @@ impl Driver<'_> {
             agent: self.pos,
             goal_points: sub.view_points.clone(),
         };
-        self.ctx.progress.event(ProgressEvent::Map(Arc::new(map)));
+        let map = Arc::new(map);
+        self.ctx.progress.event(ProgressEvent::Map(map.clone()));
+        Some(map)
     }
 
     async fn run_subtask(
@@ -868,6 +874,7 @@ impl Driver<'_> {
         let mut forced_final = false;
         let mut answer = None;
         let mut progress: Option<(FrontierId, f32, u32)> = None;
+        let mut last_map: Option<Arc<crate::live::LiveMap>> = None;
         let end = loop {
             if steps >= sub.budget {
                 break SubtaskEnd::Budget;
@@ -885,13 +892,13 @@ impl Driver<'_> {
             });
             let mut target_object = committed.map(|c| c.0);
             if committed.is_some() {
-                self.publish_map(agent, &obs, sub, &traj);
+                last_map = self.publish_map(agent, &obs, sub, &traj).or(last_map);
             } else {
                 let rep = self
                     .decide(agent, &obs, &mut usage)
                     .instrument(span.clone())
                     .await?;
-                self.publish_map(agent, &obs, sub, &traj);
+                last_map = self.publish_map(agent, &obs, sub, &traj).or(last_map);
                 let graph = agent.graph();
                 let shown: Vec<(u32, f32)> = obs
                     .frontiers
@@ -1030,6 +1037,16 @@ impl Driver<'_> {
             } => (question.clone(), Vec::new(), Some(answer.clone())),
         };
         self.usage.merge(&usage);
+        // The agent's own map at the end: the last step's grid, frontiers and potentials, with
+        // the whole trajectory and the final position.
+        let agent_map_png = last_map.and_then(|m| {
+            let mut m = (*m).clone();
+            m.trajectory = traj.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
+            m.agent = self.pos;
+            m.render_png(cfg.runtime.map_px_per_cell)
+                .map_err(|e| tracing::warn!(error = %e, "cannot draw the subtask's agent map"))
+                .ok()
+        });
         Ok(SubtaskRecord {
             episode_index: self.spec.index,
             episode_id: self.spec.id.clone(),
@@ -1054,6 +1071,7 @@ impl Driver<'_> {
             trajectory: traj,
             decisions,
             vlm: usage,
+            agent_map_png,
         })
     }
 }

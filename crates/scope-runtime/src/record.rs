@@ -148,6 +148,11 @@ pub struct SubtaskRecord {
     pub decisions: Vec<DecisionRow>,
     /// VLM accounting.
     pub vlm: VlmUsage,
+    /// The agent's own top-down map at the end of the subtask (PNG: occupancy, frontiers with
+    /// ids, potential layer, trajectory, agent, goal view points), when `runtime.live_map` is on.
+    /// Kept in the result store, not in the JSON lines.
+    #[serde(skip)]
+    pub agent_map_png: Option<Vec<u8>>,
 }
 
 /// One VLM exchange of an episode: what was asked (kind, images by content hash) and what
