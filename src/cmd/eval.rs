@@ -15,7 +15,7 @@ use super::{Classify as _, CmdResult, bad_input, failed};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use scope_core::ScopeConfig;
 use scope_core::config::{CassetteMode, Schedule, VlmBackendKind};
-use scope_eval::store::{Exchange, RunRow, RunStatus, Store};
+use scope_eval::store::{RunRow, RunStatus, Store};
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_runtime::record::EpisodeRecord;
 use scope_runtime::scheduler::{RunPlan, run};
@@ -297,13 +297,6 @@ fn prepare_out(out: &Path) -> CmdResult<()> {
     Ok(())
 }
 
-fn bench_name(b: Benchmark) -> &'static str {
-    match b {
-        Benchmark::Goat => "goat",
-        Benchmark::Aeqa => "aeqa",
-    }
-}
-
 fn open_store(path: &Path) -> CmdResult<Store> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).input_ctx(|| {
@@ -397,7 +390,7 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult<String> {
     let run_id = format!(
         "{}-{}-s{}-{stamp}",
         args.variant,
-        bench_name(benchmark),
+        benchmark.as_str(),
         args.seed
     );
     let out = args
@@ -477,7 +470,7 @@ fn execute(
     done: &BTreeSet<u32>,
     fresh: bool,
 ) -> CmdResult<String> {
-    let bench = bench_name(benchmark);
+    let bench = benchmark.as_str();
     let out = plan.out.clone();
     let all = match &plan.dataset {
         Some(dir) => scope_runtime::spec::from_dataset(dir, benchmark, &cfg)
@@ -545,9 +538,8 @@ fn execute(
     let run_id_owned = run_id.to_owned();
     let mut sink = move |rec: &EpisodeRecord| -> Result<(), String> {
         // The store first: it is the record; the JSON lines follow it.
-        let exchanges: Vec<Exchange> = rec.exchanges.iter().map(Exchange::of).collect();
         store
-            .record_episode(&run_id_owned, rec, &exchanges)
+            .record_episode(&run_id_owned, rec, &rec.exchanges)
             .map_err(|e| e.to_string())?;
         for s in &rec.subtasks {
             append_line(&subs_path, s)?;

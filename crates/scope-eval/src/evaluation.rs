@@ -98,6 +98,14 @@ fn navigation(cfg: &ScopeConfig, subs: &[SubtaskRecord]) -> Result<Evaluation, E
     })
 }
 
+/// Every subtask of `episodes`, in episode order.
+fn subtasks_of(episodes: &[EpisodeRecord]) -> Vec<SubtaskRecord> {
+    episodes
+        .iter()
+        .flat_map(|e| e.subtasks.iter().cloned())
+        .collect()
+}
+
 /// The evaluation of records without A-EQA questions (no VLM call is made).
 ///
 /// # Errors
@@ -107,10 +115,7 @@ pub fn evaluate_offline(
     cfg: &ScopeConfig,
     episodes: &[EpisodeRecord],
 ) -> Result<Evaluation, EvalError> {
-    let subs: Vec<SubtaskRecord> = episodes
-        .iter()
-        .flat_map(|e| e.subtasks.iter().cloned())
-        .collect();
+    let subs = subtasks_of(episodes);
     let questions = subs.iter().filter(|s| is_question(s)).count();
     if questions > 0 {
         return Err(EvalError::NeedsVlm { questions });
@@ -134,10 +139,7 @@ pub async fn evaluate(
     prompts: &PromptSet,
     episodes: &[EpisodeRecord],
 ) -> Result<Evaluation, EvalError> {
-    let subs: Vec<SubtaskRecord> = episodes
-        .iter()
-        .flat_map(|e| e.subtasks.iter().cloned())
-        .collect();
+    let subs = subtasks_of(episodes);
     let mut out = navigation(cfg, &subs)?;
     let questions: Vec<SubtaskRecord> = subs.into_iter().filter(is_question).collect();
     if questions.is_empty() {

@@ -55,20 +55,8 @@ pub async fn judge_answers(
     subtasks: &[SubtaskRecord],
     max_asks: u32,
 ) -> Vec<Option<u8>> {
-    let mut out = Vec::with_capacity(subtasks.len());
-    for s in subtasks {
-        let mark = match (&s.goal_type, &s.answer, &s.reference_answer) {
-            (GoalKindTag::Question, Some(answer), Some(reference)) => {
-                judge_answer(
-                    gateway, prompts, sampling, &s.goal, reference, answer, max_asks,
-                )
-                .await
-            }
-            _ => None,
-        };
-        out.push(mark);
-    }
-    out
+    let answers: Vec<Option<&str>> = subtasks.iter().map(|s| s.answer.as_deref()).collect();
+    judge_each(gateway, prompts, sampling, subtasks, &answers, max_asks).await
 }
 
 /// Marks the blind answers of `subtasks` (`blind[i]` answers `subtasks[i]`, as
@@ -82,10 +70,25 @@ pub async fn judge_blind_answers(
     blind: &[Option<String>],
     max_asks: u32,
 ) -> Vec<Option<u8>> {
+    let answers: Vec<Option<&str>> = (0..subtasks.len())
+        .map(|i| blind.get(i).and_then(|b| b.as_deref()))
+        .collect();
+    judge_each(gateway, prompts, sampling, subtasks, &answers, max_asks).await
+}
+
+/// Marks `answers[i]` for `subtasks[i]` when it is an A-EQA question with a reference.
+async fn judge_each(
+    gateway: &Gateway,
+    prompts: &PromptSet,
+    sampling: &Sampling,
+    subtasks: &[SubtaskRecord],
+    answers: &[Option<&str>],
+    max_asks: u32,
+) -> Vec<Option<u8>> {
     let mut out = Vec::with_capacity(subtasks.len());
-    for (i, s) in subtasks.iter().enumerate() {
-        let mark = match (&s.goal_type, blind.get(i), &s.reference_answer) {
-            (GoalKindTag::Question, Some(Some(answer)), Some(reference)) => {
+    for (s, answer) in subtasks.iter().zip(answers) {
+        let mark = match (&s.goal_type, answer, &s.reference_answer) {
+            (GoalKindTag::Question, Some(answer), Some(reference)) => {
                 judge_answer(
                     gateway, prompts, sampling, &s.goal, reference, answer, max_asks,
                 )

@@ -261,6 +261,19 @@ pub enum RunStatus {
     Cancelled,
 }
 
+impl RunStatus {
+    /// The name (`queued`, `running`, `finished`, `failed`, `cancelled`), as stored.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunStatus::Queued => "queued",
+            RunStatus::Running => "running",
+            RunStatus::Finished => "finished",
+            RunStatus::Failed => "failed",
+            RunStatus::Cancelled => "cancelled",
+        }
+    }
+}
+
 /// One row of `runs`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunRow {
@@ -322,42 +335,8 @@ pub fn config_hash(config_toml: &str) -> String {
     digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// One VLM exchange of an episode, as the gateway logs it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Exchange {
-    /// Order within the episode, from 0 (unique per episode).
-    pub seq: u32,
-    /// Call kind (`potential`, `decision-goat`, ...).
-    pub kind: String,
-    /// Latency of the call (seconds, waits included).
-    pub latency_s: f64,
-    /// Prompt tokens.
-    pub prompt_tokens: u64,
-    /// Completion tokens.
-    pub completion_tokens: u64,
-    /// Outcome (`ok`, `error: ...`).
-    pub status: String,
-    /// The model's response text.
-    pub response_text: String,
-    /// Hashes of the images sent, in prompt order.
-    pub image_hashes: Vec<String>,
-}
-
-impl Exchange {
-    /// The store's row of an exchange the driver recorded.
-    pub fn of(x: &scope_runtime::record::ExchangeRecord) -> Self {
-        Self {
-            seq: x.seq,
-            kind: x.kind.clone(),
-            latency_s: x.latency_s,
-            prompt_tokens: x.prompt_tokens,
-            completion_tokens: x.completion_tokens,
-            status: x.status.clone(),
-            response_text: x.response_text.clone(),
-            image_hashes: x.image_hashes.clone(),
-        }
-    }
-}
+/// One VLM exchange of an episode, as the driver recorded it (the rows of `vlm_exchanges`).
+pub use scope_runtime::record::ExchangeRecord as Exchange;
 
 /// An open result store.
 #[derive(Debug)]
@@ -888,20 +867,7 @@ impl Store {
         }
         for ep in &mut out {
             ep.subtasks = self.subtasks(run_id, ep)?;
-            ep.exchanges = self
-                .exchanges(run_id, ep.index)?
-                .into_iter()
-                .map(|x| scope_runtime::record::ExchangeRecord {
-                    seq: x.seq,
-                    kind: x.kind,
-                    latency_s: x.latency_s,
-                    prompt_tokens: x.prompt_tokens,
-                    completion_tokens: x.completion_tokens,
-                    status: x.status,
-                    response_text: x.response_text,
-                    image_hashes: x.image_hashes,
-                })
-                .collect();
+            ep.exchanges = self.exchanges(run_id, ep.index)?;
         }
         Ok(out)
     }
@@ -1293,19 +1259,7 @@ mod tests {
 
     /// `ep` as the store reads it back after recording it with `xs`: with those exchanges.
     fn with_exchanges(mut ep: EpisodeRecord, xs: &[Exchange]) -> EpisodeRecord {
-        ep.exchanges = xs
-            .iter()
-            .map(|x| scope_runtime::record::ExchangeRecord {
-                seq: x.seq,
-                kind: x.kind.clone(),
-                latency_s: x.latency_s,
-                prompt_tokens: x.prompt_tokens,
-                completion_tokens: x.completion_tokens,
-                status: x.status.clone(),
-                response_text: x.response_text.clone(),
-                image_hashes: x.image_hashes.clone(),
-            })
-            .collect();
+        ep.exchanges = xs.to_vec();
         ep
     }
 

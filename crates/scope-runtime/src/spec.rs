@@ -66,6 +66,16 @@ pub enum GoalKindTag {
     Question,
 }
 
+impl Benchmark {
+    /// The name (`goat`, `aeqa`), as in run ids and the `benchmark` columns.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Benchmark::Goat => "goat",
+            Benchmark::Aeqa => "aeqa",
+        }
+    }
+}
+
 impl GoalKindTag {
     /// The name (`object`, `description`, `image`, `question`).
     pub fn as_str(self) -> &'static str {

@@ -152,15 +152,9 @@ fn run_view(s: &Store, hub: &Hub, r: &RunRow) -> RunView {
         run_id: r.run_id.clone(),
         created_at_unix_s: r.created_at_unix_s,
         variant: r.variant.clone(),
-        benchmark: serde_json::to_value(r.benchmark)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default(),
+        benchmark: r.benchmark.as_str().to_owned(),
         seed: r.seed,
-        status: serde_json::to_value(r.status)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default(),
+        status: r.status.as_str().to_owned(),
         config_hash: r.config_hash.clone(),
         project_version: r.project_version.clone(),
         episodes_total: total,
@@ -199,12 +193,12 @@ async fn submit(st: Data<AppState>, body: Json<RunRequest>) -> HttpResponse {
         let n = st
             .counter
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let bench = if p.benchmark == scope_runtime::spec::Benchmark::Goat {
-            "goat"
-        } else {
-            "aeqa"
-        };
-        let id = format!("{}-{bench}-s{}-{stamp}-{n}", body.variant, p.seed);
+        let id = format!(
+            "{}-{}-s{}-{stamp}-{n}",
+            body.variant,
+            p.benchmark.as_str(),
+            p.seed
+        );
         let toml = match p.cfg.to_toml() {
             Ok(t) => t,
             Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, e),
@@ -320,8 +314,9 @@ async fn get_episode(st: Data<AppState>, path: UrlPath<(String, u32)>) -> HttpRe
         Ok(e) => e,
         Err(e) => return store_error(e),
     };
-    if let Some(ep) = eps.into_iter().find(|e| e.index == index) {
-        let transcript = s.exchanges(&id, index).unwrap_or_default();
+    if let Some(mut ep) = eps.into_iter().find(|e| e.index == index) {
+        // The store reads the exchanges with the episode: hand them out as the transcript.
+        let transcript = std::mem::take(&mut ep.exchanges);
         return HttpResponse::Ok().json(serde_json::json!({
             "state": "recorded",
             "episode": ep,
@@ -505,14 +500,7 @@ fn escape(s: &str) -> String {
 /// The dashboard page, with the live maps of the moment already in it (so the page shows them
 /// without waiting for its script), refreshed by the script every second.
 async fn dashboard(st: Data<AppState>, req: actix_web::HttpRequest) -> HttpResponse {
-    let token = req
-        .query_string()
-        .split('&')
-        .filter_map(|kv| kv.split_once('='))
-        .find(|(k, _)| *k == "access_token")
-        .map(|(_, v)| v.to_owned());
-    let suffix = token
-        .as_ref()
+    let suffix = crate::auth::query_token(req.query_string())
         .map(|t| format!("&access_token={}", escape(t)))
         .unwrap_or_default();
     let maps: String = st

@@ -41,10 +41,16 @@ pub fn authorized(headers: &HeaderMap, query: &str, token: &str) -> bool {
     if let Some(h) = header {
         return same(h.trim().as_bytes(), token.as_bytes());
     }
+    query_token(query).is_some_and(|v| same(v.as_bytes(), token.as_bytes()))
+}
+
+/// The `access_token` parameter of a query string, if present.
+pub fn query_token(query: &str) -> Option<&str> {
     query
         .split('&')
         .filter_map(|kv| kv.split_once('='))
-        .any(|(k, v)| k == "access_token" && same(v.as_bytes(), token.as_bytes()))
+        .find(|(k, _)| *k == "access_token")
+        .map(|(_, v)| v)
 }
 
 /// Whether `id` is a well-formed run id: 1–128 characters of `[A-Za-z0-9_-]` (so never a path).

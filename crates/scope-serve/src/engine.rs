@@ -9,7 +9,7 @@
 use crate::hub::Hub;
 use crate::request::DaemonPlan;
 use scope_core::config::ScopeConfig;
-use scope_eval::store::{Exchange, RunStatus, Store};
+use scope_eval::store::{RunStatus, Store};
 use scope_runtime::record::EpisodeStatus;
 use scope_runtime::scheduler::{RunControl, RunPlan, StopLevel, run_in_system};
 use scope_runtime::spec::{EpisodeSpec, from_dataset, generated};
@@ -166,16 +166,6 @@ pub fn start(
     Ok((EngineHandle { tx }, join))
 }
 
-fn status_name(s: RunStatus) -> &'static str {
-    match s {
-        RunStatus::Queued => "queued",
-        RunStatus::Running => "running",
-        RunStatus::Finished => "finished",
-        RunStatus::Failed => "failed",
-        RunStatus::Cancelled => "cancelled",
-    }
-}
-
 async fn engine_loop(
     shared: Arc<Shared>,
     mut rx: mpsc::UnboundedReceiver<Command>,
@@ -302,7 +292,7 @@ fn cancel(
         }
         s => Err(ControlError::Conflict {
             run: run.to_owned(),
-            status: status_name(s).to_owned(),
+            status: s.as_str().to_owned(),
             message: "only a queued or running run can be cancelled".to_owned(),
         }),
     }
@@ -321,7 +311,7 @@ fn resume(
     if !ours {
         return Err(ControlError::Conflict {
             run: run.to_owned(),
-            status: status_name(row.status).to_owned(),
+            status: row.status.as_str().to_owned(),
             message: "not a daemon run (resume it with `scope eval --resume`)".to_owned(),
         });
     }
@@ -336,7 +326,7 @@ fn resume(
         }
         s => Err(ControlError::Conflict {
             run: run.to_owned(),
-            status: status_name(s).to_owned(),
+            status: s.as_str().to_owned(),
             message: "only a cancelled or failed run can be resumed".to_owned(),
         }),
     }
@@ -360,7 +350,7 @@ fn set_status(shared: &Shared, run: &str, status: RunStatus, reason: Option<Stri
             .hub
             .error(Some(run), format!("cannot set the run's status: {e}"));
     }
-    shared.hub.run_status(run, status_name(status), reason);
+    shared.hub.run_status(run, status.as_str(), reason);
 }
 
 /// Runs one run to its end (or its stop) and records its state.
@@ -400,9 +390,8 @@ async fn execute(shared: &Arc<Shared>, run: &str, control: &RunControl) {
     let (store, hub) = (shared.store.clone(), shared.hub.clone());
     let run_id = run.to_owned();
     let mut sink = move |rec: &scope_runtime::record::EpisodeRecord| -> Result<(), String> {
-        let exchanges: Vec<Exchange> = rec.exchanges.iter().map(Exchange::of).collect();
         lock_store(&store)
-            .record_episode(&run_id, rec, &exchanges)
+            .record_episode(&run_id, rec, &rec.exchanges)
             .map_err(|e| e.to_string())?;
         hub.episode_recorded(&run_id, rec);
         Ok(())
