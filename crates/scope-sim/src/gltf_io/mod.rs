@@ -29,6 +29,8 @@ pub use import::{ImportedMesh, ImportedScene, import_glb, import_slice};
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod validator_tests;
 
 /// Errors exporting or importing glTF.
 #[derive(Debug, thiserror::Error)]

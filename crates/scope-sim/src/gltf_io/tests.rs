@@ -1,6 +1,6 @@
 //! Tests of the glTF export and import: structure of the exported file, export → import round
-//! trips, hand-made files with hierarchies and bad data, and (when `node` is installed) the
-//! Khronos glTF validator.
+//! trips, hand-made files with hierarchies and bad data (the Khronos validator's test is in
+//! `validator_tests.rs`).
 
 use super::export::parts_to_glb_bytes;
 use super::import::category_from_name;
@@ -57,7 +57,7 @@ fn object(id: u32, category: &str, center: [f32; 3], size: [f32; 3], c: Color) -
 
 /// One 4 m × 3 m bedroom: floor, ceiling, two walls, a bed, two chairs of the same colour, a
 /// lamp and a vase (cylinders).
-fn small_scene() -> SceneSpec {
+pub(super) fn small_scene() -> SceneSpec {
     let brown = color("dark brown", [92, 64, 51]);
     let mut objects = vec![
         object(10, "bed", [1.0, 0.3, 1.0], [1.6, 0.6, 2.0], brown.clone()),
@@ -762,98 +762,4 @@ proptest! {
             prop_assert!(colours[&m.instance].contains(&m.rgb));
         }
     }
-}
-
-// ---- the Khronos validator ------------------------------------------------------------------
-
-/// Whether `node` runs on this machine.
-fn node_available() -> bool {
-    std::process::Command::new("node")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success())
-}
-
-/// A directory with the `gltf-validator` npm package, installed once per machine (into the
-/// system temp directory) and reused.
-fn validator_dir() -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join("scope-gltf-validator-2.0.0-dev.3.10");
-    if dir
-        .join("node_modules/gltf-validator/package.json")
-        .exists()
-    {
-        return dir;
-    }
-    // Install into a fresh directory, then move it in place, so parallel runs never see half an
-    // installation.
-    let staging = tempfile::tempdir().unwrap();
-    let status = std::process::Command::new("npm")
-        .args([
-            "install",
-            "--no-audit",
-            "--no-fund",
-            "--silent",
-            "gltf-validator@2.0.0-dev.3.10",
-        ])
-        .current_dir(staging.path())
-        .status()
-        .expect("node is installed but npm cannot be run");
-    assert!(status.success(), "npm install gltf-validator failed");
-    let staged = staging.keep();
-    if std::fs::rename(&staged, &dir).is_err() {
-        // Another run won the race; theirs is complete.
-        let _ = std::fs::remove_dir_all(&staged);
-    }
-    dir
-}
-
-#[test]
-fn khronos_validator_accepts_an_exported_house() {
-    if !node_available() {
-        eprintln!("skipped: node is not installed");
-        return;
-    }
-    let dir = validator_dir();
-    let out = tempfile::tempdir().unwrap();
-    let file = out.path().join("house.glb");
-    let scene = crate::scene::generate::generate(
-        3,
-        &scope_core::config::SceneConfig::default(),
-        &scope_core::config::AgentConfig::default(),
-    )
-    .unwrap();
-    export_glb(&scene, &file).unwrap();
-    // The hand-built room too: it has cylinders for sure.
-    let small = out.path().join("small.glb");
-    export_glb(&small_scene(), &small).unwrap();
-    let script = r#"
-        const v = require('gltf-validator');
-        const fs = require('fs');
-        (async () => {
-            let bad = 0;
-            for (const f of process.argv.slice(1)) {
-                const r = await v.validateBytes(new Uint8Array(fs.readFileSync(f)));
-                const i = r.issues;
-                console.log(JSON.stringify({file: f, errors: i.numErrors, warnings: i.numWarnings,
-                    infos: i.numInfos, hints: i.numHints, messages: i.messages.slice(0, 20)}));
-                bad += i.numErrors + i.numWarnings;
-            }
-            process.exit(bad > 0 ? 1 : 0);
-        })().catch(e => { console.error(e); process.exit(2); });
-    "#;
-    let output = std::process::Command::new("node")
-        .arg("-e")
-        .arg(script)
-        .arg(&file)
-        .arg(&small)
-        .env("NODE_PATH", dir.join("node_modules"))
-        .output()
-        .unwrap();
-    let report = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        output.status.success(),
-        "validator: {report}\n{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    eprintln!("{report}");
 }
