@@ -1,0 +1,125 @@
+//! Resolving a configuration through its three layers (defaults ← file ← `--set`
+//! overrides): reading the file, parsing and applying overrides, merging TOML tables, and
+//! turning serde's errors into [`ConfigError`]s that name the full key.
+
+use super::ConfigError;
+#[cfg(doc)]
+use super::ScopeConfig; // named by the doc links below
+use serde::{Serialize, de::DeserializeOwned};
+use std::path::Path;
+
+/// Resolves any serde config type through the three layers (defaults ← file ← overrides).
+/// Used by [`ScopeConfig::load`] and by crates that keep a config type of their own
+/// (the daemon's config, a variant file).
+///
+/// # Errors
+/// See [`ConfigError`].
+pub fn load_layers<T>(file: Option<&Path>, overrides: &[String]) -> Result<T, ConfigError>
+where
+    T: Serialize + DeserializeOwned + Default,
+{
+    let mut tree = toml::Table::try_from(T::default()).map_err(|e| ConfigError::Invalid {
+        key: "<defaults>".into(),
+        value: String::new(),
+        message: e.to_string(),
+    })?;
+    if let Some(path) = file {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let layer: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Syntax {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        merge(&mut tree, layer);
+        typed::<T>(&tree, &path.display().to_string())?;
+    }
+    for arg in overrides {
+        let (key, raw) = arg
+            .split_once('=')
+            .filter(|(k, _)| !k.trim().is_empty())
+            .ok_or_else(|| ConfigError::BadOverride { arg: arg.clone() })?;
+        let key = key.trim();
+        let value = parse_override_value(raw.trim());
+        let parts: Vec<&str> = key.split('.').collect();
+        if parts.iter().any(|p| p.is_empty()) {
+            return Err(ConfigError::BadOverride { arg: arg.clone() });
+        }
+        set_path(&mut tree, &parts, value).map_err(|message| ConfigError::Field {
+            origin: format!("--set {arg}"),
+            key: key.to_owned(),
+            message,
+        })?;
+        typed::<T>(&tree, &format!("--set {arg}"))?;
+    }
+    typed::<T>(&tree, "<merged config>")
+}
+
+fn typed<T: DeserializeOwned>(tree: &toml::Table, origin: &str) -> Result<T, ConfigError> {
+    let value = toml::Value::Table(tree.clone());
+    serde_path_to_error::deserialize::<_, T>(value).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let message = inner.to_string();
+        let key = match unknown_field_name(&message) {
+            Some(name) if path == "." || path.is_empty() => name,
+            Some(name) => format!("{path}.{name}"),
+            None => path,
+        };
+        ConfigError::Field {
+            origin: origin.to_owned(),
+            key,
+            message: message.trim().to_owned(),
+        }
+    })
+}
+
+/// serde reports an unknown field at the path of its parent; pull the field's name out of the
+/// message so the error names the full key.
+fn unknown_field_name(message: &str) -> Option<String> {
+    let rest = message.split("unknown field `").nth(1)?;
+    Some(rest.split('`').next()?.to_owned())
+}
+
+fn parse_override_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match toml::from_str::<toml::Table>(&doc) {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_owned())),
+        Err(_) => toml::Value::String(raw.to_owned()),
+    }
+}
+
+fn set_path(tree: &mut toml::Table, parts: &[&str], value: toml::Value) -> Result<(), String> {
+    let (last, parents) = parts.split_last().ok_or_else(|| "empty key".to_owned())?;
+    let mut node = tree;
+    for (i, p) in parents.iter().enumerate() {
+        let entry = node
+            .entry((*p).to_owned())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = match entry {
+            toml::Value::Table(t) => t,
+            _ => {
+                return Err(format!(
+                    "`{}` is a value, not a section",
+                    parts[..=i].join(".")
+                ));
+            }
+        };
+    }
+    node.insert((*last).to_owned(), value);
+    Ok(())
+}
+
+fn merge(base: &mut toml::Table, layer: toml::Table) {
+    for (k, v) in layer {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(l)) => merge(b, l),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
