@@ -48,20 +48,6 @@ fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
 
-/// The real data folder (`SCOPE_SHARED_DATA`, or `../shared/data` beside the repository).
-fn shared_data() -> PathBuf {
-    let candidates = [
-        std::env::var_os("SCOPE_SHARED_DATA").map(PathBuf::from),
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data")),
-        Some(PathBuf::from("/work/shared/data")),
-    ];
-    candidates
-        .into_iter()
-        .flatten()
-        .find(|p| p.join("goatbench").is_dir())
-        .unwrap_or_else(|| panic!("real data not found: set SCOPE_SHARED_DATA to the folder holding goatbench/ and aeqa/ (expected ../shared/data)"))
-}
-
 #[test]
 fn demo_writes_views_map_and_glb() {
     let dir = tempfile::tempdir().unwrap();
@@ -240,8 +226,29 @@ fn config_show_reflects_overrides() {
 }
 
 #[test]
-fn episodes_stats_on_real_goat_bench_and_aeqa() {
-    let data = shared_data();
+fn episodes_stats_on_the_fixture_in_the_real_formats() {
+    use scope_sim::episodes::fixture;
+    let dir = tempfile::tempdir().unwrap();
+    let data = fixture::write_fixture(dir.path()).unwrap().root;
+    let out = ok(&["episodes", "stats", s(&data.join("goatbench"))]);
+    let total = fixture::FIXTURE_OBJECT_SUBTASKS
+        + fixture::FIXTURE_DESCRIPTION_SUBTASKS
+        + fixture::FIXTURE_IMAGE_SUBTASKS;
+    assert!(
+        out.contains("2 content file(s)") && out.contains(&format!(" {total} ")),
+        "{out}"
+    );
+    let out = ok(&["episodes", "stats", s(&data.join("aeqa"))]);
+    assert!(
+        out.contains(&format!("{} question(s)", fixture::FIXTURE_QUESTIONS)),
+        "{out}"
+    );
+}
+
+#[test]
+#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+fn real_data_episodes_stats_on_goat_bench_and_aeqa() {
+    let data = scope_sim::episodes::fixture::real_data_dir().unwrap_or_else(|e| panic!("{e}"));
     let out = ok(&["episodes", "stats", s(&data.join("goatbench"))]);
     assert!(out.contains("30") && out.contains("222"), "{out}");
     let out = ok(&["episodes", "stats", s(&data.join("aeqa"))]);

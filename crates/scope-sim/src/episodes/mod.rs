@@ -26,6 +26,7 @@
 pub mod aeqa;
 pub mod aeqa_gen;
 pub mod describe;
+pub mod fixture;
 pub mod goat;
 pub mod goat_gen;
 pub mod load;
@@ -235,27 +236,12 @@ pub fn word_count(text: &str) -> usize {
     text.split_whitespace().count()
 }
 
-/// Where the real GOAT-Bench and A-EQA files are for tests: `$SCOPE_SHARED_DATA`, else
-/// `CARGO_MANIFEST_DIR/../../../shared/data`, else `/work/shared/data`. Panics (failing the test)
-/// with the places searched when none exists: these tests must never pass without the data.
+/// The real benchmark files for the real-data suite (tests marked `#[ignore]`, run by the test
+/// command when [`fixture::REAL_DATA_ENV`] is set). Panics, failing the test, with what is
+/// missing: a real-data test never passes without the data.
 #[cfg(test)]
-pub(crate) fn shared_data_dir() -> std::path::PathBuf {
-    let mut tried = Vec::new();
-    if let Ok(p) = std::env::var("SCOPE_SHARED_DATA") {
-        tried.push(std::path::PathBuf::from(p));
-    }
-    tried.push(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    tried.push(std::path::PathBuf::from("/work/shared/data"));
-    for p in &tried {
-        if p.join("goatbench/val_unseen/content").is_dir() && p.join("aeqa").is_dir() {
-            return p.clone();
-        }
-    }
-    panic!(
-        "the real GOAT-Bench/A-EQA data is missing: expected goatbench/val_unseen/content/*.json.gz \
-         and aeqa/aeqa_questions-184.json under one of {tried:?} (set SCOPE_SHARED_DATA to the \
-         shared/data directory)"
-    );
+pub(crate) fn real_data() -> std::path::PathBuf {
+    fixture::real_data_dir().unwrap_or_else(|e| panic!("{e}"))
 }
 
 #[cfg(test)]

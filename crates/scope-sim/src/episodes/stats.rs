@@ -211,31 +211,48 @@ impl fmt::Display for DatasetStats {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episodes::shared_data_dir;
+    use crate::episodes::fixture::{self, write_fixture};
+    use crate::episodes::real_data;
+    use std::path::Path;
 
-    #[test]
-    fn stats_of_the_real_data_from_every_entry_point() {
+    /// What `dataset_stats` must find under a data root.
+    struct Want {
+        files: usize,
+        episodes: usize,
+        object: usize,
+        description: usize,
+        image: usize,
+        questions: usize,
+        aeqa_file: &'static str,
+        one_goat_file: &'static str,
+        episodes_in_that_file: usize,
+    }
+
+    /// The same numbers from every entry point: the root, `goatbench`, the split, `content`,
+    /// `aeqa`, the question file, one content file.
+    fn check_stats(root: &Path, want: &Want) {
         let cfg = EpisodesConfig::default();
-        let root = shared_data_dir();
-        let s = dataset_stats(&root, &cfg).unwrap();
-        assert_eq!((s.goat_files, s.goat_scenes, s.episodes), (3, 3, 30));
-        assert_eq!(s.goat.total_in_files(), 222);
-        assert_eq!(s.goat.subtasks_in_files[&GoalType::Object], 85);
-        assert_eq!(s.goat.subtasks_in_files[&GoalType::Description], 79);
-        assert_eq!(s.goat.subtasks_in_files[&GoalType::Image], 58);
+        let total = want.object + want.description + want.image;
+        let s = dataset_stats(root, &cfg).unwrap();
+        assert_eq!(
+            (s.goat_files, s.goat_scenes, s.episodes),
+            (want.files, want.files, want.episodes)
+        );
+        assert_eq!(s.goat.total_in_files(), total);
+        assert_eq!(s.goat.subtasks_in_files[&GoalType::Object], want.object);
+        assert_eq!(
+            s.goat.subtasks_in_files[&GoalType::Description],
+            want.description
+        );
+        assert_eq!(s.goat.subtasks_in_files[&GoalType::Image], want.image);
         assert_eq!(s.goat.descriptions_dropped, 0);
-        assert_eq!(s.questions, 184);
+        assert_eq!(s.questions, want.questions);
         assert_eq!(s.questions_per_category.len(), 7);
-        assert_eq!(s.questions_per_category["object localization"], 35);
         let text = s.to_string();
-        assert!(
-            text.contains("object                 85       85"),
-            "{text}"
-        );
-        assert!(
-            text.contains("total                 222      222"),
-            "{text}"
-        );
+        let object_row = format!("  {:<16} {:>8} {:>8}", "object", want.object, want.object);
+        assert!(text.contains(&object_row), "{object_row:?} in\n{text}");
+        let total_row = format!("  {:<16} {:>8} {:>8}", "total", total, total);
+        assert!(text.contains(&total_row), "{total_row:?} in\n{text}");
         assert!(text.contains("world knowledge"), "{text}");
         for p in [
             root.join("goatbench"),
@@ -245,33 +262,86 @@ mod tests {
             let g = dataset_stats(&p, &cfg).unwrap();
             assert_eq!(
                 (g.episodes, g.goat.total_in_files(), g.questions),
-                (30, 222, 0)
+                (want.episodes, total, 0)
             );
         }
         let a = dataset_stats(&root.join("aeqa"), &cfg).unwrap();
-        assert_eq!((a.questions, a.goat_files), (184, 0));
-        let f = dataset_stats(&root.join("aeqa/aeqa_questions-184.json"), &cfg).unwrap();
-        assert_eq!(f.questions, 184);
-        let one = dataset_stats(
-            &root.join("goatbench/val_unseen/content/TEEsavR23oF.json.gz"),
-            &cfg,
-        )
-        .unwrap();
-        assert_eq!(one.episodes, 10);
+        assert_eq!((a.questions, a.goat_files), (want.questions, 0));
+        let f = dataset_stats(&root.join(want.aeqa_file), &cfg).unwrap();
+        assert_eq!(f.questions, want.questions);
+        let one = dataset_stats(&root.join(want.one_goat_file), &cfg).unwrap();
+        assert_eq!(one.episodes, want.episodes_in_that_file);
     }
 
     #[test]
-    fn a_tighter_word_limit_drops_descriptions() {
+    fn stats_of_the_fixture_from_every_entry_point() {
+        let d = tempfile::tempdir().unwrap();
+        let f = write_fixture(d.path()).unwrap();
+        check_stats(
+            &f.root,
+            &Want {
+                files: 2,
+                episodes: fixture::FIXTURE_EPISODES,
+                object: fixture::FIXTURE_OBJECT_SUBTASKS,
+                description: fixture::FIXTURE_DESCRIPTION_SUBTASKS,
+                image: fixture::FIXTURE_IMAGE_SUBTASKS,
+                questions: fixture::FIXTURE_QUESTIONS,
+                aeqa_file: fixture::FIXTURE_AEQA_FILE,
+                one_goat_file: fixture::FIXTURE_GOAT_FILES[1],
+                episodes_in_that_file: 2,
+            },
+        );
+        let s = dataset_stats(&f.root, &EpisodesConfig::default()).unwrap();
+        assert_eq!(s.questions_per_category["object localization"], 2);
+    }
+
+    #[test]
+    #[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+    fn real_data_stats_from_every_entry_point() {
+        let root = real_data();
+        check_stats(
+            &root,
+            &Want {
+                files: 3,
+                episodes: 30,
+                object: 85,
+                description: 79,
+                image: 58,
+                questions: 184,
+                aeqa_file: fixture::REAL_AEQA_FILE,
+                one_goat_file: fixture::REAL_GOAT_FILES[2],
+                episodes_in_that_file: 10,
+            },
+        );
+        let s = dataset_stats(&root, &EpisodesConfig::default()).unwrap();
+        assert_eq!(s.questions_per_category["object localization"], 35);
+    }
+
+    /// Dropped descriptions plus loaded ones are the descriptions in the files.
+    fn check_word_limit(root: &Path, descriptions: usize, words: u32) {
         let cfg = EpisodesConfig {
-            description_max_words: 20,
+            description_max_words: words,
             ..EpisodesConfig::default()
         };
-        let s = dataset_stats(&shared_data_dir().join("goatbench"), &cfg).unwrap();
+        let s = dataset_stats(&root.join("goatbench"), &cfg).unwrap();
         assert!(s.goat.descriptions_dropped > 0);
         assert_eq!(
             s.goat.subtasks_loaded[&GoalType::Description] + s.goat.descriptions_dropped,
-            79
+            descriptions
         );
+    }
+
+    #[test]
+    fn a_tighter_word_limit_drops_fixture_descriptions() {
+        let d = tempfile::tempdir().unwrap();
+        let f = write_fixture(d.path()).unwrap();
+        check_word_limit(&f.root, fixture::FIXTURE_DESCRIPTION_SUBTASKS, 14);
+    }
+
+    #[test]
+    #[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+    fn real_data_a_tighter_word_limit_drops_descriptions() {
+        check_word_limit(&real_data(), 79, 20);
     }
 
     #[test]

@@ -1,20 +1,14 @@
-//! Tests of the GOAT-Bench and A-EQA loaders: schema round trips, the reference rules, errors
-//! that name the file and field, and mutations that must never panic.
+//! Tests of the GOAT-Bench and A-EQA loaders: schema round trips on the fixture (and on the real
+//! files in the real-data suite), the reference rules, errors that name the file and field, and
+//! mutations that must never panic.
 
 use super::*;
 use crate::episodes::aeqa::AeqaQuestionRecord;
-use crate::episodes::shared_data_dir;
+use crate::episodes::fixture::{self, Fixture, write_fixture};
+use crate::episodes::real_data;
 use proptest::prelude::*;
 use serde_json::Value;
 use std::sync::OnceLock;
-
-fn content_dir() -> PathBuf {
-    shared_data_dir().join("goatbench/val_unseen/content")
-}
-
-fn aeqa_path() -> PathBuf {
-    shared_data_dir().join("aeqa/aeqa_questions-184.json")
-}
 
 fn cfg() -> EpisodesConfig {
     EpisodesConfig::default()
@@ -60,16 +54,14 @@ fn json_close(a: &Value, b: &Value, at: &str) -> Result<(), String> {
     }
 }
 
-#[test]
-fn real_goat_files_round_trip_through_the_schema() {
-    let files = goat_content_files(&content_dir()).unwrap();
-    assert_eq!(files.len(), 3);
+/// Every content file survives a round trip through the schema, field for field.
+fn check_goat_round_trip(files: &[PathBuf]) {
     for f in files {
-        let bytes = read_maybe_gz(&f).unwrap();
+        let bytes = read_maybe_gz(f).unwrap();
         let raw: Value = serde_json::from_slice(&bytes).unwrap();
         let typed: GoatContentFile = parse_json(&bytes, "x").unwrap();
         let back = serde_json::to_value(&typed).unwrap();
-        json_close(&raw, &back, "$").unwrap();
+        json_close(&raw, &back, "$").unwrap_or_else(|e| panic!("{}: {e}", f.display()));
         // And the written text parses back to the same typed document.
         let text = serde_json::to_vec(&typed).unwrap();
         let again: GoatContentFile = parse_json(&text, "y").unwrap();
@@ -77,30 +69,79 @@ fn real_goat_files_round_trip_through_the_schema() {
     }
 }
 
-#[test]
-fn real_aeqa_file_round_trips_through_the_schema() {
-    let bytes = read_maybe_gz(&aeqa_path()).unwrap();
+fn check_aeqa_round_trip(path: &Path, questions: usize) {
+    let bytes = read_maybe_gz(path).unwrap();
     let raw: Value = serde_json::from_slice(&bytes).unwrap();
     let typed: Vec<AeqaQuestionRecord> = parse_json(&bytes, "x").unwrap();
-    assert_eq!(typed.len(), 184);
+    assert_eq!(typed.len(), questions);
     json_close(&raw, &serde_json::to_value(&typed).unwrap(), "$").unwrap();
 }
 
+fn with_fixture<R>(f: impl FnOnce(&Fixture) -> R) -> R {
+    let d = tempfile::tempdir().unwrap();
+    f(&write_fixture(d.path()).unwrap())
+}
+
 #[test]
-fn real_goat_split_loads_with_the_reference_counts() {
-    let loads = load_goat_dir(&content_dir().join(".."), &cfg()).unwrap();
+fn fixture_goat_files_round_trip_through_the_schema() {
+    with_fixture(|f| {
+        let files = goat_content_files(&f.goat_split()).unwrap();
+        assert_eq!(files.len(), fixture::FIXTURE_GOAT_FILES.len());
+        check_goat_round_trip(&files);
+    });
+}
+
+#[test]
+#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+fn real_data_goat_files_round_trip_through_the_schema() {
+    let files = goat_content_files(&real_data().join("goatbench/val_unseen")).unwrap();
+    assert_eq!(files.len(), 3);
+    check_goat_round_trip(&files);
+}
+
+#[test]
+fn fixture_aeqa_file_round_trips_through_the_schema() {
+    with_fixture(|f| check_aeqa_round_trip(&f.aeqa_file(), fixture::FIXTURE_QUESTIONS));
+}
+
+#[test]
+#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+fn real_data_aeqa_file_round_trips_through_the_schema() {
+    check_aeqa_round_trip(&real_data().join(fixture::REAL_AEQA_FILE), 184);
+}
+
+/// What a split must load to: files, episodes per file, subtasks per goal type.
+struct SplitCounts {
+    episodes_per_file: &'static [usize],
+    object: usize,
+    description: usize,
+    image: usize,
+}
+
+/// Loads a split with the reference rules and checks the counts and the invariants every
+/// normalised subtask keeps.
+fn check_split(dir: &Path, want: &SplitCounts) -> Vec<GoatLoad> {
+    let loads = load_goat_dir(dir, &cfg()).unwrap();
     let mut total = LoadCounts::default();
+    let per_file: Vec<usize> = loads.iter().map(|l| l.episodes.len()).collect();
+    assert_eq!(per_file, want.episodes_per_file);
     for l in &loads {
         total.add(&l.counts);
         assert_eq!(l.scenes.len(), 1, "{}", l.path.display());
-        assert_eq!(l.episodes.len(), 10);
     }
-    assert_eq!(total.episodes_in_files, 30);
-    assert_eq!(total.total_in_files(), 222);
-    assert_eq!(total.subtasks_in_files[&GoalType::Object], 85);
-    assert_eq!(total.subtasks_in_files[&GoalType::Description], 79);
-    assert_eq!(total.subtasks_in_files[&GoalType::Image], 58);
-    // No real description exceeds 55 words (the longest has 38).
+    let episodes: usize = want.episodes_per_file.iter().sum();
+    assert_eq!(total.episodes_in_files, episodes);
+    assert_eq!(
+        total.total_in_files(),
+        want.object + want.description + want.image
+    );
+    assert_eq!(total.subtasks_in_files[&GoalType::Object], want.object);
+    assert_eq!(
+        total.subtasks_in_files[&GoalType::Description],
+        want.description
+    );
+    assert_eq!(total.subtasks_in_files[&GoalType::Image], want.image);
+    // No description exceeds 55 words (the longest real one has 38).
     assert_eq!(total.descriptions_dropped, 0);
     assert_eq!(total.subtasks_loaded, total.subtasks_in_files);
     for ep in loads.iter().flat_map(|l| &l.episodes) {
@@ -110,7 +151,6 @@ fn real_goat_split_loads_with_the_reference_counts() {
             match s.goal_type {
                 GoalType::Object => {
                     assert!(s.instance.is_none());
-                    assert!(s.goals.iter().all(|g| g.category == s.category));
                 }
                 GoalType::Description => {
                     assert_eq!(s.goals.len(), 1);
@@ -122,6 +162,78 @@ fn real_goat_split_loads_with_the_reference_counts() {
                     assert!(im.hfov_deg > 0.0);
                 }
             }
+        }
+    }
+    loads
+}
+
+#[test]
+fn fixture_goat_split_loads_with_its_counts() {
+    with_fixture(|f| {
+        let loads = check_split(
+            &f.goat_split(),
+            &SplitCounts {
+                episodes_per_file: &[3, 2],
+                object: fixture::FIXTURE_OBJECT_SUBTASKS,
+                description: fixture::FIXTURE_DESCRIPTION_SUBTASKS,
+                image: fixture::FIXTURE_IMAGE_SUBTASKS,
+            },
+        );
+        let a = &loads[0];
+        assert_eq!(
+            a.scenes[0].0,
+            fixture::FIXTURE_SCENE_A,
+            "the double-slash path"
+        );
+        let e0 = &a.episodes[0];
+        assert_eq!(e0.id.0, format!("{}/0", fixture::FIXTURE_SCENE_A));
+        // An object goal counts the instances of its children_object_categories.
+        let ids: Vec<&str> = e0.subtasks[0]
+            .goals
+            .iter()
+            .map(|g| g.object_id.as_str())
+            .collect();
+        assert_eq!(ids, ["chair_14", "chair_15", "armchair_31"]);
+        assert_eq!(e0.subtasks[1].instance.as_deref(), Some("pillow_608"));
+        assert_eq!(e0.subtasks[2].image.as_ref().unwrap().index, 1);
+        // [x, y, z, w] = [0, 0.68746, 0, 0.72622]: a yaw of ~86.9°.
+        assert!(
+            (e0.start.yaw_rad.to_degrees() - 86.9).abs() < 0.5,
+            "{}",
+            e0.start.yaw_rad
+        );
+        // A category with a space keys its goals as written.
+        let e1 = &a.episodes[1];
+        assert_eq!(e1.subtasks[1].category, "coffee machine");
+        assert_eq!(e1.subtasks[1].goals[0].object_id, "coffee machine_330");
+        // The gzipped second file: two toilets on two floors.
+        let b = &loads[1];
+        assert_eq!(b.scenes[0].0, fixture::FIXTURE_SCENE_B);
+        assert_eq!(b.episodes[0].subtasks[1].goals.len(), 2);
+        // [x, y, z, w] = [0, 1, 0, 0]: facing +z, a yaw of 180°.
+        assert!((b.episodes[0].start.yaw_rad.abs().to_degrees() - 180.0).abs() < 0.5);
+    });
+}
+
+#[test]
+#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+fn real_data_goat_split_loads_with_the_reference_counts() {
+    let loads = check_split(
+        &real_data().join("goatbench/val_unseen"),
+        &SplitCounts {
+            episodes_per_file: &[10, 10, 10],
+            object: 85,
+            description: 79,
+            image: 58,
+        },
+    );
+    for s in loads
+        .iter()
+        .flat_map(|l| &l.episodes)
+        .flat_map(|e| &e.subtasks)
+    {
+        if s.goal_type == GoalType::Object {
+            assert!(s.goals.iter().all(|g| g.category == s.category));
         }
     }
     // TEEsavR23oF episode 0, task 0: pillow_608 by description; the start faces ~+87° yaw.
@@ -140,21 +252,45 @@ fn real_goat_split_loads_with_the_reference_counts() {
     );
 }
 
-#[test]
-fn real_aeqa_list_loads() {
-    let qs = load_aeqa(&aeqa_path()).unwrap();
-    assert_eq!(qs.len(), 184);
-    assert_eq!(qs[0].scene.0, "BFRyYbPCCPE");
-    assert_eq!(qs[0].category, "object recognition");
-    // rotation [w,x,y,z] = [0.9078, 0, 0.4194, 0]: a yaw of 2·asin(0.4194) ≈ 49.6°.
-    assert!((qs[0].start.yaw_rad.to_degrees() - 49.6).abs() < 0.2);
+fn check_aeqa_list(path: &Path, questions: usize, with_extras: usize) -> Vec<EqaQuestion> {
+    let qs = load_aeqa(path).unwrap();
+    assert_eq!(qs.len(), questions);
     let cats: BTreeSet<&str> = qs.iter().map(|q| q.category.as_str()).collect();
     let known: BTreeSet<&str> = crate::episodes::aeqa::AEQA_CATEGORIES.into_iter().collect();
     assert_eq!(cats, known);
     assert_eq!(
         qs.iter().filter(|q| !q.extra_answers.is_empty()).count(),
-        35
+        with_extras
     );
+    qs
+}
+
+#[test]
+fn fixture_aeqa_list_loads() {
+    with_fixture(|f| {
+        let qs = check_aeqa_list(
+            &f.aeqa_file(),
+            fixture::FIXTURE_QUESTIONS,
+            fixture::FIXTURE_QUESTIONS_WITH_EXTRAS,
+        );
+        // episode_history `00802-<scan>` names the scan.
+        assert_eq!(qs[0].scene.0, fixture::FIXTURE_SCENE_A);
+        assert_eq!(qs[7].scene.0, fixture::FIXTURE_SCENE_B);
+        // [w, x, y, z] = [0.9078, 0, 0.4194, 0]: a yaw of 2·asin(0.4194) ≈ 49.6°.
+        assert!((qs[0].start.yaw_rad.to_degrees() - 49.6).abs() < 0.2);
+        // [w, x, y, z] = [0, 0, 1, 0]: 180°; read as [x, y, z, w] it would be the identity.
+        assert!((qs[3].start.yaw_rad.abs().to_degrees() - 180.0).abs() < 0.2);
+    });
+}
+
+#[test]
+#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+fn real_data_aeqa_list_loads() {
+    let qs = check_aeqa_list(&real_data().join(fixture::REAL_AEQA_FILE), 184, 35);
+    assert_eq!(qs[0].scene.0, "BFRyYbPCCPE");
+    assert_eq!(qs[0].category, "object recognition");
+    // rotation [w,x,y,z] = [0.9078, 0, 0.4194, 0]: a yaw of 2·asin(0.4194) ≈ 49.6°.
+    assert!((qs[0].start.yaw_rad.to_degrees() - 49.6).abs() < 0.2);
 }
 
 /// A small GOAT document with a chair (child category: armchair), a described vase and a
@@ -241,8 +377,7 @@ fn long_descriptions_are_dropped_and_counted() {
     assert_eq!(l.episodes[0].subtasks.len(), 2);
     assert_eq!(l.episodes[0].subtasks[1].task_index, 2);
     // Exactly 55 words is kept.
-    v["goals"]["gen-1.basis.glb_vase"][0]["lang_desc"] =
-        Value::String(vec!["word"; 55].join(" "));
+    v["goals"]["gen-1.basis.glb_vase"][0]["lang_desc"] = Value::String(vec!["word"; 55].join(" "));
     assert_eq!(load_value(&v).unwrap().counts.descriptions_dropped, 0);
     // Without lang_desc the task is dropped too, counted apart.
     v["goals"]["gen-1.basis.glb_vase"][0]
@@ -378,7 +513,9 @@ fn files_gzip_and_directories() {
 fn aeqa_errors_name_the_question() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("q.json");
-    let mut qs: Value = serde_json::from_slice(&read_maybe_gz(&aeqa_path()).unwrap()).unwrap();
+    let fx = tempfile::tempdir().unwrap();
+    let f = write_fixture(fx.path()).unwrap();
+    let mut qs: Value = serde_json::from_slice(&read_maybe_gz(&f.aeqa_file()).unwrap()).unwrap();
     qs[5]["rotation"] = serde_json::json!([0, 0, 0, 0]);
     std::fs::write(&p, serde_json::to_vec(&qs).unwrap()).unwrap();
     let e = load_aeqa(&p).unwrap_err().to_string();
@@ -397,18 +534,14 @@ fn aeqa_errors_name_the_question() {
     );
 }
 
-/// The smallest real scene, with view points cut to two per instance (fast to mutate).
+/// The fixture's first scene (a document in the real format, small enough to mutate).
 fn small_real() -> &'static Value {
     static DOC: OnceLock<Value> = OnceLock::new();
     DOC.get_or_init(|| {
-        let bytes = read_maybe_gz(&content_dir().join("TEEsavR23oF.json.gz")).unwrap();
-        let mut v: Value = serde_json::from_slice(&bytes).unwrap();
-        for list in v["goals"].as_object_mut().unwrap().values_mut() {
-            for g in list.as_array_mut().unwrap() {
-                g["view_points"].as_array_mut().unwrap().truncate(2);
-            }
-        }
-        v
+        with_fixture(|f| {
+            let bytes = read_maybe_gz(&f.root.join(fixture::FIXTURE_GOAT_FILES[0])).unwrap();
+            serde_json::from_slice(&bytes).unwrap()
+        })
     })
 }
 
@@ -509,4 +642,3 @@ proptest! {
         check_no_panic(&b[..n]);
     }
 }
-
