@@ -2,7 +2,7 @@
 //! codes and messages they must see.
 #![allow(clippy::expect_used)] // the harness fails loudly when the binary cannot run
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn scope(args: &[&str]) -> Output {

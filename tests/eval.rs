@@ -31,6 +31,14 @@ fn db_of(out: &Path) -> std::path::PathBuf {
 }
 
 fn eval(out: &Path, extra: &[&str]) -> (Output, u32) {
+    let (o, pid, _) = eval_watching_shm(out, extra);
+    (o, pid)
+}
+
+/// Runs `scope eval` and, while it runs, looks for its shared-memory files (recursively, in
+/// /dev/shm and iceoryx2's root); returns the most it saw at once, so a leak check can first
+/// assert that the files it looks for existed at all.
+fn eval_watching_shm(out: &Path, extra: &[&str]) -> (Output, u32, usize) {
     let db = db_of(out);
     let mut args = vec![
         "eval",
@@ -41,7 +49,7 @@ fn eval(out: &Path, extra: &[&str]) -> (Output, u32) {
     ];
     args.extend_from_slice(SMALL);
     args.extend_from_slice(extra);
-    let child = Command::new(env!("CARGO_BIN_EXE_scope"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_scope"))
         .args(&args)
         .env_remove("RUST_LOG")
         .stdout(std::process::Stdio::piped())
@@ -49,7 +57,29 @@ fn eval(out: &Path, extra: &[&str]) -> (Output, u32) {
         .spawn()
         .expect("the scope binary runs");
     let pid = child.id();
-    (child.wait_with_output().expect("scope eval finishes"), pid)
+    let read = |mut r: Box<dyn std::io::Read + Send>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            r.read_to_end(&mut buf).expect("read the child's output");
+            buf
+        })
+    };
+    let out_t = read(Box::new(child.stdout.take().unwrap()));
+    let err_t = read(Box::new(child.stderr.take().unwrap()));
+    let mut seen = 0;
+    let status = loop {
+        if let Some(st) = child.try_wait().expect("wait for scope eval") {
+            break st;
+        }
+        seen = seen.max(shm_left(pid).len());
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let output = Output {
+        status,
+        stdout: out_t.join().unwrap(),
+        stderr: err_t.join().unwrap(),
+    };
+    (output, pid, seen)
 }
 
 fn lines(path: &Path) -> Vec<Value> {
@@ -82,27 +112,20 @@ fn ok(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
-/// The run's files in /dev/shm and iceoryx2's root (the CLI names them `scope_<pid>_...`).
+/// The run's files in /dev/shm and iceoryx2's root path, searched recursively (the CLI's
+/// iceoryx2 prefix is `scope_<pid>_`).
 fn shm_left(pid: u32) -> Vec<String> {
-    let mut left = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        if let Ok(rd) = std::fs::read_dir(dir) {
-            for e in rd.flatten() {
-                let name = e.file_name().to_string_lossy().into_owned();
-                if name.contains(&format!("scope_{pid}_")) {
-                    left.push(format!("{dir}/{name}"));
-                }
-            }
-        }
-    }
-    left
+    scope_runtime::transport::leftover_files(&format!("scope_{pid}_"))
+        .into_iter()
+        .map(|p| p.display().to_string())
+        .collect()
 }
 
 #[test]
 fn serial_and_concurrent_schedules_give_identical_results_and_leave_shm_clean() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("concurrent"), tmp.path().join("serial"));
-    let (oa, pa) = eval(
+    let (oa, pa, seen_a) = eval_watching_shm(
         &a,
         &[
             "--episodes",
@@ -114,7 +137,7 @@ fn serial_and_concurrent_schedules_give_identical_results_and_leave_shm_clean() 
         ],
     );
     let table = ok(&oa);
-    let (ob, pb) = eval(&b, &["--episodes", "2", "--schedule", "serial"]);
+    let (ob, pb, seen_b) = eval_watching_shm(&b, &["--episodes", "2", "--schedule", "serial"]);
     ok(&ob);
     assert!(table.contains("SR %"), "summary table printed:\n{table}");
     let (ra, rb) = (comparable(&a), comparable(&b));
@@ -132,6 +155,11 @@ fn serial_and_concurrent_schedules_give_identical_results_and_leave_shm_clean() 
     }
     assert!(sa["vlm"]["calls"]["potential"].as_u64().unwrap() > 0);
     assert!(a.join("config.toml").exists());
+    assert!(
+        seen_a > 0 && seen_b > 0,
+        "the runs' shared-memory files were seen while they ran ({seen_a}, {seen_b}): the \
+         leak check looks in the right place"
+    );
     for pid in [pa, pb] {
         assert_eq!(
             shm_left(pid),
@@ -145,7 +173,7 @@ fn serial_and_concurrent_schedules_give_identical_results_and_leave_shm_clean() 
 fn an_actor_panic_fails_its_episode_only() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("panic");
-    let (o, pid) = eval(
+    let (o, pid, seen) = eval_watching_shm(
         &out,
         &[
             "--episodes",
@@ -187,6 +215,10 @@ fn an_actor_panic_fails_its_episode_only() {
     let subs = lines(&out.join("subtasks.jsonl"));
     assert!(subs.iter().any(|s| s["episode_index"] == 0));
     assert!(subs.iter().any(|s| s["episode_index"] == 2));
+    assert!(
+        seen > 0,
+        "the run's shared-memory files were seen while it ran"
+    );
     assert_eq!(shm_left(pid), Vec::<String>::new());
 }
 
@@ -321,9 +353,11 @@ fn bad_eval_input_is_named() {
         std::fs::read_to_string(out.join("summary.json")).unwrap(),
         "{}"
     );
-    // A dataset without its scenes says so.
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
-    let data = std::env::var("SCOPE_SHARED_DATA").map_or(data, Into::into);
+    // A dataset without its scenes (GOAT-Bench files naming HM3D meshes) says so.
+    let fixture_dir = tempfile::tempdir().unwrap();
+    let data = scope_sim::episodes::fixture::write_fixture(fixture_dir.path())
+        .unwrap()
+        .root;
     let (o, _) = eval(
         &tmp.path().join("real"),
         &["--dataset", data.to_str().unwrap()],

@@ -291,15 +291,13 @@ fn metric_sum(samples: &[(String, f64)], name: &str) -> f64 {
         .sum()
 }
 
+/// The daemon's files in /dev/shm and iceoryx2's root path, searched recursively (its iceoryx2
+/// prefix is `scoped_<pid>_`).
 fn shm_files(pid: i32) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.contains(&format!("scoped_{pid}_")))
-                .collect()
-        })
-        .unwrap_or_default()
+    scope_runtime::transport::leftover_files(&format!("scoped_{pid}_"))
+        .into_iter()
+        .map(|p| p.display().to_string())
+        .collect()
 }
 
 #[test]
@@ -463,9 +461,16 @@ fn sigkill_mid_run_then_restart_completes_exactly_once_and_sigterm_drains() {
     );
     // The restarted daemon resumes the run by itself.
     let mut d2 = Daemon::start(dir.path(), &args, &[]);
+    let mut seen = 0;
     wait_for(Duration::from_secs(300), "the resumed run", || {
+        seen = seen.max(shm_files(d2.pid()).len());
         status_of(&d2.addr, &id) == "finished"
     });
+    assert!(
+        seen > 0,
+        "the daemon's shared-memory files were seen while it ran: the leak check looks in the \
+         right place"
+    );
     assert_eq!(recorded(&d2.addr, &id), [0, 1, 2, 3]);
     let pid = d2.pid();
     d2.signal("-TERM");

@@ -240,12 +240,43 @@ fn explore(seed: u64) -> Outcome {
     }
 }
 
+/// The seeds to explore: `SCOPE_MAP_SEEDS` (comma-separated) when set, else 0..10.
+///
+/// # Errors
+/// A message naming the variable and the bad entry: an empty or unparsable value never means
+/// zero seeds (a test that explores nothing cannot fail).
+fn seeds_from(var: Option<&str>) -> Result<Vec<u64>, String> {
+    let Some(text) = var else {
+        return Ok((0..10).collect());
+    };
+    let seeds = text
+        .split(',')
+        .map(|x| {
+            x.trim().parse::<u64>().map_err(|e| {
+                format!(
+                    "SCOPE_MAP_SEEDS={text:?}: `{}` is not a seed: {e}",
+                    x.trim()
+                )
+            })
+        })
+        .collect::<Result<Vec<u64>, String>>()?;
+    Ok(seeds)
+}
+
+#[test]
+fn map_seeds_parse_or_fail() {
+    assert_eq!(seeds_from(None).unwrap(), (0..10).collect::<Vec<_>>());
+    assert_eq!(seeds_from(Some("4, 7")).unwrap(), [4, 7]);
+    for bad in ["", " ", "4,,7", "x", "4;7"] {
+        let e = seeds_from(Some(bad)).unwrap_err();
+        assert!(e.contains("SCOPE_MAP_SEEDS"), "{bad:?}: {e}");
+    }
+}
+
 #[test]
 fn nearest_frontier_explores_ten_generated_houses() {
-    let seeds: Vec<u64> = match std::env::var("SCOPE_MAP_SEEDS") {
-        Ok(s) => s.split(',').filter_map(|x| x.trim().parse().ok()).collect(),
-        Err(_) => (0..10).collect(),
-    };
+    let seeds = seeds_from(std::env::var("SCOPE_MAP_SEEDS").ok().as_deref())
+        .unwrap_or_else(|e| panic!("{e}"));
     let outcomes: Vec<Outcome> = seeds.into_par_iter().map(explore).collect();
     for o in &outcomes {
         eprintln!(

@@ -1,19 +1,36 @@
-//! The Khronos glTF validator on exported houses (when `node` is installed).
+//! The Khronos glTF validator on exported houses. It needs `node` and the npm package
+//! `gltf-validator`: the test command (`bash .ci/test`) installs both and names the package's
+//! directory in `SCOPE_GLTF_VALIDATOR_DIR`; without that variable the test installs the package
+//! itself with npm. It never skips: no `node` is a failure naming the package.
 
 use super::export_glb;
 use super::tests::small_scene;
 
-/// Whether `node` runs on this machine.
-fn node_available() -> bool {
-    std::process::Command::new("node")
+/// Fails the test, naming the Debian package, when `node` does not run here.
+fn require_node() {
+    let ok = std::process::Command::new("node")
         .arg("--version")
         .output()
-        .is_ok_and(|o| o.status.success())
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        ok,
+        "the Khronos glTF validator test needs node (Debian package `nodejs`, with `npm`); \
+         `bash .ci/test` installs it"
+    );
 }
 
-/// A directory with the `gltf-validator` npm package, installed once per machine (into the
-/// system temp directory) and reused.
+/// The directory holding `node_modules/gltf-validator`: `SCOPE_GLTF_VALIDATOR_DIR` when set,
+/// else one installed once per machine (into the system temp directory) and reused.
 fn validator_dir() -> std::path::PathBuf {
+    if let Some(d) = std::env::var_os("SCOPE_GLTF_VALIDATOR_DIR") {
+        let d = std::path::PathBuf::from(d);
+        assert!(
+            d.join("node_modules/gltf-validator/package.json").is_file(),
+            "SCOPE_GLTF_VALIDATOR_DIR={}: no node_modules/gltf-validator in it",
+            d.display()
+        );
+        return d;
+    }
     let dir = std::env::temp_dir().join("scope-gltf-validator-2.0.0-dev.3.10");
     if dir
         .join("node_modules/gltf-validator/package.json")
@@ -46,10 +63,7 @@ fn validator_dir() -> std::path::PathBuf {
 
 #[test]
 fn khronos_validator_accepts_an_exported_house() {
-    if !node_available() {
-        eprintln!("skipped: node is not installed");
-        return;
-    }
+    require_node();
     let dir = validator_dir();
     let out = tempfile::tempdir().unwrap();
     let file = out.path().join("house.glb");
