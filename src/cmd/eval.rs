@@ -18,6 +18,9 @@ use scope_core::config::{CassetteMode, Schedule, VlmBackendKind};
 use scope_eval::store::{RunRow, RunStatus, Store};
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_runtime::record::EpisodeRecord;
+use scope_runtime::run_config::{
+    OperatorLayers, RunChoices, RunConfigError, Submitter, VlmChoice as RunVlm, resolve_run_config,
+};
 use scope_runtime::scheduler::{RunPlan, run};
 use scope_runtime::spec::{Benchmark, generated};
 use scope_runtime::summary::RunSummary;
@@ -173,7 +176,9 @@ struct Plan {
     out: PathBuf,
 }
 
-/// The configuration of an eval run: the variant's switches go between the file and `--set`.
+/// The configuration of an eval run, resolved as the daemon resolves a submission's
+/// ([`resolve_run_config`]) but with the operator's trust: the variant's switches go between the
+/// file and `--set`.
 ///
 /// # Errors
 /// An unknown variant or an invalid key.
@@ -182,32 +187,29 @@ pub fn resolve_config(
     sets: &[String],
     args: &EvalArgs,
 ) -> CmdResult<ScopeConfig> {
-    let switches = scope_agent::variants::documented_switches(&args.variant).ok_or_else(|| {
-        bad_input(anyhow::anyhow!(
-            "unknown variant `{}` (known: {})",
-            args.variant,
-            scope_agent::variants::VARIANTS.join(", ")
-        ))
-    })?;
-    let mut all: Vec<String> = switches.iter().map(|(k, v)| format!("{k}={v}")).collect();
-    all.extend(sets.iter().cloned());
-    if let Some(p) = args.parallel {
-        all.push(format!("runtime.parallel_episodes={p}"));
-    }
-    if let Some(s) = args.schedule {
-        let name = match s {
-            ScheduleChoice::Concurrent => "concurrent",
-            ScheduleChoice::Serial => "serial",
-        };
-        all.push(format!("runtime.schedule=\"{name}\""));
-    }
-    match args.vlm {
-        Some(VlmChoice::Surrogate) => all.push("vlm.backend=\"surrogate\"".into()),
-        Some(VlmChoice::Openai) => all.push("vlm.backend=\"openai\"".into()),
-        Some(VlmChoice::Replay) => all.push("vlm.gateway.cassette=\"replay\"".into()),
-        None => {}
-    }
-    ScopeConfig::load(file, &all).input_ctx(|| "invalid configuration".to_owned())
+    let choices = RunChoices {
+        variant: &args.variant,
+        sets,
+        parallel: args.parallel,
+        schedule: args.schedule.map(|s| match s {
+            ScheduleChoice::Concurrent => Schedule::Concurrent,
+            ScheduleChoice::Serial => Schedule::Serial,
+        }),
+        vlm: args.vlm.map(|v| match v {
+            VlmChoice::Surrogate => RunVlm::Surrogate,
+            VlmChoice::Openai => RunVlm::Openai,
+            VlmChoice::Replay => RunVlm::Replay,
+        }),
+    };
+    resolve_run_config(
+        OperatorLayers { file, sets: &[] },
+        &choices,
+        Submitter::Operator,
+    )
+    .map_err(|e| match e {
+        RunConfigError::UnknownVariant { .. } => bad_input(anyhow::anyhow!("{e}")),
+        other => bad_input(anyhow::Error::new(other).context("invalid configuration")),
+    })
 }
 
 #[derive(Debug)]

@@ -8,6 +8,8 @@
 //! - [`actors`]: Env, Perception, FrontierExtractor, PotentialEstimator, Policy, Validator.
 //! - [`driver`]: the episode driver (subtask state machine around the sans-IO agent).
 //! - [`scheduler`]: runs a queue of episodes, serially or concurrently, with supervision.
+//! - [`run_config`]: one run's configuration, resolved for `scope eval` and the daemon alike,
+//!   with the allow-list for what a daemon client may override.
 //! - [`record`]: what a run records; [`images`]: VLM images from frames; [`supervise`]: actor
 //!   errors, panic containment, fault injection; [`messages`]: the control messages.
 //!
@@ -21,6 +23,7 @@ pub mod images;
 pub mod live;
 pub mod messages;
 pub mod record;
+pub mod run_config;
 pub mod scheduler;
 pub mod spec;
 pub mod summary;

@@ -180,6 +180,7 @@ async fn submit(st: Data<AppState>, body: Json<RunRequest>) -> HttpResponse {
     let limits = Limits {
         max_episodes: d.max_episodes_per_run,
         max_seeds: d.max_seeds,
+        datasets_dir: (!d.datasets_dir.as_os_str().is_empty()).then_some(d.datasets_dir.as_path()),
     };
     let planned = match resolve(&body, st.base_file.as_deref(), &st.base_sets, limits) {
         Ok(p) => p,

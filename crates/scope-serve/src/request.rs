@@ -2,7 +2,10 @@
 //! seed, each with its complete configuration (the daemon's base configuration, then the
 //! variant's switches, then the submission's overrides).
 
-use scope_core::config::ScopeConfig;
+use scope_core::config::{Schedule, ScopeConfig};
+use scope_runtime::run_config::{
+    OperatorLayers, RunChoices, Submitter, VlmChoice, resolve_run_config,
+};
 use scope_runtime::spec::Benchmark;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -21,7 +24,8 @@ pub struct RunRequest {
     /// Generated episodes per run (ignored with `dataset`).
     #[serde(default = "default_episodes")]
     pub episodes: u32,
-    /// A dataset directory on the daemon's machine instead of generated houses.
+    /// A dataset instead of generated houses: a relative path below the daemon's
+    /// `daemon.datasets_dir` (never a path of the client's choosing elsewhere).
     #[serde(default)]
     pub dataset: Option<PathBuf>,
     /// First seed.
@@ -39,8 +43,9 @@ pub struct RunRequest {
     /// `concurrent` or `serial`.
     #[serde(default)]
     pub schedule: Option<String>,
-    /// Further `section.key=value` overrides (not `daemon.*`, `vlm.openai.*` or the cassette
-    /// path: where keys and files go is the daemon operator's decision).
+    /// Further `section.key=value` overrides, each limited to what a run may change
+    /// (`scope_core::config::RUN_OVERRIDABLE`: never the endpoint, key, gateway, cassette,
+    /// files, daemon or telemetry settings, which are the daemon operator's).
     #[serde(default)]
     pub set: Vec<String>,
 }
@@ -65,7 +70,7 @@ pub struct DaemonPlan {
     pub source: String,
     /// Generated episodes.
     pub episodes: u32,
-    /// Dataset directory, if any.
+    /// Dataset directory, if any (resolved below `daemon.datasets_dir`).
     pub dataset: Option<PathBuf>,
     /// The submission the run came from.
     pub request: RunRequest,
@@ -101,20 +106,60 @@ fn bad(field: impl Into<String>, message: impl Into<String>) -> RequestError {
     }
 }
 
-/// Override prefixes a client may not set.
-const RESERVED: [&str; 3] = ["daemon.", "vlm.openai.", "vlm.gateway.cassette_path"];
-
 /// Limits a submission is checked against.
 #[derive(Clone, Copy, Debug)]
-pub struct Limits {
+pub struct Limits<'a> {
     /// Largest `episodes`.
     pub max_episodes: u32,
     /// Largest `seeds`.
     pub max_seeds: u32,
+    /// `daemon.datasets_dir`: where a submission's `dataset` is looked up (`None`: submissions
+    /// cannot name datasets).
+    pub datasets_dir: Option<&'a Path>,
+}
+
+/// The directory a submission's `dataset` names: a relative path of plain components below
+/// `root`, which must exist there (symbolic links may not lead outside `root`).
+fn dataset_dir(requested: &Path, root: Option<&Path>) -> Result<PathBuf, RequestError> {
+    let root = root.ok_or_else(|| {
+        bad(
+            "dataset",
+            "this daemon serves no datasets (its operator has not set daemon.datasets_dir)",
+        )
+    })?;
+    let plain = requested
+        .components()
+        .all(|c| matches!(c, std::path::Component::Normal(_)));
+    if !plain || requested.as_os_str().is_empty() {
+        return Err(bad(
+            "dataset",
+            format!(
+                "`{}`: must be a relative path below the daemon's datasets directory (no `..`, \
+                 no leading `/`)",
+                requested.display()
+            ),
+        ));
+    }
+    let missing = || {
+        bad(
+            "dataset",
+            format!(
+                "`{}` is not a dataset directory of this daemon",
+                requested.display()
+            ),
+        )
+    };
+    let root = root.canonicalize().map_err(|_| missing())?;
+    let dir = root.join(requested).canonicalize().map_err(|_| missing())?;
+    if !dir.starts_with(&root) || !dir.is_dir() {
+        return Err(missing());
+    }
+    Ok(dir)
 }
 
 /// Checks `req` and resolves it over the daemon's base configuration (`base_file` and
-/// `base_sets`, as given to `scope serve`). Every run gets `runtime.live_map = true`.
+/// `base_sets`, as given to `scope serve`) with [`resolve_run_config`] as a
+/// [`Submitter::Client`]. Every run gets `runtime.live_map = true`.
 ///
 /// # Errors
 /// [`RequestError`] naming the field: unknown variant or benchmark, counts out of range, a
@@ -124,18 +169,8 @@ pub fn resolve(
     req: &RunRequest,
     base_file: Option<&Path>,
     base_sets: &[String],
-    limits: Limits,
+    limits: Limits<'_>,
 ) -> Result<Vec<PlannedRun>, RequestError> {
-    let switches = scope_agent::variants::documented_switches(&req.variant).ok_or_else(|| {
-        bad(
-            "variant",
-            format!(
-                "unknown variant `{}` (known: {})",
-                req.variant,
-                scope_agent::variants::VARIANTS.join(", ")
-            ),
-        )
-    })?;
     let benchmark = match req.benchmark.as_str() {
         "goat" => Benchmark::Goat,
         "aeqa" => Benchmark::Aeqa,
@@ -161,59 +196,53 @@ pub fn resolve(
     if req.seed.checked_add(u64::from(req.seeds)).is_none() {
         return Err(bad("seed", "seed + seeds overflows"));
     }
-    if let Some(d) = &req.dataset
-        && !d.is_dir()
-    {
-        return Err(bad(
-            "dataset",
-            format!("{} is not a directory on the daemon's machine", d.display()),
-        ));
-    }
-    let mut sets: Vec<String> = base_sets.to_vec();
-    sets.extend(switches.iter().map(|(k, v)| format!("{k}={v}")));
-    for (i, s) in req.set.iter().enumerate() {
-        let key = s.split('=').next().unwrap_or_default().trim();
-        if RESERVED.iter().any(|r| key.starts_with(r)) {
-            return Err(bad(
-                format!("set[{i}]"),
-                format!("`{key}` is the daemon operator's setting, not a run's"),
-            ));
-        }
-        sets.push(s.clone());
-    }
-    if let Some(p) = req.parallel {
-        if p == 0 {
-            return Err(bad("parallel", "must be at least 1"));
-        }
-        sets.push(format!("runtime.parallel_episodes={p}"));
-    }
-    match req.schedule.as_deref() {
-        None => {}
-        Some(s @ ("concurrent" | "serial")) => sets.push(format!("runtime.schedule=\"{s}\"")),
+    let dataset = match &req.dataset {
+        Some(d) => Some(dataset_dir(d, limits.datasets_dir)?),
+        None => None,
+    };
+    let schedule = match req.schedule.as_deref() {
+        None => None,
+        Some("concurrent") => Some(Schedule::Concurrent),
+        Some("serial") => Some(Schedule::Serial),
         Some(other) => {
             return Err(bad(
                 "schedule",
                 format!("`{other}`: expected concurrent or serial"),
             ));
         }
-    }
-    match req.vlm.as_deref() {
-        None => {}
-        Some(b @ ("surrogate" | "openai")) => sets.push(format!("vlm.backend=\"{b}\"")),
-        Some("replay") => sets.push("vlm.gateway.cassette=\"replay\"".to_owned()),
-        Some(other) => {
-            return Err(bad(
+    };
+    let vlm = match req.vlm.as_deref() {
+        None => None,
+        Some(name) => Some(VlmChoice::parse(name).ok_or_else(|| {
+            bad(
                 "vlm",
-                format!("`{other}`: expected surrogate, openai or replay"),
-            ));
-        }
-    }
-    sets.push("runtime.live_map=true".to_owned());
-    let cfg = ScopeConfig::load(base_file, &sets).map_err(|e| bad("set", e.to_string()))?;
+                format!("`{name}`: expected surrogate, openai or replay"),
+            )
+        })?),
+    };
+    // The daemon's own layers: its file and `--set`s, and live maps for the dashboard. A
+    // client's overrides can reach neither (run_config's allow-list).
+    let mut operator_sets: Vec<String> = base_sets.to_vec();
+    operator_sets.push("runtime.live_map=true".to_owned());
+    let cfg = resolve_run_config(
+        OperatorLayers {
+            file: base_file,
+            sets: &operator_sets,
+        },
+        &RunChoices {
+            variant: &req.variant,
+            sets: &req.set,
+            parallel: req.parallel,
+            schedule,
+            vlm,
+        },
+        Submitter::Client,
+    )
+    .map_err(|e| bad(e.field(), e.to_string()))?;
     let plan = DaemonPlan {
         source: "daemon".to_owned(),
         episodes: req.episodes,
-        dataset: req.dataset.clone(),
+        dataset,
         request: req.clone(),
     };
     Ok((0..u64::from(req.seeds))
@@ -234,9 +263,10 @@ mod tests {
         serde_json::from_str(json).unwrap()
     }
 
-    const LIM: Limits = Limits {
+    const LIM: Limits<'static> = Limits {
         max_episodes: 10,
         max_seeds: 3,
+        datasets_dir: None,
     };
 
     #[test]
@@ -282,5 +312,43 @@ mod tests {
         let err = resolve(&req(r#"{"set":["agent.hfov_deg=400"]}"#), None, &[], LIM).unwrap_err();
         assert!(err.message.contains("agent.hfov_deg"), "{err}");
         assert!(serde_json::from_str::<RunRequest>(r#"{"episdoes":3}"#).is_err());
+    }
+
+    #[test]
+    fn datasets_resolve_below_the_operators_directory_only() {
+        let root = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(root.path().join("goat/val")).unwrap();
+        let outside = tempfile::tempdir().unwrap();
+        std::os::unix::fs::symlink(outside.path(), root.path().join("escape")).unwrap();
+        let lim = Limits {
+            datasets_dir: Some(root.path()),
+            ..LIM
+        };
+        let ok = resolve(&req(r#"{"dataset":"goat/val"}"#), None, &[], lim).unwrap();
+        assert_eq!(
+            ok[0].plan.dataset.as_deref(),
+            Some(
+                root.path()
+                    .canonicalize()
+                    .unwrap()
+                    .join("goat/val")
+                    .as_path()
+            )
+        );
+        let outside_path = format!(r#"{{"dataset":{:?}}}"#, outside.path());
+        for bad_one in [
+            r#"{"dataset":"../x"}"#,
+            r#"{"dataset":"goat/../../x"}"#,
+            r#"{"dataset":"/etc"}"#,
+            outside_path.as_str(),
+            r#"{"dataset":"escape"}"#,
+            r#"{"dataset":"missing"}"#,
+            r#"{"dataset":""}"#,
+        ] {
+            let e = resolve(&req(bad_one), None, &[], lim).unwrap_err();
+            assert_eq!(e.field, "dataset", "{bad_one}: {e}");
+        }
+        let e = resolve(&req(r#"{"dataset":"goat/val"}"#), None, &[], LIM).unwrap_err();
+        assert!(e.message.contains("daemon.datasets_dir"), "{e}");
     }
 }

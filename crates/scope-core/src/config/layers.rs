@@ -5,6 +5,7 @@
 use super::ConfigError;
 #[cfg(doc)]
 use super::ScopeConfig; // named by the doc links below
+use super::overrides::parse_override;
 use serde::{Serialize, de::DeserializeOwned};
 use std::path::Path;
 
@@ -36,19 +37,11 @@ where
         typed::<T>(&tree, &path.display().to_string())?;
     }
     for arg in overrides {
-        let (key, raw) = arg
-            .split_once('=')
-            .filter(|(k, _)| !k.trim().is_empty())
-            .ok_or_else(|| ConfigError::BadOverride { arg: arg.clone() })?;
-        let key = key.trim();
-        let value = parse_override_value(raw.trim());
-        let parts: Vec<&str> = key.split('.').collect();
-        if parts.iter().any(|p| p.is_empty()) {
-            return Err(ConfigError::BadOverride { arg: arg.clone() });
-        }
-        set_path(&mut tree, &parts, value).map_err(|message| ConfigError::Field {
+        let o = parse_override(arg)?;
+        let key = o.path.join(".");
+        apply_override(&mut tree, &o.path, o.value).map_err(|message| ConfigError::Field {
             origin: format!("--set {arg}"),
-            key: key.to_owned(),
+            key,
             message,
         })?;
         typed::<T>(&tree, &format!("--set {arg}"))?;
@@ -82,22 +75,18 @@ fn unknown_field_name(message: &str) -> Option<String> {
     Some(rest.split('`').next()?.to_owned())
 }
 
-fn parse_override_value(raw: &str) -> toml::Value {
-    let doc = format!("v = {raw}");
-    match toml::from_str::<toml::Table>(&doc) {
-        Ok(mut t) => t
-            .remove("v")
-            .unwrap_or_else(|| toml::Value::String(raw.to_owned())),
-        Err(_) => toml::Value::String(raw.to_owned()),
-    }
-}
-
-fn set_path(tree: &mut toml::Table, parts: &[&str], value: toml::Value) -> Result<(), String> {
+/// Puts `value` at `parts`: a table value is merged key by key into the table already there
+/// (so it changes only its own leaves), anything else replaces what was there.
+fn apply_override(
+    tree: &mut toml::Table,
+    parts: &[String],
+    value: toml::Value,
+) -> Result<(), String> {
     let (last, parents) = parts.split_last().ok_or_else(|| "empty key".to_owned())?;
     let mut node = tree;
     for (i, p) in parents.iter().enumerate() {
         let entry = node
-            .entry((*p).to_owned())
+            .entry(p.clone())
             .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         node = match entry {
             toml::Value::Table(t) => t,
@@ -109,7 +98,12 @@ fn set_path(tree: &mut toml::Table, parts: &[&str], value: toml::Value) -> Resul
             }
         };
     }
-    node.insert((*last).to_owned(), value);
+    match (node.get_mut(last), value) {
+        (Some(toml::Value::Table(old)), toml::Value::Table(new)) => merge(old, new),
+        (_, value) => {
+            node.insert(last.clone(), value);
+        }
+    }
     Ok(())
 }
 

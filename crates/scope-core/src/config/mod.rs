@@ -6,7 +6,11 @@
 //! 2. an optional TOML file (`--config FILE`),
 //! 3. `--set section.key=value` overrides, in order (the value is read as a TOML value —
 //!    `--set agent.hfov_deg=90`, `--set scene.min_rooms=5` — and as a plain string when it is not
-//!    valid TOML).
+//!    valid TOML; the key is read as a TOML key, so quoted parts and whitespace around dots mean
+//!    what they mean in a file, and a table value is merged into the section it names; see
+//!    [`parse_override`]).
+//!
+//! What a run submitted to the daemon by a client may override is [`RUN_OVERRIDABLE`].
 //!
 //! Every section rejects unknown keys, and the error names the key, the section and the layer it
 //! came from. After the layers are merged, [`ScopeConfig::validate`] checks the values (ranges,
@@ -16,6 +20,7 @@
 mod layers;
 mod map;
 mod method;
+mod overrides;
 mod runtime;
 mod service;
 #[cfg(test)]
@@ -29,6 +34,7 @@ pub use method::{
     ExplorationKind, GraphConfig, MethodConfig, PolicyConfig, PolicyValue, PotentialAggregate,
     PotentialConfig, UnclearVerdict, ValidatorConfig,
 };
+pub use overrides::{Override, RUN_OVERRIDABLE, parse_override, run_may_set};
 pub use runtime::{RuntimeConfig, RuntimeFaultConfig, Schedule, TransportConfig};
 pub use service::{DaemonConfig, EvalConfig, TelemetryConfig};
 pub use vlm::{

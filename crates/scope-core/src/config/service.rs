@@ -15,6 +15,15 @@ pub struct EvalConfig {
     /// Asks per answer-judge or blind-answer call of A-EQA scoring, counting re-asks after an
     /// unusable answer (at least 1).
     pub judge_max_asks: u32,
+    /// A run whose VLM calls fail for good (after the gateway's retries) at more than this
+    /// fraction of its calls, once it has made `min_calls_for_failure_ratio` calls, stops as
+    /// failed: a broken endpoint must not pass for a weak agent. In (0, 1]; 1 turns it off.
+    pub max_failed_call_ratio: f64,
+    /// Calls a run makes before `max_failed_call_ratio` is judged (at least 1).
+    pub min_calls_for_failure_ratio: u64,
+    /// A run stops as failed when the VLM gateway's circuit breaker stays open (or half-open,
+    /// with no call succeeding) for longer than this (seconds; > 0).
+    pub max_breaker_open_s: f64,
 }
 
 impl Default for EvalConfig {
@@ -22,6 +31,9 @@ impl Default for EvalConfig {
         Self {
             success_bins: 10,
             judge_max_asks: 3,
+            max_failed_call_ratio: 0.5,
+            min_calls_for_failure_ratio: 20,
+            max_breaker_open_s: 300.0,
         }
     }
 }
@@ -43,6 +55,24 @@ impl EvalConfig {
             self.judge_max_asks,
             (1..=20).contains(&self.judge_max_asks),
             "must be in 1..=20",
+        )?;
+        check(
+            "eval.max_failed_call_ratio",
+            self.max_failed_call_ratio,
+            self.max_failed_call_ratio > 0.0 && self.max_failed_call_ratio <= 1.0,
+            "must be in (0, 1]",
+        )?;
+        check(
+            "eval.min_calls_for_failure_ratio",
+            self.min_calls_for_failure_ratio,
+            self.min_calls_for_failure_ratio >= 1,
+            "must be at least 1",
+        )?;
+        check(
+            "eval.max_breaker_open_s",
+            self.max_breaker_open_s,
+            self.max_breaker_open_s.is_finite() && self.max_breaker_open_s > 0.0,
+            "must be a positive, finite number of seconds",
         )
     }
 }
@@ -76,6 +106,9 @@ pub struct DaemonConfig {
     pub map_px_per_cell: u32,
     /// Recent errors kept for the dashboard.
     pub recent_errors: usize,
+    /// The directory a submission's `dataset` is looked up in (a relative path below it; a
+    /// client never names a path outside it). Empty: submissions cannot name datasets.
+    pub datasets_dir: PathBuf,
 }
 
 impl Default for DaemonConfig {
@@ -92,6 +125,7 @@ impl Default for DaemonConfig {
             event_buffer: 1024,
             map_px_per_cell: 2,
             recent_errors: 50,
+            datasets_dir: PathBuf::new(),
         }
     }
 }

@@ -18,6 +18,9 @@ use serde_json::{Value, json};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+/// sin 45° = cos 45°: the quaternion component of a quarter turn.
+const H: f32 = std::f32::consts::FRAC_1_SQRT_2;
+
 /// Environment variable naming the directory with the real benchmark files (`goatbench/` and
 /// `aeqa/` below it, as in the 3D-Mem distribution's data folder).
 pub const REAL_DATA_ENV: &str = "SCOPE_REAL_DATA";
@@ -179,7 +182,7 @@ fn scene_a() -> Value {
         json!([
             {"object_category": "chair", "object_id": "chair_14", "position": [1.2, 0.45, -3.1],
              "view_points": [view_point([1.3, 0.02, -2.2], [0.0, 0.05145, 0.0, 0.99868], 0.21),
-                             view_point([0.4, 0.02, -3.0], [0.0, -0.7071, 0.0, 0.7071], 0.18)],
+                             view_point([0.4, 0.02, -3.0], [0.0, -H, 0.0, H], 0.18)],
              "children_object_categories": ["armchair"]},
             {"object_category": "chair", "object_id": "chair_15", "position": [2.0, 0.45, -3.1],
              "view_points": [view_point([2.1, 0.02, -2.1], [0.0, 0.0, 0.0, 1.0], 0.2)],
@@ -213,14 +216,14 @@ fn scene_a() -> Value {
     goals.insert(k("coffee machine"), json!([
         {"object_category": "coffee machine", "object_id": "coffee machine_330",
          "position": [5.1, 1.0, -1.2],
-         "view_points": [view_point([4.3, 0.02, -1.1], [0.0, 0.7071, 0.0, 0.7071], 0.4)],
+         "view_points": [view_point([4.3, 0.02, -1.1], [0.0, H, 0.0, H], 0.4)],
          "children_object_categories": [],
          "image_goals": [image_goal([4.2, 1.1, -1.2], [-0.05, 0.7, 0.05, 0.71], 60.0, 0.2, 1.0)]}
     ]));
     goals.insert(k("refrigerator"), json!([
         {"object_category": "refrigerator", "object_id": "refrigerator_323",
          "position": [5.4, 0.9, 0.6],
-         "view_points": [view_point([4.4, 0.02, 0.5], [0.0, 0.7071, 0.0, 0.7071], 0.5)],
+         "view_points": [view_point([4.4, 0.02, 0.5], [0.0, H, 0.0, H], 0.5)],
          "children_object_categories": [],
          "lang_desc": "the tall silver refrigerator in the kitchen, to the right of the coffee machine."}
     ]));
@@ -284,7 +287,7 @@ fn scene_b() -> Value {
                 ["toilet", "object", null],
                 ["plant", "image", "plant_41", 0]
             ])),
-            episode(1, s, 843, [1.0, 0.0, 1.0], [0.0, 0.7071, 0.0, -0.7071], json!([
+            episode(1, s, 843, [1.0, 0.0, 1.0], [0.0, H, 0.0, -H], json!([
                 ["toilet", "object", null],
                 ["bed", "object", null]
             ]))
@@ -329,7 +332,7 @@ fn questions() -> Value {
             "object state recognition",
             "Is the coffee machine switched on?",
             "No",
-            [0.7071, 0.0, 0.7071, 0.0],
+            [H, 0.0, H, 0.0],
         ),
         q(
             "0b1c2d3e-0000-4000-8000-000000000004",
