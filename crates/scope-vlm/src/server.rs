@@ -8,6 +8,11 @@
 //! real HTTP: 429 with `Retry-After`, 500, a hang, a truncated body. `GET /v1/models` lists the
 //! surrogate's model. A request without the `scope` field is a 400 that says so.
 //!
+//! Bad input is a 400 whose JSON error message says what is wrong: a body that is not JSON (with
+//! line and column), the wrong `Content-Type` (naming the one sent), a body over the size limit,
+//! or a value of the wrong type or a missing key (naming its JSON path, `messages[0].content`).
+//! No input makes it answer 5xx or drop the connection (fuzzed in `tests/fuzz_bytes.rs`).
+//!
 //! The server runs on its own thread with its own actix `System`, so it can live inside a test
 //! or beside a tokio runtime without blocking either.
 
@@ -139,8 +144,60 @@ pub fn request_from_wire(body: &ChatRequest) -> Result<VlmRequest, String> {
     })
 }
 
-async fn chat(state: web::Data<Surrogate>, body: web::Json<ChatRequest>) -> HttpResponse {
+/// The longest error message the server sends (serde quotes offending values, which may be huge).
+const MAX_MESSAGE_CHARS: usize = 400;
+
+/// `message`, cut to [`MAX_MESSAGE_CHARS`] characters.
+fn clip(message: &str) -> String {
+    if message.chars().count() <= MAX_MESSAGE_CHARS {
+        return message.to_owned();
+    }
+    let mut out: String = message.chars().take(MAX_MESSAGE_CHARS).collect();
+    out.push_str("… (cut)");
+    out
+}
+
+/// Reads a chat-completions body from parsed JSON, naming the JSON path of a value of the wrong
+/// type or a missing key ("request body at `messages[0].content`: ...").
+///
+/// # Errors
+/// The message for the 400 answer.
+pub fn chat_request_from_json(body: serde_json::Value) -> Result<ChatRequest, String> {
+    serde_path_to_error::deserialize::<_, ChatRequest>(body).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        if path == "." || path.is_empty() {
+            format!("request body: {inner}")
+        } else {
+            format!("request body at `{path}`: {inner}")
+        }
+    })
+}
+
+/// The 400 message for a body the JSON extractor refused.
+fn payload_message(e: &actix_web::error::JsonPayloadError, req: &actix_web::HttpRequest) -> String {
+    use actix_web::error::JsonPayloadError as E;
+    match e {
+        E::ContentType => match req.headers().get(actix_web::http::header::CONTENT_TYPE) {
+            Some(ct) => format!(
+                "Content type error: the body must be sent as `application/json`, not `{}`",
+                String::from_utf8_lossy(ct.as_bytes())
+            ),
+            None => "Content type error: the body must be sent as `application/json` (no \
+                     Content-Type header)"
+                .into(),
+        },
+        E::Deserialize(j) => format!("request body is not valid JSON: {j}"),
+        other => other.to_string(),
+    }
+}
+
+async fn chat(state: web::Data<Surrogate>, body: web::Json<serde_json::Value>) -> HttpResponse {
     use actix_web::http::StatusCode;
+    let body = match chat_request_from_json(body.into_inner()) {
+        Ok(b) => b,
+        Err(m) => return error(StatusCode::BAD_REQUEST, "invalid_request_error", &clip(&m)),
+    };
     let req = match request_from_wire(&body) {
         Ok(r) => r,
         Err(m) => return error(StatusCode::BAD_REQUEST, "invalid_request_error", &m),
@@ -222,8 +279,8 @@ fn configure(data: web::Data<Surrogate>) -> impl Fn(&mut web::ServiceConfig) + C
             .app_data(
                 web::JsonConfig::default()
                     .limit(256 * 1024 * 1024)
-                    .error_handler(|e, _| {
-                        let msg = e.to_string();
+                    .error_handler(|e, req| {
+                        let msg = clip(&payload_message(&e, req));
                         actix_web::error::InternalError::from_response(
                             e,
                             error(

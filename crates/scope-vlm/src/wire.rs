@@ -53,7 +53,12 @@ pub struct ChatMessage {
 
 /// Message content: a string or typed parts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "message content must be a string or an array of parts, each \
+                 {\"type\": \"text\", \"text\": <string>} or \
+                 {\"type\": \"image_url\", \"image_url\": {\"url\": <string>}}"
+)]
 pub enum MessageContent {
     /// Plain text.
     Text(String),
