@@ -3,10 +3,13 @@
 //! fresh TCP connection per request ([`http`], [`json`]), the API calls the tests repeat
 //! ([`submit`], [`run_of`], [`status_of`], [`recorded`]), an SSE reader ([`sse`]), a Prometheus
 //! text parser ([`prometheus`], [`metric_sum`]) and the daemon's shared-memory files
-//! ([`shm_files`]). Each test binary includes it with `mod support;`.
+//! ([`shm_files`]); and [`catcher::Catcher`], a loopback HTTP server that records what it is sent.
+//! Each test binary includes it with `mod support;`.
 // Not every test binary uses every helper; each binary compiles this module on its own.
 #![allow(dead_code)]
 #![allow(clippy::expect_used, clippy::unwrap_used)] // the harness fails loudly on a broken setup
+
+pub mod catcher;
 
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};
