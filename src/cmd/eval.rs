@@ -260,11 +260,15 @@ impl Progress for Bars {
                 self.subtasks.inc(1);
                 if self.plain {
                     eprintln!(
-                        "subtask done: episode {} subtask {} ({}) {:?} in {} steps",
+                        "subtask done: episode {} subtask {} ({}) {} in {} steps",
                         r.episode_index,
                         r.subtask,
                         r.goal_type.as_str(),
-                        r.success,
+                        match r.success {
+                            Some(true) => "succeeded",
+                            Some(false) => "failed",
+                            None => "unreachable goal (not scored)",
+                        },
                         r.steps
                     );
                 }
@@ -552,7 +556,7 @@ fn execute(
         append_line(&eps_path, &slim)?;
         b2.episodes.inc(1);
         if b2.plain {
-            eprintln!("episode {} ({}) done: {:?}", rec.index, rec.id, rec.status);
+            eprintln!("episode {} ({}) {}", rec.index, rec.id, rec.status);
         }
         Ok(())
     };
@@ -573,10 +577,37 @@ fn execute(
     let episodes = store
         .episodes(run_id)
         .work_ctx(|| format!("cannot read run {run_id} back"))?;
+    if let Some(reason) = &outcome.vlm_failure {
+        // A broken endpoint is not a weak agent: no metrics, a failed run, exit code 1.
+        store
+            .set_run_failed(run_id, reason)
+            .work_ctx(|| format!("cannot mark run {run_id} failed"))?;
+        export_lines(&out, &episodes)?;
+        std::fs::write(out.join("FAILED"), format!("{reason}\n"))
+            .work_ctx(|| format!("cannot write {}", out.join("FAILED").display()))?;
+        let (calls, failed_calls) = outcome.vlm_calls;
+        return Err(failed(anyhow::anyhow!(
+            "run {run_id} failed: {reason}\n{failed_calls} of {calls} VLM call(s) failed; \
+             {} episode(s) recorded before it stopped stay in {} (not a result: `scope report` \
+             and `scope compare` mark the run failed); fix the endpoint, then \
+             `scope eval --resume {run_id}`",
+            episodes.len(),
+            db.display()
+        )));
+    }
     store
         .set_run_status(run_id, RunStatus::Finished)
         .work_ctx(|| format!("cannot finish run {run_id}"))?;
     export_lines(&out, &episodes)?;
+    // A resumed run that had failed is a result now.
+    if let Err(e) = std::fs::remove_file(out.join("FAILED"))
+        && e.kind() != std::io::ErrorKind::NotFound
+    {
+        return Err(failed(anyhow::anyhow!(
+            "cannot remove {}: {e}",
+            out.join("FAILED").display()
+        )));
+    }
     let summary = RunSummary::of(&episodes, outcome.wall_s);
     let json = serde_json::to_string_pretty(&summary).work_ctx(|| "summary".to_owned())?;
     std::fs::write(out.join("summary.json"), json)

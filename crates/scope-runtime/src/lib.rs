@@ -8,6 +8,7 @@
 //! - [`actors`]: Env, Perception, FrontierExtractor, PotentialEstimator, Policy, Validator.
 //! - [`driver`]: the episode driver (subtask state machine around the sans-IO agent).
 //! - [`scheduler`]: runs a queue of episodes, serially or concurrently, with supervision.
+//! - [`health`]: the run's VLM health guard (a failing endpoint stops the run as failed).
 //! - [`run_config`]: one run's configuration, resolved for `scope eval` and the daemon alike,
 //!   with the allow-list for what a daemon client may override.
 //! - [`record`]: what a run records; [`images`]: VLM images from frames; [`supervise`]: actor
@@ -19,6 +20,7 @@
 
 pub mod actors;
 pub mod driver;
+pub mod health;
 pub mod images;
 pub mod live;
 pub mod messages;

@@ -187,6 +187,16 @@ pub enum EpisodeStatus {
     Failed(String),
 }
 
+impl std::fmt::Display for EpisodeStatus {
+    /// `finished`, or `failed: <reason>`, for people.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Finished => f.write_str("finished"),
+            Self::Failed(reason) => write!(f, "failed: {reason}"),
+        }
+    }
+}
+
 /// One episode's result.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {

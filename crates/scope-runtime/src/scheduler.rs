@@ -6,8 +6,11 @@
 //! an actor panic, a driver panic — is recorded as failed with its reason and the run goes on.
 //! Each record is handed to `on_episode` the moment its episode ends (the results writer
 //! persists it then), and the run's shared-memory files are checked and cleaned at the end.
+//! A run whose VLM calls keep failing is stopped by its [`HealthGuard`] and reported as such
+//! ([`RunOutcome::vlm_failure`]).
 
 use crate::driver::{EpisodeContext, Progress, run_episode};
+use crate::health::HealthGuard;
 use crate::record::{EpisodeRecord, EpisodeStatus};
 use crate::spec::EpisodeSpec;
 use crate::transport::{TransportNode, leftover_files, raise_fd_limit, remove_leftovers};
@@ -74,6 +77,12 @@ pub struct RunOutcome {
     /// The stop level at the end ([`StopLevel::Run`] when nothing asked the run to stop; else
     /// the episodes not in `episodes` were not run or were dropped unrecorded).
     pub stopped: StopLevel,
+    /// Set when the run's VLM calls failed beyond what `[eval]` allows ([`crate::health`]): why,
+    /// naming the endpoint and the first error. The run was aborted and is a failed run; its
+    /// metrics are not a result.
+    pub vlm_failure: Option<String>,
+    /// The run's own VLM calls that came back, and how many failed for good.
+    pub vlm_calls: (u64, u64),
 }
 
 /// A sink for finished episodes (called once per episode, in completion order).
@@ -227,6 +236,13 @@ pub async fn run_in_system(
     } else {
         cfg.runtime.arbiters as usize
     };
+    let guard = Arc::new(HealthGuard::new(
+        progress,
+        gateway.clone(),
+        control.clone(),
+        &cfg.vlm,
+        &cfg.eval,
+    ));
     let result = async {
         let prompts = Arc::new(
             PromptSet::from_config(&cfg.vlm).map_err(|e| RunError::Gateway(e.to_string()))?,
@@ -239,7 +255,7 @@ pub async fn run_in_system(
             node: node.clone(),
             arbiters: Arc::new(arbiters.iter().map(actix::Arbiter::handle).collect()),
             seed: plan.seed,
-            progress,
+            progress: guard.clone(),
         };
         let parallel = match cfg.runtime.schedule {
             Schedule::Serial => 1,
@@ -286,6 +302,16 @@ pub async fn run_in_system(
             ));
         }
         drop(tx);
+        // The breaker check runs beside the episodes; the ratio check runs on every call.
+        let watch = {
+            let guard = guard.clone();
+            tokio::spawn(async move {
+                let mut tick = tokio::time::interval(std::time::Duration::from_millis(250));
+                while !guard.check_breaker() {
+                    tick.tick().await;
+                }
+            })
+        };
         let mut records = Vec::with_capacity(total);
         let mut sink_error = None;
         while let Some(rec) = rx.recv().await {
@@ -302,6 +328,7 @@ pub async fn run_in_system(
         for t in tasks {
             let _ = t.await;
         }
+        watch.abort();
         for a in &arbiters {
             a.stop();
         }
@@ -337,5 +364,7 @@ pub async fn run_in_system(
         leftovers,
         threads,
         stopped: control.level(),
+        vlm_failure: guard.tripped().map(str::to_owned),
+        vlm_calls: guard.counts(),
     })
 }

@@ -140,11 +140,6 @@ impl RunSummary {
             self.steps,
             self.wall_s
         );
-        let _ = writeln!(
-            t,
-            "{:<12} {:>7} {:>7} {:>7} {:>11}",
-            "goal", "scored", "SR %", "SPL %", "unreachable"
-        );
         let row = |t: &mut String, name: &str, r: &Rates| {
             let _ = writeln!(
                 t,
@@ -225,5 +220,21 @@ mod tests {
         let empty = rates([(None, None)].into_iter());
         assert_eq!(empty.sr, 0.0);
         assert_eq!(empty.spl, 0.0);
+    }
+
+    #[test]
+    fn the_table_prints_its_header_once_and_no_table_without_scores() {
+        let mut s = RunSummary {
+            episodes: 1,
+            finished: 1,
+            ..RunSummary::default()
+        };
+        s.overall = rates([(Some(true), Some(1.0))].into_iter());
+        s.by_goal.insert("object".into(), s.overall.clone());
+        let t = s.table();
+        assert_eq!(t.matches("SR %").count(), 1, "{t}");
+        assert!(t.contains("overall") && t.contains("object"), "{t}");
+        let t = RunSummary::default().table();
+        assert!(!t.contains("SR %"), "{t}");
     }
 }

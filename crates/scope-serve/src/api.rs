@@ -133,6 +133,8 @@ struct RunView {
     episodes_recorded: usize,
     progress: Option<crate::hub::RunProgress>,
     metrics: Option<serde_json::Value>,
+    /// Why a failed run failed (its metrics, if any, are not a result).
+    failure: Option<String>,
 }
 
 fn run_view(s: &Store, hub: &Hub, r: &RunRow) -> RunView {
@@ -161,6 +163,7 @@ fn run_view(s: &Store, hub: &Hub, r: &RunRow) -> RunView {
         episodes_recorded: recorded,
         progress,
         metrics,
+        failure: s.run_failure(&r.run_id).ok().flatten(),
     }
 }
 
@@ -633,9 +636,13 @@ pub fn serve(cfg: ScopeConfig, opts: ServeOptions) -> Result<(), ServeError> {
         source,
     })?;
     let hub = Hub::new(d.event_buffer, d.recent_errors, d.map_px_per_cell);
-    let (engine, join) =
-        crate::engine::start(store.clone(), hub.clone(), d.max_running_runs as usize)
-            .map_err(ServeError::Engine)?;
+    let (engine, join) = crate::engine::start(
+        store.clone(),
+        hub.clone(),
+        d.max_running_runs as usize,
+        Duration::from_secs_f64(d.drain_timeout_s),
+    )
+    .map_err(ServeError::Engine)?;
     let state = Data::new(AppState {
         store,
         hub,

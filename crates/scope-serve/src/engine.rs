@@ -115,6 +115,8 @@ struct Shared {
     gateways: Mutex<BTreeMap<String, Arc<Gateway>>>,
     counter: std::sync::atomic::AtomicU64,
     shutting_down: std::sync::atomic::AtomicBool,
+    /// `daemon.drain_timeout_s`: how long in-flight episodes may take when the daemon stops.
+    drain_timeout: Duration,
 }
 
 /// Starts the engine thread and re-queues the daemon's unfinished runs from the store.
@@ -125,6 +127,7 @@ pub fn start(
     store: SharedStore,
     hub: Arc<Hub>,
     max_running: usize,
+    drain_timeout: Duration,
 ) -> Result<(EngineHandle, std::thread::JoinHandle<()>), String> {
     let (tx, rx) = mpsc::unbounded_channel();
     let pending = {
@@ -149,6 +152,7 @@ pub fn start(
         gateways: Mutex::new(BTreeMap::new()),
         counter: std::sync::atomic::AtomicU64::new(0),
         shutting_down: std::sync::atomic::AtomicBool::new(false),
+        drain_timeout,
     });
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -209,7 +213,7 @@ async fn engine_loop(
                         c.stop(StopLevel::Drain);
                     }
                     if draining.is_none() {
-                        draining = Some((tokio::time::Instant::now() + Duration::from_secs(120), None));
+                        draining = Some((tokio::time::Instant::now() + shared.drain_timeout, None));
                     }
                 }
                 Some(Command::Enqueue(run)) => {
@@ -345,7 +349,12 @@ fn gateway_for(shared: &Shared, cfg: &ScopeConfig) -> Result<Arc<Gateway>, Strin
 }
 
 fn set_status(shared: &Shared, run: &str, status: RunStatus, reason: Option<String>) {
-    if let Err(e) = lock_store(&shared.store).set_run_status(run, status) {
+    let stored = match (status, reason.as_deref()) {
+        // A failed run keeps its reason in the store: reports and comparisons show it.
+        (RunStatus::Failed, Some(why)) => lock_store(&shared.store).set_run_failed(run, why),
+        _ => lock_store(&shared.store).set_run_status(run, status),
+    };
+    if let Err(e) = stored {
         shared
             .hub
             .error(Some(run), format!("cannot set the run's status: {e}"));
@@ -400,6 +409,10 @@ async fn execute(shared: &Arc<Shared>, run: &str, control: &RunControl) {
     shared.hub.episodes_dropped(run);
     match outcome {
         Err(e) => set_status(shared, run, RunStatus::Failed, Some(e.to_string())),
+        Ok(o) if o.vlm_failure.is_some() => {
+            // The run's VLM calls kept failing: a failed run, never a result.
+            set_status(shared, run, RunStatus::Failed, o.vlm_failure);
+        }
         Ok(o) => {
             let shutting_down = shared
                 .shutting_down

@@ -64,7 +64,8 @@ CREATE TABLE IF NOT EXISTS runs (
     variant         TEXT NOT NULL,
     benchmark       TEXT NOT NULL,
     status          TEXT NOT NULL,
-    plan            TEXT NOT NULL DEFAULT '{}'
+    plan            TEXT NOT NULL DEFAULT '{}',
+    status_reason   TEXT NOT NULL DEFAULT ''
 );
 CREATE TABLE IF NOT EXISTS episodes (
     run_id        TEXT NOT NULL REFERENCES runs(run_id) ON DELETE CASCADE,
@@ -326,6 +327,18 @@ impl Store {
             )
             .map_err(sq(&path))?
             > 0;
+        let has_reason: bool = tx
+            .query_row(
+                "SELECT count(*) FROM pragma_table_info('runs') WHERE name = 'status_reason'",
+                [],
+                |r| r.get::<_, i64>(0),
+            )
+            .map_err(sq(&path))?
+            > 0;
+        if !has_reason {
+            tx.execute_batch("ALTER TABLE runs ADD COLUMN status_reason TEXT NOT NULL DEFAULT ''")
+                .map_err(sq(&path))?;
+        }
         if !has_maps {
             tx.execute_batch("ALTER TABLE subtasks ADD COLUMN agent_map_png BLOB")
                 .map_err(sq(&path))?;

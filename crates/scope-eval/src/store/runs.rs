@@ -109,16 +109,58 @@ impl Store {
         Ok(out)
     }
 
-    /// Sets a run's status.
+    /// Sets a run's status (and clears the reason a failed run carried).
     ///
     /// # Errors
     /// [`StoreError::UnknownRun`]; [`StoreError::Sqlite`].
     pub fn set_run_status(&mut self, run_id: &str, status: RunStatus) -> Result<(), StoreError> {
+        self.set_status_with_reason(run_id, status, "")
+    }
+
+    /// Marks a run failed with the reason (what a report and a comparison show in place of its
+    /// metrics: a failed run's numbers are not a result).
+    ///
+    /// # Errors
+    /// [`StoreError::UnknownRun`]; [`StoreError::Sqlite`].
+    pub fn set_run_failed(&mut self, run_id: &str, reason: &str) -> Result<(), StoreError> {
+        self.set_status_with_reason(run_id, RunStatus::Failed, reason)
+    }
+
+    /// Why a failed run failed (`None` for a run that is not failed; an empty reason for a
+    /// failed run stored without one).
+    ///
+    /// # Errors
+    /// [`StoreError::UnknownRun`]; [`StoreError::Sqlite`].
+    pub fn run_failure(&self, run_id: &str) -> Result<Option<String>, StoreError> {
+        let row: Option<(String, String)> = self
+            .conn
+            .query_row(
+                "SELECT status, status_reason FROM runs WHERE run_id = ?1",
+                params![run_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()
+            .map_err(sq(&self.path))?;
+        match row {
+            None => Err(StoreError::UnknownRun {
+                run_id: run_id.to_owned(),
+                path: self.path.clone(),
+            }),
+            Some((status, reason)) => Ok((status == RunStatus::Failed.as_str()).then_some(reason)),
+        }
+    }
+
+    fn set_status_with_reason(
+        &mut self,
+        run_id: &str,
+        status: RunStatus,
+        reason: &str,
+    ) -> Result<(), StoreError> {
         let n = self
             .conn
             .execute(
-                "UPDATE runs SET status = ?2 WHERE run_id = ?1",
-                params![run_id, enum_name(&status)],
+                "UPDATE runs SET status = ?2, status_reason = ?3 WHERE run_id = ?1",
+                params![run_id, enum_name(&status), reason],
             )
             .map_err(sq(&self.path))?;
         if n == 0 {

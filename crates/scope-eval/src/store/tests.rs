@@ -117,6 +117,24 @@ fn awkward_episode() -> EpisodeRecord {
 }
 
 #[test]
+fn a_store_from_before_the_status_reason_column_is_upgraded_in_place() {
+    let (_dir, path) = tmp();
+    {
+        let mut store = Store::open(&path).unwrap();
+        store.create_run(&run_row("old")).unwrap();
+        store
+            .conn
+            .execute_batch("ALTER TABLE runs DROP COLUMN status_reason")
+            .unwrap();
+    }
+    let mut store = Store::open(&path).unwrap();
+    assert_eq!(store.run_failure("old").unwrap(), None);
+    store.set_run_failed("old", "why").unwrap();
+    assert_eq!(store.run_failure("old").unwrap().as_deref(), Some("why"));
+    assert!(store.integrity_check().unwrap());
+}
+
+#[test]
 fn a_store_from_before_the_potentials_column_is_upgraded_in_place() {
     let (_dir, path) = tmp();
     {
@@ -213,6 +231,21 @@ fn runs_are_unique_listed_and_updatable() {
     assert_eq!(store.list_runs().unwrap(), vec![r2.clone(), r1.clone()]);
     store.set_run_status("a", RunStatus::Cancelled).unwrap();
     assert_eq!(store.run("a").unwrap().status, RunStatus::Cancelled);
+    assert_eq!(store.run_failure("a").unwrap(), None);
+    store
+        .set_run_failed("a", "VLM endpoint http://x/v1: 20 of 20 calls failed")
+        .unwrap();
+    assert_eq!(store.run("a").unwrap().status, RunStatus::Failed);
+    assert_eq!(
+        store.run_failure("a").unwrap().as_deref(),
+        Some("VLM endpoint http://x/v1: 20 of 20 calls failed")
+    );
+    // Resumed: no longer failed, the reason goes.
+    store.set_run_status("a", RunStatus::Queued).unwrap();
+    assert_eq!(store.run_failure("a").unwrap(), None);
+    store.set_run_status("a", RunStatus::Failed).unwrap();
+    assert_eq!(store.run_failure("a").unwrap().as_deref(), Some(""));
+    assert!(store.run_failure("nope").is_err());
     assert_eq!(store.run("b").unwrap().seed, u64::MAX);
     assert_eq!(
         config_hash(""),

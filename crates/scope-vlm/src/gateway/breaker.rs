@@ -17,6 +17,9 @@ pub(super) struct Breaker {
     pub(super) open_for: Duration,
     pub(super) probe_timeout: Duration,
     pub(super) state: BreakerState,
+    /// When the breaker last opened from closed; cleared by the next success. It spans the
+    /// open and half-open periods in between (failed probes re-open it).
+    pub(super) unhealthy_since: Option<Instant>,
 }
 
 impl Breaker {
@@ -53,6 +56,7 @@ impl Breaker {
             metrics::gauge!("scope_vlm_breaker_open").set(0.0);
         }
         self.state = BreakerState::Closed { failures: 0 };
+        self.unhealthy_since = None;
     }
 
     /// A health failure; returns whether the breaker opened now.
@@ -65,6 +69,7 @@ impl Breaker {
                 self.state = BreakerState::Open {
                     until: now + self.open_for,
                 };
+                self.unhealthy_since.get_or_insert(now);
                 true
             }
             BreakerState::Closed { failures } => {

@@ -118,6 +118,7 @@ impl Gateway {
                 open_for: Duration::from_secs_f32(g.breaker_open_s),
                 probe_timeout: Duration::from_secs_f32(g.attempt_timeout_s),
                 state: BreakerState::Closed { failures: 0 },
+                unhealthy_since: None,
             }),
             cassette,
             stats: Mutex::new(GatewayStats::default()),
@@ -159,6 +160,23 @@ impl Gateway {
     /// A snapshot of the counters.
     pub fn stats(&self) -> GatewayStats {
         self.lock_stats().clone()
+    }
+
+    /// How long the circuit breaker has been open (or half-open, its probes failing) without a
+    /// call succeeding since; `None` while it is closed.
+    pub fn breaker_open_for(&self) -> Option<Duration> {
+        let since = self.lock_breaker().unhealthy_since?;
+        Some(Instant::now().saturating_duration_since(since))
+    }
+
+    /// Calls failed for good so far (the length of the failure ledger).
+    pub fn failure_count(&self) -> usize {
+        self.lock_stats().failures.len()
+    }
+
+    /// The `index`-th failure of the ledger (0 = the first this gateway saw), if there is one.
+    pub fn failure(&self, index: usize) -> Option<FailureRecord> {
+        self.lock_stats().failures.get(index).cloned()
     }
 
     fn lock_breaker(&self) -> MutexGuard<'_, Breaker> {

@@ -180,9 +180,18 @@ async fn breaker_opens_blocks_then_half_opens_and_closes() {
     .unwrap();
     let t0 = Instant::now();
     for i in 0..3 {
+        assert_eq!(g.breaker_open_for(), None, "closed until the third failure");
         assert!(g.call(&req(&format!("f{i}"))).await.is_err());
     }
     assert_eq!(g.stats().breaker_opens, 1);
+    assert_eq!(g.breaker_open_for(), Some(Duration::ZERO));
+    assert_eq!(g.failure_count(), 3);
+    assert!(
+        g.failure(0).is_some_and(|f| f.error.contains("500")),
+        "{:?}",
+        g.failure(0)
+    );
+    assert!(g.failure(3).is_none());
     // Open: the next call does not reach the backend until 20 s have passed.
     let a = g.call(&req("probe")).await.unwrap();
     let times = b.times();
@@ -193,6 +202,7 @@ async fn breaker_opens_blocks_then_half_opens_and_closes() {
         times[3] - t0
     );
     assert_eq!(a.attempts, 1);
+    assert_eq!(g.breaker_open_for(), None, "a success closes it");
     // Closed again: the next call goes straight through.
     let before = Instant::now();
     g.call(&req("after")).await.unwrap();
@@ -206,8 +216,13 @@ async fn breaker_opens_blocks_then_half_opens_and_closes() {
         let _ = g.call(&req(&format!("g{i}"))).await;
     }
     assert_eq!(g.stats().breaker_opens, 2);
+    let reopened = Instant::now();
     let _ = g.call(&req("probe2")).await;
     assert_eq!(g.stats().breaker_opens, 3);
+    // A failed probe keeps the unhealthy period running from the first opening.
+    let open_for = g.breaker_open_for().unwrap();
+    assert!(open_for >= Instant::now() - reopened, "{open_for:?}");
+    assert!(open_for >= Duration::from_secs(20), "{open_for:?}");
 }
 
 #[tokio::test(start_paused = true)]
