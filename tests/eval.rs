@@ -5,6 +5,8 @@
 //! on the VLM (an oracle surrogate beats a weak one).
 #![allow(clippy::expect_used, clippy::unwrap_used)] // the harness fails loudly on a broken setup
 
+mod support;
+
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Output};
@@ -220,6 +222,101 @@ fn an_actor_panic_fails_its_episode_only() {
         "the run's shared-memory files were seen while it ran"
     );
     assert_eq!(shm_left(pid), Vec::<String>::new());
+}
+
+/// Issue 13: an OpenAI-compatible endpoint that answers every call with HTTP 400 "finished"
+/// once made a run "finish" in a second with exit code 0 and SR 11 %.
+#[test]
+fn a_broken_vlm_endpoint_fails_the_run_instead_of_passing_for_a_weak_agent() {
+    let broken = support::catcher::Catcher::start(
+        400,
+        r#"{"error":{"message":"finished","type":"invalid_request_error"}}"#,
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("broken");
+    let base = format!("vlm.openai.base_url=\"{}\"", broken.base_url());
+    let (o, _) = eval(
+        &out,
+        &[
+            "--episodes",
+            "3",
+            "--parallel",
+            "1",
+            "--vlm",
+            "openai",
+            "--set",
+            &base,
+            "--set",
+            "eval.min_calls_for_failure_ratio=10",
+        ],
+    );
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert_eq!(o.status.code(), Some(1), "a failed run exits 1:\n{stderr}");
+    assert!(
+        stderr.contains(&broken.base_url())
+            && stderr.contains("400")
+            && stderr.contains("finished"),
+        "the message names the endpoint and the first error:\n{stderr}"
+    );
+    assert!(
+        !stdout.contains("SR %"),
+        "no metrics are printed as a result:\n{stdout}"
+    );
+    assert!(!out.join("metrics.json").exists());
+    assert!(
+        std::fs::read_to_string(out.join("FAILED"))
+            .unwrap()
+            .contains("400")
+    );
+    assert!(
+        !broken.requests().is_empty(),
+        "the endpoint was really called"
+    );
+    // The store says failed, with the reason; report and compare mark it.
+    let db = db_of(&out);
+    let store = scope_eval::store::Store::open(&db).unwrap();
+    let run = store.list_runs().unwrap().remove(0);
+    assert_eq!(run.status, scope_eval::store::RunStatus::Failed);
+    let why = store.run_failure(&run.run_id).unwrap().unwrap();
+    assert!(why.contains(&broken.base_url()), "{why}");
+    drop(store);
+    let scope = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_scope"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let rep = tmp.path().join("report");
+    let r = scope(&[
+        "report",
+        &run.run_id,
+        "--db",
+        db.to_str().unwrap(),
+        "--out",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let md = std::fs::read_to_string(rep.join("report.md")).unwrap();
+    assert!(
+        md.contains("FAILED RUN") && md.contains("not a result"),
+        "{md}"
+    );
+    let c = scope(&[
+        "compare",
+        &run.run_id,
+        &run.run_id,
+        "--db",
+        db.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&c.stdout);
+    assert!(
+        text.contains(&format!("run {} (scope) FAILED, not compared", run.run_id)),
+        "{text}\n{}",
+        String::from_utf8_lossy(&c.stderr)
+    );
 }
 
 #[test]

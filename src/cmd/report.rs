@@ -131,14 +131,21 @@ pub fn report(args: ReportArgs, cfg: &ScopeConfig) -> CmdResult {
             .join("report")
     });
     let images = maps(&run_cfg, &episodes);
+    let failure = store
+        .run_failure(&args.run)
+        .work_ctx(|| format!("cannot read run {}", args.run))?;
     let files = scope_eval::report::write_report(
         &out,
         &args.run,
         &episodes,
         cfg.eval.success_bins,
         &images,
+        failure.as_deref(),
     )
     .work_ctx(|| format!("cannot write the report of run {}", args.run))?;
+    if let Some(why) = &failure {
+        println!("run {} FAILED (not a result): {why}", args.run);
+    }
     println!(
         "report of run {} ({} episodes): {} files in {}",
         args.run,
@@ -159,6 +166,7 @@ pub fn compare(args: CompareArgs) -> CmdResult {
     // variant -> per-run metrics: SR, SPL, ECE, LLM-Match, LLM-SPL (NaN = not applicable)
     let mut by_variant: BTreeMap<String, Vec<[f64; 5]>> = BTreeMap::new();
     let mut order: Vec<String> = Vec::new();
+    let mut excluded: Vec<String> = Vec::new();
     for id in &args.runs {
         let run = store
             .run(id)
@@ -168,6 +176,17 @@ pub fn compare(args: CompareArgs) -> CmdResult {
             .work_ctx(|| format!("cannot read run {id}"))?;
         let cfg: ScopeConfig = toml::from_str(&run.config_toml)
             .input_ctx(|| format!("run {id}: its stored configuration cannot be read"))?;
+        // A failed run's numbers are not a result: it is named, and left out of the statistics.
+        if let Some(why) = store
+            .run_failure(id)
+            .work_ctx(|| format!("cannot read run {id}"))?
+        {
+            excluded.push(format!(
+                "run {id} ({}) FAILED, not compared: {why}",
+                run.variant
+            ));
+            continue;
+        }
         let subs: Vec<_> = eps.iter().flat_map(|e| e.subtasks.clone()).collect();
         let g = goat_metrics(&subs);
         let m = super::eval::evaluation_metrics(&cfg, &eps)?;
@@ -230,5 +249,8 @@ pub fn compare(args: CompareArgs) -> CmdResult {
     println!(
         "mean ± std over the runs (seeds) of each variant; p: unpaired two-tailed Student t-test against the first variant"
     );
+    for line in &excluded {
+        println!("{line}");
+    }
     Ok(())
 }

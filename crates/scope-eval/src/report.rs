@@ -45,6 +45,8 @@ pub struct ReportData {
     pub latency: BTreeMap<String, (usize, f64, f64, f64)>,
     /// Tokens and cost per episode.
     pub per_episode: Vec<(u32, u64, f64)>,
+    /// Why the run failed, when it did: its numbers are then not a result.
+    pub run_failed: Option<String>,
 }
 
 const W: u32 = 800;
@@ -301,7 +303,8 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 /// Writes the report of `episodes` (run `run_id`) into `dir`: `report.md`, `report.json`, and
 /// `sr_spl`, `reliability`, `latency`, `tokens` as PNG and SVG. `maps` are the per-episode
 /// trajectory maps the caller drew (file name, image), written under `maps/`. Returns the
-/// files written.
+/// files written. A failed run (`run_failed`, the store's reason) is marked at the top of both
+/// files: what was recorded is shown, but not as a result.
 ///
 /// # Errors
 /// [`ReportError`] naming the file that could not be written.
@@ -311,6 +314,7 @@ pub fn write_report(
     episodes: &[EpisodeRecord],
     bins: usize,
     maps: &[(String, image::RgbImage)],
+    run_failed: Option<&str>,
 ) -> Result<Vec<PathBuf>, ReportError> {
     fonts();
     let io = |path: &Path| {
@@ -362,6 +366,7 @@ pub fn write_report(
         calibration,
         latency,
         per_episode,
+        run_failed: run_failed.map(str::to_owned),
     };
     let mut written = Vec::new();
     let mut groups = vec![(
@@ -423,6 +428,12 @@ fn markdown(d: &ReportData, maps: &[(String, image::RgbImage)]) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
     let _ = writeln!(s, "# Run {}\n", d.run_id);
+    if let Some(why) = &d.run_failed {
+        let _ = writeln!(
+            s,
+            "> **FAILED RUN: these numbers are not a result.** {why}\n"
+        );
+    }
     let _ = writeln!(
         s,
         "{} episodes, {} failed. Success by snapshot: {:.1}% of successes.\n",
