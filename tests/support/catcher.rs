@@ -12,6 +12,7 @@ pub struct Catcher {
     /// `127.0.0.1:PORT`.
     pub addr: String,
     requests: Arc<Mutex<Vec<String>>>,
+    partials: Arc<Mutex<Vec<String>>>,
 }
 
 impl Catcher {
@@ -21,6 +22,8 @@ impl Catcher {
         let addr = listener.local_addr().expect("local addr").to_string();
         let requests = Arc::new(Mutex::new(Vec::new()));
         let seen = requests.clone();
+        let partials = Arc::new(Mutex::new(Vec::new()));
+        let partial = partials.clone();
         let body = body.to_owned();
         std::thread::spawn(move || {
             for stream in listener.incoming() {
@@ -28,9 +31,14 @@ impl Catcher {
                 let mut reader = BufReader::new(stream.try_clone().expect("clone the stream"));
                 let mut head = String::new();
                 let mut len = 0usize;
+                let mut complete = false;
                 loop {
                     let mut line = String::new();
-                    if reader.read_line(&mut line).unwrap_or(0) == 0 || line == "\r\n" {
+                    if reader.read_line(&mut line).unwrap_or(0) == 0 {
+                        break;
+                    }
+                    if line == "\r\n" {
+                        complete = true;
                         break;
                     }
                     if let Some(v) = line.to_ascii_lowercase().strip_prefix("content-length:") {
@@ -39,8 +47,14 @@ impl Catcher {
                     head.push_str(&line);
                 }
                 let mut buf = vec![0u8; len.min(64 << 20)];
-                let _ = reader.read_exact(&mut buf);
+                complete = complete && reader.read_exact(&mut buf).is_ok();
                 head.push_str(&String::from_utf8_lossy(&buf));
+                if !complete {
+                    // A client that gave up mid-request (an aborted run): its partial bytes
+                    // are kept apart.
+                    partial.lock().expect("catcher log").push(head);
+                    continue;
+                }
                 seen.lock().expect("catcher log").push(head);
                 let reason = if status < 300 { "OK" } else { "Error" };
                 let _ = write!(
@@ -51,7 +65,11 @@ impl Catcher {
                 );
             }
         });
-        Catcher { addr, requests }
+        Catcher {
+            addr,
+            requests,
+            partials,
+        }
     }
 
     /// The base URL as an OpenAI-compatible client takes it (`http://127.0.0.1:PORT/v1`).
@@ -59,8 +77,13 @@ impl Catcher {
         format!("http://{}/v1", self.addr)
     }
 
-    /// Every request received so far.
+    /// Every complete request received so far (head and body).
     pub fn requests(&self) -> Vec<String> {
         self.requests.lock().expect("catcher log").clone()
+    }
+
+    /// Requests whose client hung up before sending all of it (what arrived of each).
+    pub fn partial_requests(&self) -> Vec<String> {
+        self.partials.lock().expect("catcher log").clone()
     }
 }

@@ -97,10 +97,9 @@ impl HealthGuard {
     }
 
     fn first_error(&self) -> String {
-        self.gateway.failure(self.failures_before).map_or_else(
-            || "none recorded".to_owned(),
-            |f| format!("{} call: {}", f.kind, f.error),
-        )
+        self.gateway
+            .failure(self.failures_before)
+            .map_or_else(|| "none recorded".to_owned(), |f| f.error)
     }
 
     fn trip(&self, why: String) {
