@@ -21,7 +21,7 @@ use scope_runtime::record::EpisodeRecord;
 use scope_runtime::run_config::{
     OperatorLayers, RunChoices, RunConfigError, Submitter, VlmChoice as RunVlm, resolve_run_config,
 };
-use scope_runtime::scheduler::{RunPlan, run};
+use scope_runtime::scheduler::{RunError, RunPlan, run};
 use scope_runtime::spec::{Benchmark, generated};
 use scope_runtime::summary::RunSummary;
 use std::collections::BTreeSet;
@@ -312,7 +312,32 @@ fn open_store(path: &Path) -> CmdResult<Store> {
             )
         })?;
     }
-    Store::open(path).input_ctx(|| format!("cannot use result store {}", path.display()))
+    Store::open(path).input_ctx(|| {
+        let why = writable_problem(path).unwrap_or_default();
+        format!("cannot use result store {}{why}", path.display())
+    })
+}
+
+/// Why the store at `path` cannot be written, when that is the reason (a read-only file system,
+/// no write permission on the file or its directory): `": <why>"`, for the error message.
+fn writable_problem(path: &Path) -> Option<String> {
+    let probe = if path.exists() {
+        std::fs::OpenOptions::new().append(true).open(path).err()
+    } else {
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty())?;
+        let p = dir.join(format!(".scope-write-probe-{}", std::process::id()));
+        let r = std::fs::File::create(&p);
+        let _ = std::fs::remove_file(&p);
+        r.err()
+    }?;
+    Some(match probe.kind() {
+        std::io::ErrorKind::ReadOnlyFilesystem => ": it is on a read-only file system".to_owned(),
+        std::io::ErrorKind::PermissionDenied => {
+            ": it is read-only for this user (no write permission on it or its directory)"
+                .to_owned()
+        }
+        _ => format!(": it cannot be opened for writing: {probe}"),
+    })
 }
 
 /// Rewrites the results directory's JSON lines from the store (canonical order, every episode
@@ -561,14 +586,27 @@ fn execute(
         Ok(())
     };
     let vlm_cfg = cfg.vlm.clone();
-    let outcome = run(
+    let outcome = match run(
         specs,
         &run_plan,
         move || scope_vlm::Gateway::from_config(&vlm_cfg).map_err(|e| e.to_string()),
         bars.clone(),
         &mut sink,
-    )
-    .work_ctx(|| "the run stopped".to_owned())?;
+    ) {
+        Ok(o) => o,
+        // The store (or the results directory) refused a record: a full disk, a read-only
+        // file. That is the environment's input, not a bug: exit 2, saying what stays.
+        Err(e @ RunError::Sink { .. }) => {
+            return Err(bad_input(anyhow::Error::new(e).context(format!(
+                "the run {run_id} stopped: a record could not be written (result store {}, \
+                 results {}); everything recorded before stays, and `scope eval --resume \
+                 {run_id}` continues once there is room",
+                db.display(),
+                out.display()
+            ))));
+        }
+        Err(e) => return Err(failed(anyhow::Error::new(e).context("the run stopped"))),
+    };
     drop(sink);
     bars.episodes.finish();
     bars.subtasks.finish();

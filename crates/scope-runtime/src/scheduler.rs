@@ -39,7 +39,8 @@ pub enum RunError {
     /// The VLM gateway could not be set up.
     #[error("cannot set up the VLM gateway: {0}")]
     Gateway(String),
-    /// The results sink refused a record (the run stops; what was recorded stays).
+    /// The results sink refused a record: the run is aborted at once (what was recorded
+    /// stays; the episodes still running are dropped unrecorded).
     #[error("cannot record episode {index}: {message}")]
     Sink {
         /// The episode.
@@ -318,6 +319,10 @@ pub async fn run_in_system(
             if sink_error.is_none()
                 && let Err(message) = on_episode(&rec)
             {
+                // Nothing more can be recorded (a full disk, a read-only store): stop now
+                // rather than run episodes whose results would be lost.
+                tracing::error!(episode = rec.index, error = %message, "cannot record an episode; the run stops");
+                control.stop(StopLevel::Abort);
                 sink_error = Some(RunError::Sink {
                     index: rec.index,
                     message,
