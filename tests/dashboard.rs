@@ -571,6 +571,29 @@ fn the_vlm_api_key_never_reaches_logs_traces_the_store_or_responses() {
         &[("SCOPE_LEAK_TEST_KEY", LEAK_KEY)],
         &log,
     );
+    // The live event stream, from before the run until the daemon exits: scanned like the rest.
+    let sse = {
+        let mut s = TcpStream::connect(&d.addr).unwrap();
+        write!(
+            s,
+            "GET /api/events HTTP/1.1\r\nHost: {}\r\nAccept: text/event-stream\r\n\r\n",
+            d.addr
+        )
+        .unwrap();
+        let got = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = got.clone();
+        let reader = std::thread::spawn(move || {
+            let mut buf = [0u8; 8192];
+            while let Ok(n) = s.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock().unwrap().extend_from_slice(&buf[..n]);
+            }
+        });
+        (got, reader)
+    };
+    std::thread::sleep(Duration::from_millis(300));
     let id = submit(&d.addr, r#"{"episodes":1,"vlm":"openai"}"#);
     let mut bodies: Vec<(String, Vec<u8>)> = Vec::new();
     let mut polled_live = false;
@@ -647,6 +670,16 @@ fn the_vlm_api_key_never_reaches_logs_traces_the_store_or_responses() {
     let st = d.sigterm_and_wait(Duration::from_secs(60));
     assert!(st.success(), "SIGTERM exit: {st:?}; log: {}", tail(&log));
     drop(sim);
+    // The daemon is gone, so the stream has ended; it carried the run's live events.
+    let _ = sse.1.join();
+    let events = sse.0.lock().unwrap().clone();
+    let events_text = String::from_utf8_lossy(&events);
+    assert!(
+        events_text.contains("event: step") && events_text.contains("event: run_status"),
+        "the SSE stream carried the run's events: {}",
+        &events_text[..events_text.len().min(400)]
+    );
+    bodies.push(("/api/events (SSE, the whole run)".to_owned(), events));
 
     // Debug logging and the trace were really on, so their silence means something.
     let log_text = std::fs::read_to_string(&log).unwrap();
