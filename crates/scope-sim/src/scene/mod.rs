@@ -22,6 +22,16 @@ use std::path::Path;
 /// The version written in [`SceneSpec::format_version`]; loading any other version is an error.
 pub const SCENE_FORMAT_VERSION: u32 = 1;
 
+/// The largest house a scene may describe: its bounds span at most this along x and z, and its
+/// walls are at most this high (metres). Object geometry is built in parts whose number grows
+/// with the object's size (cabinet doors, shelves, radiator fins, steps), so without a bound a
+/// scene file with one huge object would take hours to load.
+pub const MAX_SCENE_EXTENT_M: f32 = 1000.0;
+
+/// How far (metres) a room or an object may stick out of the house's bounds, or an object out
+/// of the space between floor and ceiling, before the scene is refused (f32 rounding).
+const CONTAINMENT_TOLERANCE_M: f32 = 0.01;
+
 /// Errors reading or validating a scene file.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
@@ -455,8 +465,11 @@ impl SceneSpec {
         std::fs::write(path, text).map_err(|source| SceneError::Io { path: p, source })
     }
 
-    /// Checks the rules a scene must keep: the format version, unique non-zero instance ids,
-    /// known categories, finite non-degenerate boxes, rooms and supports that exist.
+    /// Checks the rules a scene must keep: the format version, a finite floor height, walls and
+    /// bounds of positive size at most [`MAX_SCENE_EXTENT_M`], unique non-zero instance ids,
+    /// known categories, finite non-degenerate boxes, rooms and objects inside the house (the
+    /// bounds, between floor and ceiling), finite doors of positive width, rooms and supports
+    /// that exist.
     ///
     /// # Errors
     /// [`SceneError::Invalid`] naming `origin` and the first offending field.
@@ -475,13 +488,47 @@ impl SceneSpec {
                 ),
             ));
         }
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        if !self.floor_y.is_finite() {
+            return Err(bad(
+                "floor_y".into(),
+                format!("is {}, must be finite", self.floor_y),
+            ));
+        }
+        if !(self.wall_height_m > 0.0 && self.wall_height_m <= MAX_SCENE_EXTENT_M) {
+            return Err(bad(
+                "wall_height_m".into(),
+                format!(
+                    "is {}, must be in (0, {MAX_SCENE_EXTENT_M}] metres",
+                    self.wall_height_m
+                ),
+            ));
+        }
+        let b = self.bounds;
+        let extent_ok = |v: f32| v > 0.0 && v <= MAX_SCENE_EXTENT_M;
+        if !(finite(&[b.min[0], b.min[1], b.max[0], b.max[1]])
+            && extent_ok(b.width())
+            && extent_ok(b.depth()))
+        {
+            return Err(bad(
+                "bounds".into(),
+                format!(
+                    "{:?}..{:?} must be a finite rectangle with positive size of at most \
+                     {MAX_SCENE_EXTENT_M} m along x and z",
+                    b.min, b.max
+                ),
+            ));
+        }
+        let tol = CONTAINMENT_TOLERANCE_M;
+        let in_bounds = |min: [f32; 2], max: [f32; 2]| {
+            (0..2).all(|k| min[k] >= b.min[k] - tol && max[k] <= b.max[k] + tol)
+        };
         if self.rooms.is_empty() {
             return Err(bad(
                 "rooms".into(),
                 "a scene needs at least one room".into(),
             ));
         }
-        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
         for (i, r) in self.rooms.iter().enumerate() {
             if r.id.0 as usize != i {
                 return Err(bad(
@@ -496,6 +543,15 @@ impl SceneSpec {
                 return Err(bad(
                     format!("rooms[{i}].rect"),
                     "must be a finite rectangle with positive size".into(),
+                ));
+            }
+            if !in_bounds(r.rect.min, r.rect.max) {
+                return Err(bad(
+                    format!("rooms[{i}].rect"),
+                    format!(
+                        "{:?}..{:?} lies outside the house bounds {:?}..{:?}",
+                        r.rect.min, r.rect.max, b.min, b.max
+                    ),
                 ));
             }
         }
@@ -538,6 +594,20 @@ impl SceneSpec {
                     "center/size/yaw must be finite with positive size".into(),
                 ));
             }
+            let (lo, hi) = o.aabb();
+            if !in_bounds([lo[0], lo[2]], [hi[0], hi[2]])
+                || lo[1] < self.floor_y - tol
+                || hi[1] > self.floor_y + self.wall_height_m + tol
+            {
+                return Err(bad(
+                    format!("objects[{i}]"),
+                    format!(
+                        "its box {lo:?}..{hi:?} lies outside the house (bounds {:?}..{:?}, \
+                         floor at {} m, walls {} m high)",
+                        b.min, b.max, self.floor_y, self.wall_height_m
+                    ),
+                ));
+            }
             if self.room(o.room).is_none() {
                 return Err(bad(
                     format!("objects[{i}].room"),
@@ -556,6 +626,18 @@ impl SceneSpec {
             }
         }
         for (i, d) in self.doors.iter().enumerate() {
+            if !finite(&d.center) {
+                return Err(bad(
+                    format!("doors[{i}].center"),
+                    format!("{:?} must be finite", d.center),
+                ));
+            }
+            if !(d.width_m.is_finite() && d.width_m > 0.0) {
+                return Err(bad(
+                    format!("doors[{i}].width_m"),
+                    format!("is {}, must be a positive number of metres", d.width_m),
+                ));
+            }
             for r in d.rooms {
                 if self.room(r).is_none() {
                     return Err(bad(
