@@ -149,7 +149,13 @@ pub fn import_slice(
         path: origin.to_owned(),
         source,
     };
-    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice(bytes).map_err(parse)?;
+    check_glb_header(bytes, origin)?;
+    // Parsed first and validated after our own check of what the validator reads unchecked.
+    let gltf::Gltf { document, blob } =
+        gltf::Gltf::from_slice_without_validation(bytes).map_err(parse)?;
+    let json = document.into_json();
+    check_position_accessors(&json, origin)?;
+    let document = gltf::Document::from_json(json).map_err(parse)?;
     let buffers = gltf::import_buffers(&document, base_dir, blob).map_err(parse)?;
     let ctx = Ctx {
         origin,
@@ -232,6 +238,57 @@ pub fn import_slice(
         source: origin.to_owned(),
         meshes: out,
     })
+}
+
+/// Size of the GLB header: magic, version, total length (bytes).
+const GLB_HEADER_BYTES: u32 = 12;
+
+/// Refuses a GLB whose header declares a total length shorter than the header itself, which
+/// the `gltf` reader (1.4) subtracts without a check (a panic in debug builds, a wrapped length in
+/// release ones). Everything else about the header is left to the reader.
+fn check_glb_header(bytes: &[u8], origin: &str) -> Result<(), GltfError> {
+    let Some(length) = bytes
+        .strip_prefix(b"glTF")
+        .and_then(|rest| rest.get(4..8))
+        .and_then(|b| <[u8; 4]>::try_from(b).ok())
+        .map(u32::from_le_bytes)
+    else {
+        return Ok(());
+    };
+    if length < GLB_HEADER_BYTES {
+        return Err(GltfError::Invalid {
+            path: origin.to_owned(),
+            field: "GLB header length".into(),
+            message: format!(
+                "declares {length} bytes in all, less than the {GLB_HEADER_BYTES}-byte header"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Refuses a primitive whose `POSITION` attribute names an accessor the file does not have:
+/// the `gltf` validator (1.4) looks that accessor up without a bounds check and panics.
+fn check_position_accessors(json: &gltf::json::Root, origin: &str) -> Result<(), GltfError> {
+    let positions = gltf::json::validation::Checked::Valid(gltf::Semantic::Positions);
+    for (m, mesh) in json.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            if let Some(index) = prim.attributes.get(&positions)
+                && index.value() >= json.accessors.len()
+            {
+                return Err(GltfError::Invalid {
+                    path: origin.to_owned(),
+                    field: format!("meshes[{m}].primitives[{p}].attributes.POSITION"),
+                    message: format!(
+                        "accessor {} does not exist (the file has {} accessors)",
+                        index.value(),
+                        json.accessors.len()
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// What the reading of one file needs everywhere.
