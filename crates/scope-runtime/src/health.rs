@@ -167,7 +167,7 @@ mod tests {
     use super::*;
     use crate::driver::NoProgress;
     use scope_vlm::backend::{BackendError, BoxFuture, VlmBackend};
-    use scope_vlm::request::{CallKind, Grounding, Part, Sampling, VlmRequest, VlmResponse};
+    use scope_vlm::request::{CallKind, VlmRequest, VlmResponse};
 
     /// A backend that always fails: HTTP 400 "finished" (a final error), or a 500.
     #[derive(Debug)]
@@ -207,12 +207,25 @@ mod tests {
     }
 
     fn req(text: &str) -> VlmRequest {
-        VlmRequest {
-            kind: CallKind::Potential,
-            parts: vec![Part::Text(text.into())],
-            sampling: Sampling::default(),
-            grounding: Grounding::default(),
-        }
+        VlmRequest::text(CallKind::Potential, text)
+    }
+
+    /// A guard over a gateway whose backend always fails with `status`.
+    fn guarded(
+        status: u16,
+        vlm: &VlmConfig,
+        eval: &EvalConfig,
+    ) -> (Arc<Gateway>, RunControl, HealthGuard) {
+        let gateway = Arc::new(Gateway::new(Arc::new(Broken { status }), vlm).unwrap());
+        let control = RunControl::new();
+        let guard = HealthGuard::new(
+            Arc::new(NoProgress),
+            gateway.clone(),
+            control.clone(),
+            vlm,
+            eval,
+        );
+        (gateway, control, guard)
     }
 
     fn finished(failed: bool) -> ProgressEvent<'static> {
@@ -237,15 +250,7 @@ mod tests {
             max_failed_call_ratio: 0.5,
             ..EvalConfig::default()
         };
-        let gateway = Arc::new(Gateway::new(Arc::new(Broken { status: 400 }), &vlm).unwrap());
-        let control = RunControl::new();
-        let guard = HealthGuard::new(
-            Arc::new(NoProgress),
-            gateway.clone(),
-            control.clone(),
-            &vlm,
-            &eval,
-        );
+        let (gateway, control, guard) = guarded(400, &vlm, &eval);
         // The gateway's real failure: the guard quotes it.
         assert!(gateway.call(&req("hello")).await.is_err());
         for failed in [true, false, true] {
@@ -273,15 +278,7 @@ mod tests {
             max_breaker_open_s: 30.0,
             ..EvalConfig::default()
         };
-        let gateway = Arc::new(Gateway::new(Arc::new(Broken { status: 500 }), &vlm).unwrap());
-        let control = RunControl::new();
-        let guard = HealthGuard::new(
-            Arc::new(NoProgress),
-            gateway.clone(),
-            control.clone(),
-            &vlm,
-            &eval,
-        );
+        let (gateway, control, guard) = guarded(500, &vlm, &eval);
         for i in 0..2 {
             let _ = gateway.call(&req(&format!("q{i}"))).await;
         }

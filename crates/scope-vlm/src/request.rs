@@ -448,6 +448,16 @@ impl RequestHash {
 }
 
 impl VlmRequest {
+    /// A text-only request of `kind` with default sampling and no grounding (tests, probes).
+    pub fn text(kind: CallKind, text: &str) -> Self {
+        Self {
+            kind,
+            parts: vec![Part::Text(text.into())],
+            sampling: Sampling::default(),
+            grounding: Grounding::default(),
+        }
+    }
+
     /// The cassette key: kind, sampling, every text, every image's content digest, grounding.
     pub fn hash(&self) -> RequestHash {
         self.hash_with(|h, img| h.update(img.content_digest()))
@@ -549,12 +559,7 @@ mod tests {
     use super::*;
 
     fn req(text: &str) -> VlmRequest {
-        VlmRequest {
-            kind: CallKind::Potential,
-            parts: vec![Part::Text(text.into())],
-            sampling: Sampling::default(),
-            grounding: Grounding::default(),
-        }
+        VlmRequest::text(CallKind::Potential, text)
     }
 
     #[test]

@@ -311,30 +311,19 @@ impl Store {
         tx.execute_batch(SCHEMA).map_err(sq(&path))?;
         // Stores made before the potentials were recorded lack the column: add it (old rows
         // read back with no potentials).
-        let has_potentials: bool = tx
-            .query_row(
-                "SELECT count(*) FROM pragma_table_info('decisions') WHERE name = 'potentials_json'",
-                [],
-                |r| r.get::<_, i64>(0),
-            )
-            .map_err(sq(&path))?
-            > 0;
-        let has_maps: bool = tx
-            .query_row(
-                "SELECT count(*) FROM pragma_table_info('subtasks') WHERE name = 'agent_map_png'",
-                [],
-                |r| r.get::<_, i64>(0),
-            )
-            .map_err(sq(&path))?
-            > 0;
-        let has_reason: bool = tx
-            .query_row(
-                "SELECT count(*) FROM pragma_table_info('runs') WHERE name = 'status_reason'",
-                [],
-                |r| r.get::<_, i64>(0),
-            )
-            .map_err(sq(&path))?
-            > 0;
+        let has_column = |table: &str, column: &str| -> Result<bool, StoreError> {
+            let n: i64 = tx
+                .query_row(
+                    "SELECT count(*) FROM pragma_table_info(?1) WHERE name = ?2",
+                    [table, column],
+                    |r| r.get(0),
+                )
+                .map_err(sq(&path))?;
+            Ok(n > 0)
+        };
+        let has_potentials = has_column("decisions", "potentials_json")?;
+        let has_maps = has_column("subtasks", "agent_map_png")?;
+        let has_reason = has_column("runs", "status_reason")?;
         if !has_reason {
             tx.execute_batch("ALTER TABLE runs ADD COLUMN status_reason TEXT NOT NULL DEFAULT ''")
                 .map_err(sq(&path))?;

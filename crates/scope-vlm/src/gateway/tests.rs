@@ -63,12 +63,7 @@ impl VlmBackend for Scripted {
 }
 
 fn req(text: &str) -> VlmRequest {
-    VlmRequest {
-        kind: CallKind::Potential,
-        parts: vec![Part::Text(text.into())],
-        sampling: Sampling::default(),
-        grounding: Grounding::default(),
-    }
+    VlmRequest::text(CallKind::Potential, text)
 }
 
 fn cfg(f: impl FnOnce(&mut GatewayConfig)) -> VlmConfig {
