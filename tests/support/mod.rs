@@ -3,7 +3,8 @@
 //! fresh TCP connection per request ([`http`], [`json`]), the API calls the tests repeat
 //! ([`submit`], [`run_of`], [`status_of`], [`recorded`]), an SSE reader ([`sse`]), a Prometheus
 //! text parser ([`prometheus`], [`metric_sum`]) and the daemon's shared-memory files
-//! ([`shm_files`]); and [`catcher::Catcher`], a loopback HTTP server that records what it is sent.
+//! ([`shm_files`]), the process's resident memory ([`rss_kb`]), a seeded generator ([`Rng`]);
+//! and [`catcher::Catcher`], a loopback HTTP server that records what it is sent.
 //! Each test binary includes it with `mod support;`.
 // Not every test binary uses every helper; each binary compiles this module on its own.
 #![allow(dead_code)]
@@ -323,4 +324,57 @@ pub fn shm_files(pid: i32) -> Vec<String> {
         .into_iter()
         .map(|p| p.display().to_string())
         .collect()
+}
+
+/// A small xorshift64* generator: deterministic per seed, no dependency.
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator for `seed` (any value, 0 included).
+    pub fn new(seed: u64) -> Self {
+        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    /// The next 64 random bits.
+    pub fn next(&mut self) -> u64 {
+        let mut x = self.0;
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        self.0 = x;
+        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    /// Uniform in `0..n` (`n > 0`).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+    /// One of `xs`.
+    pub fn pick<'a, T: ?Sized>(&mut self, xs: &[&'a T]) -> &'a T {
+        xs[self.below(xs.len())]
+    }
+    /// True with probability `p`.
+    pub fn chance(&mut self, p: f64) -> bool {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64 <= p
+    }
+    /// `n` random bytes.
+    pub fn bytes(&mut self, n: usize) -> Vec<u8> {
+        (0..n).map(|_| self.next() as u8).collect()
+    }
+    /// A string of `n` characters from a mix of ASCII, punctuation and multi-byte unicode.
+    pub fn text(&mut self, n: usize) -> String {
+        const CH: &str =
+            "aZ0_-./\\ %\"'{}[]:,=\u{e9}\u{416}\u{4e2d}\u{1f600}\u{202e}\u{feff}\u{0}\u{7f}\n\t";
+        let ch: Vec<char> = CH.chars().collect();
+        (0..n).map(|_| ch[self.below(ch.len())]).collect()
+    }
+}
+
+/// The resident set size of process `pid` (kB, `VmRSS` of `/proc/PID/status`).
+pub fn rss_kb(pid: i32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no VmRSS for {pid}"))
 }
