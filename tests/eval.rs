@@ -224,6 +224,53 @@ fn an_actor_panic_fails_its_episode_only() {
     assert_eq!(shm_left(pid), Vec::<String>::new());
 }
 
+/// Variants are data: a file in the operator's variants directory runs as a variant, and an
+/// unknown name lists what there is.
+#[test]
+fn a_new_variant_file_runs_as_a_variant() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("variants");
+    std::fs::create_dir(&dir).unwrap();
+    std::fs::write(
+        dir.join("scope-two-tries.toml"),
+        "# SCOPE with two decision attempts\n[method.policy]\nmax_attempts = 2\n",
+    )
+    .unwrap();
+    let set = format!("eval.variants_dir={:?}", dir.display().to_string());
+    let out = tmp.path().join("two");
+    let (o, _) = eval(
+        &out,
+        &[
+            "--episodes",
+            "1",
+            "--variant",
+            "scope-two-tries",
+            "--set",
+            &set,
+        ],
+    );
+    let table = ok(&o);
+    assert!(table.contains("variant scope-two-tries"), "{table}");
+    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    let cfg: toml::Table = toml::from_str(&cfg).unwrap();
+    assert_eq!(
+        cfg["method"]["policy"]["max_attempts"].as_integer(),
+        Some(2)
+    );
+    let (o, _) = eval(
+        &tmp.path().join("nope"),
+        &["--variant", "scope-three-tries", "--set", &set],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("scope-three-tries")
+            && err.contains("scope-two-tries")
+            && err.contains("3dmem"),
+        "{err}"
+    );
+}
+
 /// Issue 13: an OpenAI-compatible endpoint that answers every call with HTTP 400 "finished"
 /// once made a run "finish" in a second with exit code 0 and SR 11 %.
 #[test]

@@ -1,8 +1,9 @@
 //! The configuration of one run, resolved in one place for `scope eval` and the daemon.
 //!
 //! Layers, each over the one before: the built-in defaults, the operator's file and `--set`
-//! overrides, the variant's documented switches, the submitter's own overrides, then the
-//! submitter's choices of parallelism, schedule and VLM backend.
+//! overrides, the variant's file ([`scope_agent::variants`]: built in, or read from the
+//! operator's `eval.variants_dir`), the submitter's own overrides, then the submitter's choices
+//! of parallelism, schedule and VLM backend.
 //!
 //! Who submits decides what the overrides may touch ([`Submitter`]). The operator (the person at
 //! `scope eval`, or the one who started `scope serve`) may set anything. A client of the daemon
@@ -14,7 +15,10 @@
 //! [`scope_core::config::RUN_OVERRIDABLE`]; so no spelling of a key reaches what the list leaves
 //! out.
 
-use scope_core::config::{ConfigError, Schedule, ScopeConfig, parse_override, run_may_set};
+use scope_agent::variants::{VariantError, VariantSet};
+use scope_core::config::{
+    ConfigError, DEFAULT_VARIANTS_DIR, Schedule, ScopeConfig, parse_override, run_may_set,
+};
 use std::path::Path;
 
 /// Who submitted a run, which decides what its overrides may change.
@@ -53,7 +57,7 @@ impl VlmChoice {
 /// What the submitter chose for one run.
 #[derive(Clone, Copy, Debug)]
 pub struct RunChoices<'a> {
-    /// Method variant (see `scope_agent::variants::VARIANTS`).
+    /// Method variant: a built-in one or a file of the operator's `eval.variants_dir`.
     pub variant: &'a str,
     /// The submitter's `section.key=value` overrides, in order.
     pub sets: &'a [String],
@@ -77,7 +81,7 @@ pub struct OperatorLayers<'a> {
 /// Why a run's configuration could not be resolved.
 #[derive(Debug, thiserror::Error)]
 pub enum RunConfigError {
-    /// The variant is not one of `scope_agent::variants::VARIANTS`.
+    /// The variant is neither built in nor a file of `eval.variants_dir`.
     #[error("unknown variant `{name}` (known: {known})")]
     UnknownVariant {
         /// The name given.
@@ -108,6 +112,9 @@ pub enum RunConfigError {
         /// The parser's error.
         source: ConfigError,
     },
+    /// A variant file could not be read.
+    #[error(transparent)]
+    Variants(#[from] VariantError),
     /// `parallel` is 0.
     #[error("parallel: must be at least 1")]
     ZeroParallel,
@@ -121,7 +128,7 @@ impl RunConfigError {
     /// HTTP 400 that names it.
     pub fn field(&self) -> String {
         match self {
-            Self::UnknownVariant { .. } => "variant".to_owned(),
+            Self::UnknownVariant { .. } | Self::Variants(_) => "variant".to_owned(),
             Self::Reserved { index, .. } | Self::BadOverride { index, .. } => {
                 format!("set[{index}]")
             }
@@ -129,6 +136,20 @@ impl RunConfigError {
             Self::Config(_) => "set".to_owned(),
         }
     }
+}
+
+/// The variants a run of `cfg` can name: the built-in ones and the files of its
+/// `eval.variants_dir` (the default directory may be missing).
+///
+/// # Errors
+/// [`RunConfigError::Variants`] naming the directory or file.
+pub fn variants_of(cfg: &ScopeConfig) -> Result<VariantSet, RunConfigError> {
+    let dir = Path::new(cfg.eval.variants_dir.trim());
+    let tolerated = cfg.eval.variants_dir == DEFAULT_VARIANTS_DIR && !dir.is_dir();
+    if dir.as_os_str().is_empty() || tolerated {
+        return Ok(VariantSet::built_in()?);
+    }
+    Ok(VariantSet::load(Some(dir))?)
 }
 
 /// Checks a client's overrides against the allow-list, as the configuration parser reads them.
@@ -164,18 +185,24 @@ pub fn resolve_run_config(
     choices: &RunChoices<'_>,
     who: Submitter,
 ) -> Result<ScopeConfig, RunConfigError> {
-    let switches =
-        scope_agent::variants::documented_switches(choices.variant).ok_or_else(|| {
-            RunConfigError::UnknownVariant {
-                name: choices.variant.to_owned(),
-                known: scope_agent::variants::VARIANTS.join(", "),
-            }
+    // Where the variant files are is the operator's setting: their layers, and for the
+    // operator's own runs also their overrides.
+    let mut trusted: Vec<String> = operator.sets.to_vec();
+    if who == Submitter::Operator {
+        trusted.extend(choices.sets.iter().cloned());
+    }
+    let variants = variants_of(&ScopeConfig::load(operator.file, &trusted)?)?;
+    let variant = variants
+        .get(choices.variant)
+        .ok_or_else(|| RunConfigError::UnknownVariant {
+            name: choices.variant.to_owned(),
+            known: variants.names().join(", "),
         })?;
     if who == Submitter::Client {
         check_client_sets(choices.sets)?;
     }
     let mut all: Vec<String> = operator.sets.to_vec();
-    all.extend(switches.iter().map(|(k, v)| format!("{k}={v}")));
+    all.extend(variant.overrides());
     all.extend(choices.sets.iter().cloned());
     if let Some(p) = choices.parallel {
         if p == 0 {
@@ -304,5 +331,55 @@ mod tests {
         assert_eq!(e.field(), "set[0]");
         let e = client(&["agent.hfov_deg=400"]).unwrap_err();
         assert!(e.to_string().contains("agent.hfov_deg"), "{e}");
+    }
+
+    #[test]
+    fn a_new_variant_file_runs_and_unknown_names_list_the_known_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("scope-two-tries.toml"),
+            "[method.policy]\nmax_attempts = 2\n",
+        )
+        .unwrap();
+        let op = vec![format!(
+            "eval.variants_dir={:?}",
+            dir.path().display().to_string()
+        )];
+        let choices = |variant| RunChoices {
+            variant,
+            sets: &[],
+            parallel: None,
+            schedule: None,
+            vlm: None,
+        };
+        let layers = OperatorLayers {
+            file: None,
+            sets: &op,
+        };
+        let cfg =
+            resolve_run_config(layers, &choices("scope-two-tries"), Submitter::Client).unwrap();
+        assert_eq!(cfg.method.policy.max_attempts, 2);
+        let e = resolve_run_config(layers, &choices("nope"), Submitter::Client).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("scope-two-tries") && text.contains("3dmem"),
+            "{text}"
+        );
+        assert_eq!(e.field(), "variant");
+        // The directory is the operator's: a client cannot point it elsewhere.
+        let e = client(&[r#"eval.variants_dir="/tmp""#]).unwrap_err();
+        assert!(matches!(e, RunConfigError::Reserved { .. }), "{e}");
+        // An explicit directory that does not exist is an error naming it.
+        let bad = vec!["eval.variants_dir=\"/no/such/variants\"".to_owned()];
+        let e = resolve_run_config(
+            OperatorLayers {
+                file: None,
+                sets: &bad,
+            },
+            &choices("scope"),
+            Submitter::Operator,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("/no/such/variants"), "{e}");
     }
 }

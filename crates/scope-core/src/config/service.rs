@@ -5,6 +5,9 @@ use super::{ConfigError, check};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
+/// The default `eval.variants_dir` (tolerated when missing).
+pub const DEFAULT_VARIANTS_DIR: &str = "config/variants";
+
 /// Evaluation metrics (crate `scope-eval`, METHOD.md §10).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -24,6 +27,11 @@ pub struct EvalConfig {
     /// A run stops as failed when the VLM gateway's circuit breaker stays open (or half-open,
     /// with no call succeeding) for longer than this (seconds; > 0).
     pub max_breaker_open_s: f64,
+    /// A directory of variant files (`NAME.toml`, read at run time over the built-in ones of
+    /// `config/variants/`); a relative path is taken from the working directory. Empty: the
+    /// built-in variants only. The default `config/variants` may be missing (then: built-ins);
+    /// any other directory must exist. The operator's setting: a run cannot change it.
+    pub variants_dir: String,
 }
 
 impl Default for EvalConfig {
@@ -34,6 +42,7 @@ impl Default for EvalConfig {
             max_failed_call_ratio: 0.5,
             min_calls_for_failure_ratio: 20,
             max_breaker_open_s: 300.0,
+            variants_dir: DEFAULT_VARIANTS_DIR.to_owned(),
         }
     }
 }
