@@ -1,0 +1,418 @@
+//! Unit tests of the step state machine.
+
+use super::*;
+use crate::policy::{FrontierInput, MemoryObjectView, MemorySnapshot};
+use scope_core::InstanceId;
+use scope_vlm::ImageId;
+use scope_vlm::parse::Verdict;
+
+fn img(id: u64) -> Arc<Image> {
+    Arc::new(Image::reference(ImageId(id)))
+}
+
+fn input(n_frontiers: u32, images: bool) -> StepInput {
+    StepInput {
+        agent_xz: [0.0, 0.0],
+        agent_yaw_rad: 0.0,
+        forward: Some(img(1)),
+        snapshots: vec![MemorySnapshot {
+            image: img(10),
+            objects: vec![
+                MemoryObjectView {
+                    instance: InstanceId(7),
+                    class: "bed".into(),
+                    crop: Some(img(11)),
+                },
+                MemoryObjectView {
+                    instance: InstanceId(8),
+                    class: "lamp".into(),
+                    crop: None,
+                },
+            ],
+        }],
+        frontiers: (0..n_frontiers)
+            .map(|i| FrontierInput {
+                id: FrontierId(i),
+                position_xz: [i as f32 * 4.0 + 2.0, -2.0],
+                image: images.then(|| img(100 + u64::from(i))),
+            })
+            .collect(),
+    }
+}
+
+/// Runs a step, answering each call from `script(kind, n-th call of that kind)`.
+fn run(
+    cfg: &MethodConfig,
+    agent: &mut Agent,
+    inp: StepInput,
+    mut script: impl FnMut(CallKind, usize, &VlmRequest) -> Result<String, String>,
+) -> (StepReport, Vec<(CallKind, VlmRequest)>) {
+    let _ = cfg;
+    agent.start_step(inp).unwrap();
+    let mut log: Vec<(CallKind, VlmRequest)> = Vec::new();
+    let mut t = 0.0;
+    loop {
+        if let Some(r) = agent.poll_outcome() {
+            return (r, log);
+        }
+        let need = agent
+            .poll_need()
+            .expect("a step without outcome needs something");
+        match need {
+            Need::Render { id, frontier } => {
+                agent
+                    .handle_render(id, Some(img(500 + u64::from(frontier.0))))
+                    .unwrap();
+            }
+            Need::Vlm { id, request } => {
+                let kind = request.kind;
+                let n = log.iter().filter(|(k, _)| *k == kind).count();
+                let ans = script(kind, n, &request);
+                log.push((kind, *request));
+                t += 1.0;
+                agent.handle_vlm(t, id, ans).unwrap();
+            }
+        }
+    }
+}
+
+fn agent(cfg: &MethodConfig) -> Agent {
+    Agent::new(
+        cfg,
+        Arc::new(PromptSet::embedded().unwrap()),
+        Sampling::default(),
+        Task::Goat(Goal::object("bed")),
+    )
+}
+
+fn text_of(r: &VlmRequest) -> String {
+    r.parts
+        .iter()
+        .filter_map(|p| match p {
+            scope_vlm::Part::Text(t) => Some(t.as_str()),
+            _ => None,
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+const POT: &str = "Semantic richness: High\nExplorability: Medium\nGoal relevance: High\nScore: 4.5\nReason: bedroom.";
+
+#[test]
+fn reject_three_times_then_accept() {
+    let cfg = MethodConfig::default();
+    let mut a = agent(&cfg);
+    let (rep, log) = run(&cfg, &mut a, input(2, true), |k, _, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            CallKind::DecisionGoat => "Snapshot 0, Object 0\nConfidence: 80\nReason: a bed.".into(),
+            CallKind::Validate => "REJECT\nReason: not a bed.".into(),
+            _ => String::new(),
+        })
+    });
+    assert_eq!(
+        rep.outcome,
+        StepOutcome::Object {
+            instance: InstanceId(7),
+            snapshot: 0,
+            confidence: Some(80.0),
+            forced: false
+        }
+    );
+    let kinds: Vec<CallKind> = log.iter().map(|(k, _)| *k).collect();
+    assert_eq!(
+        kinds.iter().filter(|k| **k == CallKind::Validate).count(),
+        3
+    );
+    assert_eq!(
+        kinds
+            .iter()
+            .filter(|k| **k == CallKind::DecisionGoat)
+            .count(),
+        4
+    );
+    // Notes escalate in the re-consulted decisions.
+    let decisions: Vec<String> = log
+        .iter()
+        .filter(|(k, _)| *k == CallKind::DecisionGoat)
+        .map(|(_, r)| text_of(r))
+        .collect();
+    assert!(decisions[1].contains("Reconsider"));
+    assert!(decisions[2].contains("not suitable"));
+    assert!(decisions[3].contains("best choice"));
+    assert_eq!(rep.decisions.len(), 4);
+    assert_eq!(rep.decisions[0].verdict, Some(Verdict::Reject));
+    assert_eq!(rep.decisions[3].verdict, None);
+    // Frontier scores were shown (E from the graph).
+    assert!(decisions[0].contains("(score "), "{}", decisions[0]);
+}
+
+#[test]
+fn attempts_exhausted_ends_the_subtask_and_malformed_is_reasked_with_the_note() {
+    let cfg = MethodConfig::default();
+    let mut a = agent(&cfg);
+    let (rep, log) = run(&cfg, &mut a, input(1, true), |k, _, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            _ => "I would go to Frontier 9.".into(),
+        })
+    });
+    assert_eq!(rep.outcome, StepOutcome::End(EndReason::AttemptsExhausted));
+    let dec: Vec<&VlmRequest> = log
+        .iter()
+        .filter(|(k, _)| *k == CallKind::DecisionGoat)
+        .map(|(_, r)| r)
+        .collect();
+    assert_eq!(dec.len(), 5);
+    assert!(
+        text_of(dec[1]).contains("There is no Frontier 9"),
+        "{}",
+        text_of(dec[1])
+    );
+    assert!(
+        rep.decisions
+            .iter()
+            .all(|d| matches!(d.choice, RecordedChoice::Malformed(_)))
+    );
+}
+
+#[test]
+fn rejected_at_the_limit_is_forced_and_confidence_recorded() {
+    let cfg = MethodConfig {
+        policy: scope_core::config::PolicyConfig {
+            max_attempts: 2,
+            ..Default::default()
+        },
+        ..MethodConfig::default()
+    };
+    let mut a = agent(&cfg);
+    let (rep, _) = run(&cfg, &mut a, input(1, true), |k, n, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            CallKind::DecisionGoat if n == 0 => {
+                "Snapshot 0, Object 1\nConfidence: 40\nReason: lamp".into()
+            }
+            CallKind::DecisionGoat => "**Snapshot 0, Object 0**\nConfidence: 65".into(),
+            CallKind::Validate => "REJECT".into(),
+            _ => String::new(),
+        })
+    });
+    assert_eq!(
+        rep.outcome,
+        StepOutcome::Object {
+            instance: InstanceId(7),
+            snapshot: 0,
+            confidence: Some(65.0),
+            forced: true
+        }
+    );
+    assert_eq!(rep.decisions[0].confidence, Some(40.0));
+}
+
+/// Drains every need of a step, answering potentials with scores that differ per frontier
+/// in the given order (forward or reversed), and returns the decision request's text.
+fn decision_text_after_answering(reverse: bool) -> (String, f32) {
+    let cfg = MethodConfig::default();
+    let mut a = agent(&cfg);
+    // Frontiers 1.5 m apart: their 3 m update discs overlap, so order would matter.
+    let mut inp = input(4, true);
+    for (i, f) in inp.frontiers.iter_mut().enumerate() {
+        f.position_xz = [i as f32 * 1.5, -2.0];
+    }
+    a.start_step(inp).unwrap();
+    let mut needs = Vec::new();
+    while let Some(n) = a.poll_need() {
+        needs.push(n);
+    }
+    let mut pots: Vec<(CallId, usize)> = needs
+        .iter()
+        .enumerate()
+        .filter_map(|(i, n)| match n {
+            Need::Vlm { id, request } if request.kind == CallKind::Potential => Some((*id, i)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(pots.len(), 4);
+    if reverse {
+        pots.reverse();
+    }
+    for (id, i) in pots {
+        let score = 1.5 + i as f32;
+        let ans = format!(
+            "Semantic richness: High\nExplorability: Low\nGoal relevance: Medium\nScore: {score}\nReason: x."
+        );
+        a.handle_vlm(1.0, id, Ok(ans)).unwrap();
+    }
+    let decision = a
+        .poll_need()
+        .expect("the decision call once every estimate is in");
+    let Need::Vlm { request, .. } = decision else {
+        panic!("expected the decision call");
+    };
+    (text_of(&request), a.graph().potential(2.0, -2.0))
+}
+
+#[test]
+fn graph_and_decision_do_not_depend_on_the_order_estimates_arrive_in() {
+    let (fwd, p_fwd) = decision_text_after_answering(false);
+    let (rev, p_rev) = decision_text_after_answering(true);
+    assert_eq!(fwd, rev);
+    assert_eq!(p_fwd.to_bits(), p_rev.to_bits());
+}
+
+#[test]
+fn frontier_choice_passes_and_estimates_feed_graph_and_cache() {
+    let cfg = MethodConfig::default();
+    let mut a = agent(&cfg);
+    let (rep, log) = run(&cfg, &mut a, input(3, false), |k, _, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            _ => "Frontier 2\nConfidence: 55\nReason: unexplored".into(),
+        })
+    });
+    assert_eq!(
+        rep.outcome,
+        StepOutcome::Frontier {
+            id: FrontierId(2),
+            confidence: Some(55.0)
+        }
+    );
+    assert_eq!(
+        log.iter()
+            .filter(|(k, _)| *k == CallKind::Potential)
+            .count(),
+        3
+    );
+    assert_eq!(a.cache().len(), 3);
+    assert!(a.graph().potential(2.0, -2.0) > 3.0);
+    // The next step does not re-estimate cached frontiers.
+    let (_, log2) = run(&cfg, &mut a, input(3, true), |_, _, _| {
+        Ok("Frontier 0".into())
+    });
+    assert_eq!(
+        log2.iter()
+            .filter(|(k, _)| *k == CallKind::Potential)
+            .count(),
+        0
+    );
+}
+
+#[test]
+fn variants_change_what_runs() {
+    // 3D-Mem: no potentials, no scores, no validator.
+    let cfg = MethodConfig {
+        potential: scope_core::config::PotentialConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        graph: scope_core::config::GraphConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        validator: scope_core::config::ValidatorConfig {
+            enabled: false,
+            ..Default::default()
+        },
+        ..MethodConfig::default()
+    };
+    let mut a = agent(&cfg);
+    let (rep, log) = run(&cfg, &mut a, input(2, true), |_, _, _| {
+        Ok("Snapshot 0, Object 0".into())
+    });
+    assert!(matches!(
+        rep.outcome,
+        StepOutcome::Object { forced: false, .. }
+    ));
+    assert_eq!(log.len(), 1);
+    assert!(!text_of(&log[0].1).contains("(score "));
+    // Text-only frontiers.
+    let cfg = MethodConfig {
+        policy: scope_core::config::PolicyConfig {
+            frontier_images: false,
+            ..Default::default()
+        },
+        ..MethodConfig::default()
+    };
+    let mut a = agent(&cfg);
+    let (_, log) = run(&cfg, &mut a, input(1, true), |k, _, _| {
+        Ok(if k == CallKind::Potential {
+            POT.into()
+        } else {
+            "Frontier 0".into()
+        })
+    });
+    let dec = &log
+        .iter()
+        .find(|(k, _)| *k == CallKind::DecisionGoat)
+        .unwrap()
+        .1;
+    assert!(text_of(dec).contains("unexplored area"));
+    // Nearest frontier: no VLM without snapshots.
+    let cfg = MethodConfig {
+        exploration: ExplorationKind::NearestFrontier,
+        ..MethodConfig::default()
+    };
+    let mut a = agent(&cfg);
+    let mut inp = input(3, true);
+    inp.snapshots.clear();
+    let (rep, log) = run(&cfg, &mut a, inp, |_, _, _| Err("no call expected".into()));
+    assert_eq!(
+        rep.outcome,
+        StepOutcome::Frontier {
+            id: FrontierId(0),
+            confidence: None
+        }
+    );
+    assert!(log.is_empty());
+}
+
+#[test]
+fn eqa_answer_is_validated_against_the_snapshot() {
+    let cfg = MethodConfig::default();
+    let mut a = Agent::new(
+        &cfg,
+        Arc::new(PromptSet::embedded().unwrap()),
+        Sampling::default(),
+        Task::Eqa(EqaTask {
+            question: "What colour is the bed?".into(),
+            grounding_answer: None,
+            grounding_instances: vec![],
+        }),
+    );
+    let (rep, log) = run(&cfg, &mut a, input(1, true), |k, _, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            CallKind::DecisionEqa => "Snapshot 0\nAnswer: white\nConfidence: 70".into(),
+            CallKind::Validate => "CONFIRM\nReason: the bed is white".into(),
+            _ => String::new(),
+        })
+    });
+    assert_eq!(
+        rep.outcome,
+        StepOutcome::Answer {
+            snapshot: 0,
+            answer: "white".into(),
+            confidence: Some(70.0),
+            forced: false
+        }
+    );
+    let v = &log
+        .iter()
+        .find(|(k, _)| *k == CallKind::Validate)
+        .unwrap()
+        .1;
+    let text = text_of(v);
+    assert!(text.contains("\"white\""), "{text}");
+    assert!(text.contains("What colour is the bed?"), "{text}");
+    assert!(text.contains("supports the answer"), "{text}");
+    let p = &log
+        .iter()
+        .find(|(k, _)| *k == CallKind::Potential)
+        .unwrap()
+        .1;
+    let text = text_of(p);
+    assert!(
+        text.contains("to answer this question: \"What colour is the bed?\""),
+        "{text}"
+    );
+}
