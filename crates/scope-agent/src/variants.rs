@@ -327,6 +327,27 @@ mod tests {
         assert!(e.contains("missing"), "{e}");
     }
 
+    /// `config/reference.toml` reproduces the reference code: it differs from the defaults in
+    /// exactly the documented switches (docs/fidelity.md), and in nothing else.
+    #[test]
+    fn reference_toml_differs_from_the_defaults_in_exactly_the_documented_switches() {
+        let cfg = ScopeConfig::load(Some(&config_dir().join("reference.toml")), &[]).unwrap();
+        let defaults = flat(&ScopeConfig::default());
+        let changed: BTreeMap<String, String> = flat(&cfg)
+            .into_iter()
+            .filter(|(k, v)| defaults.get(k) != Some(v))
+            .collect();
+        let want: BTreeMap<String, String> = [
+            ("method.potential.reference_cache", "true"),
+            ("method.graph.policy_value", "\"potential\""),
+            ("method.policy.prefilter_on_failure", "\"first-k\""),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+        .collect();
+        assert_eq!(changed, want);
+    }
+
     #[test]
     fn paper_toml_loads_with_the_published_constants() {
         let cfg = ScopeConfig::load(Some(&config_dir().join("paper.toml")), &[]).unwrap();

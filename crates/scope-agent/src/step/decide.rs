@@ -16,11 +16,11 @@ use scope_vlm::parse::{EqaChoice, GoatChoice, Verdict, parse_decision_eqa, parse
 use scope_vlm::prompt::{DecisionEqaPrompt, DecisionGoatPrompt};
 
 impl Agent {
-    /// Asks the prefilter to keep the classes most relevant to the goal, when the snapshots
-    /// show more than `prefilter_top_k` of them.
+    /// Asks the prefilter to keep the classes most relevant to the goal whenever the snapshots
+    /// show any (the reference filters however few there are).
     pub(super) fn request_prefilter(&mut self) -> Result<(), AgentError> {
         let classes = seen_classes(&self.step_ref().input.snapshots);
-        if classes.len() > self.cfg.policy.prefilter_top_k as usize {
+        if !classes.is_empty() {
             let req = prefilter_request(
                 &self.prompts,
                 &self.goal(),

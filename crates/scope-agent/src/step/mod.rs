@@ -10,7 +10,7 @@
 //! Phases of a step:
 //! 1. **Estimate**: a visit is counted at the agent's position; every frontier without an
 //!    estimate for the current goal gets a potential call (a render first if it has no image);
-//!    the class prefilter runs alongside when there are more classes than `prefilter_top_k`.
+//!    the class prefilter runs alongside whenever the snapshots show any class.
 //!    All of these are in flight at once; each estimate is cached as it arrives and applied to
 //!    the graph before the decision in ascending frontier-id order (graph updates do not
 //!    commute, and the arrival order depends on the schedule: this keeps runs deterministic).
@@ -42,6 +42,7 @@ use crate::graph::PotentialGraph;
 use crate::policy::ShownSnapshot;
 use crate::potential::{GoalKey, PotentialCache, fallback, potential_request};
 use crate::validator::Reconsideration;
+use scope_core::config::PrefilterFallback;
 use scope_core::config::{ExplorationKind, MethodConfig};
 use scope_map::FrontierId;
 use scope_vlm::parse::parse_prefilter;
@@ -314,9 +315,18 @@ impl Agent {
                 request,
             } => self.handle_potential(frontier, attempt, request, answer),
             Pending::Prefilter { classes } => {
-                let kept = answer.ok().and_then(|t| {
-                    parse_prefilter(&t, &classes, self.cfg.policy.prefilter_top_k as usize).ok()
-                });
+                let top_k = self.cfg.policy.prefilter_top_k as usize;
+                let kept = match answer {
+                    // An unusable answer keeps everything, as before.
+                    Ok(t) => parse_prefilter(&t, &classes, top_k).ok(),
+                    Err(_) => match self.cfg.policy.prefilter_on_failure {
+                        PrefilterFallback::All => None,
+                        // `classes` is sorted: the reference's first k alphabetically.
+                        PrefilterFallback::FirstK => {
+                            Some(classes.iter().take(top_k).cloned().collect())
+                        }
+                    },
+                };
                 self.step_mut().kept_classes = kept;
             }
             Pending::Decision { request } => return self.handle_decision(now_s, request, answer),

@@ -243,6 +243,14 @@ fn decision_text_after_answering(reverse: bool) -> (String, f32) {
         );
         a.handle_vlm(1.0, id, Ok(ans)).unwrap();
     }
+    // The prefilter (it runs whenever classes were seen) keeps both.
+    for n in &needs {
+        if let Need::Vlm { id, request } = n
+            && request.kind == CallKind::Prefilter
+        {
+            a.handle_vlm(1.0, *id, Ok("bed, lamp".into())).unwrap();
+        }
+    }
     let decision = a
         .poll_need()
         .expect("the decision call once every estimate is in");
@@ -323,8 +331,9 @@ fn variants_change_what_runs() {
         rep.outcome,
         StepOutcome::Object { forced: false, .. }
     ));
-    assert_eq!(log.len(), 1);
-    assert!(!text_of(&log[0].1).contains("(score "));
+    let kinds: Vec<CallKind> = log.iter().map(|(k, _)| *k).collect();
+    assert_eq!(kinds, [CallKind::Prefilter, CallKind::DecisionGoat]);
+    assert!(!text_of(&log[1].1).contains("(score "));
     // Text-only frontiers.
     let cfg = MethodConfig {
         policy: scope_core::config::PolicyConfig {
@@ -415,4 +424,49 @@ fn eqa_answer_is_validated_against_the_snapshot() {
         text.contains("to answer this question: \"What colour is the bed?\""),
         "{text}"
     );
+}
+
+/// Issue 14, item 2: the reference filters classes every step, however few there are, and a
+/// failed prefilter call shows all classes (ours) or the first `prefilter_top_k`
+/// alphabetically (the reference code, `prefilter_on_failure = "first-k"`).
+#[test]
+fn the_prefilter_runs_with_few_classes_and_its_failure_follows_the_switch() {
+    let decision_after_failed_prefilter = |fallback: PrefilterFallback| {
+        let mut cfg = MethodConfig::default();
+        cfg.policy.prefilter_top_k = 1;
+        cfg.policy.prefilter_on_failure = fallback;
+        let mut a = agent(&cfg);
+        let (_, log) = run(&cfg, &mut a, input(1, true), |k, _, _| match k {
+            CallKind::Potential => Ok(POT.into()),
+            CallKind::Prefilter => Err("HTTP 500".into()),
+            CallKind::DecisionGoat => Ok("Frontier 0\nConfidence: 50\nReason: explore.".into()),
+            _ => Ok(String::new()),
+        });
+        let prefilters = log.iter().filter(|(k, _)| *k == CallKind::Prefilter).count();
+        assert_eq!(prefilters, 1, "two classes (bed, lamp) are enough to filter");
+        let decision = log
+            .iter()
+            .find(|(k, _)| *k == CallKind::DecisionGoat)
+            .map(|(_, r)| text_of(r))
+            .unwrap();
+        (decision.contains("bed"), decision.contains("lamp"))
+    };
+    assert_eq!(
+        decision_after_failed_prefilter(PrefilterFallback::All),
+        (true, true)
+    );
+    assert_eq!(
+        decision_after_failed_prefilter(PrefilterFallback::FirstK),
+        (true, false),
+        "the reference keeps the first class alphabetically"
+    );
+    // With the default top-k of 10, two classes are still filtered.
+    let cfg = MethodConfig::default();
+    let mut a = agent(&cfg);
+    let (_, log) = run(&cfg, &mut a, input(1, true), |k, _, _| match k {
+        CallKind::Potential => Ok(POT.into()),
+        CallKind::DecisionGoat => Ok("Frontier 0\nConfidence: 50\nReason: explore.".into()),
+        _ => Ok("bed".into()),
+    });
+    assert!(log.iter().any(|(k, _)| *k == CallKind::Prefilter));
 }

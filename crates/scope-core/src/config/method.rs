@@ -36,6 +36,16 @@ pub enum PolicyValue {
     Potential,
 }
 
+/// What the decision prompt shows when the prefilter call fails for good (METHOD.md §8, §14).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PrefilterFallback {
+    /// Every seen class (ours; default): a failed call hides nothing.
+    All,
+    /// The first `prefilter_top_k` classes in alphabetical order (the reference code).
+    FirstK,
+}
+
 /// What an unclear validator verdict or a failed validate call counts as (METHOD.md §9).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -200,10 +210,14 @@ impl Default for GraphConfig {
 pub struct PolicyConfig {
     /// Decision calls per step, counting re-asks and reconsiderations (5 SCOPE, 3 3D-Mem).
     pub max_attempts: u32,
-    /// Run the class prefilter call each step.
+    /// Run the class prefilter call each step that has seen classes (as the reference does,
+    /// however few there are).
     pub prefilter: bool,
     /// Classes the prefilter keeps.
     pub prefilter_top_k: u32,
+    /// What is shown when the prefilter call fails for good: `"all"` classes (default) or the
+    /// `"first-k"` alphabetically (the reference code).
+    pub prefilter_on_failure: PrefilterFallback,
     /// Show frontiers as images (false: a text description — visible classes, distance,
     /// direction).
     pub frontier_images: bool,
@@ -220,6 +234,7 @@ impl Default for PolicyConfig {
             max_attempts: 5,
             prefilter: true,
             prefilter_top_k: 10,
+            prefilter_on_failure: PrefilterFallback::All,
             frontier_images: true,
             frontier_text_min_share: 0.01,
             frontier_text_max_classes: 6,

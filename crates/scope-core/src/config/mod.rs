@@ -32,7 +32,7 @@ pub use layers::load_layers;
 pub use map::{DetectionConfig, FrontierConfig, MapConfig, PlanningConfig, SnapshotConfig};
 pub use method::{
     ExplorationKind, GraphConfig, MethodConfig, PolicyConfig, PolicyValue, PotentialAggregate,
-    PotentialConfig, UnclearVerdict, ValidatorConfig,
+    PotentialConfig, PrefilterFallback, UnclearVerdict, ValidatorConfig,
 };
 pub use overrides::{Override, RUN_OVERRIDABLE, parse_override, run_may_set};
 pub use runtime::{RuntimeConfig, RuntimeFaultConfig, Schedule, TransportConfig};
