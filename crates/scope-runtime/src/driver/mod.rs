@@ -1,0 +1,256 @@
+//! The episode driver: one per episode. It builds the episode's actor graph (channels on the
+//! process's iceoryx2 node, actors spread over the arbiters), runs the subtask state machine —
+//! observe, decide (the sans-IO [`Agent`] says what it needs; the driver dispatches renders and
+//! VLM calls to the actors, all at once or one at a time by schedule), move — checks success
+//! against the ground truth, and records everything. It then stops the actors, which drops the
+//! episode's iceoryx2 ports.
+//!
+//! Tracing: `episode` ⊃ `subtask` ⊃ `step` info spans; every message to an actor carries the
+//! current span so the actors' `actor.*` spans (and the gateway's `vlm.call`) nest under the
+//! step that caused them. Metrics: `scope_steps_total` (one per step taken) and
+//! `scope_subtasks_total{goal_type, success=true|false|none}` (one per finished subtask).
+
+mod observe;
+mod record;
+mod setup;
+mod step;
+mod subtask;
+
+#[cfg(test)]
+mod tests;
+
+pub use observe::view_offsets;
+
+use crate::messages::DriverEvent;
+use crate::record::{EpisodeRecord, EpisodeStatus, ExchangeRecord, SubtaskRecord, VlmUsage};
+use crate::spec::EpisodeSpec;
+use crate::supervise::{ActorError, FaultPlan};
+use crate::transport::TransportNode;
+use actix::prelude::*;
+use scope_agent::step::Agent;
+use scope_core::Point3;
+use scope_core::config::ScopeConfig;
+use scope_map::FrontierId;
+use scope_vlm::prompt::PromptSet;
+use scope_vlm::{CallKind, Gateway, Sampling};
+use setup::{Actors, start_actors};
+use std::collections::BTreeSet;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc::UnboundedReceiver;
+use tracing::Instrument as _;
+
+/// What the driver reports while it runs (progress bars, dashboards).
+#[derive(Debug)]
+pub enum ProgressEvent<'a> {
+    /// An episode started.
+    EpisodeStarted {
+        /// Queue index.
+        index: u32,
+    },
+    /// A step was taken.
+    Step {
+        /// Queue index.
+        index: u32,
+    },
+    /// A VLM call went out.
+    CallStarted(CallKind),
+    /// A VLM call came back.
+    CallFinished {
+        /// Kind.
+        kind: CallKind,
+        /// Prompt + completion tokens.
+        tokens: u64,
+        /// Cost (USD).
+        cost_usd: f64,
+        /// Latency of the call, retries included (seconds).
+        latency_s: f64,
+        /// Whether it failed for good.
+        failed: bool,
+    },
+    /// A subtask ended.
+    SubtaskFinished(&'a SubtaskRecord),
+    /// The live map after a step (`runtime.live_map` only).
+    Map(Arc<crate::live::LiveMap>),
+}
+
+/// A sink for [`ProgressEvent`]s.
+pub trait Progress: Send + Sync + std::fmt::Debug {
+    /// Called for each event (must be cheap; called from the drivers' tasks).
+    fn event(&self, event: ProgressEvent<'_>);
+}
+
+/// A sink that ignores everything.
+#[derive(Debug, Default)]
+pub struct NoProgress;
+
+impl Progress for NoProgress {
+    fn event(&self, _event: ProgressEvent<'_>) {}
+}
+
+/// What every episode of a run shares.
+#[derive(Clone, Debug)]
+pub struct EpisodeContext {
+    /// The resolved configuration.
+    pub cfg: Arc<ScopeConfig>,
+    /// The prompt templates.
+    pub prompts: Arc<PromptSet>,
+    /// The process-wide VLM gateway.
+    pub gateway: Arc<Gateway>,
+    /// The process's iceoryx2 node.
+    pub node: Arc<TransportNode>,
+    /// The arbiters actors are spread over.
+    pub arbiters: Arc<Vec<ArbiterHandle>>,
+    /// The run seed (mixed into per-episode randomness).
+    pub seed: u64,
+    /// Progress sink.
+    pub progress: Arc<dyn Progress>,
+}
+
+/// Runs one episode to its end and returns its record; an actor failure or panic ends the
+/// episode as [`EpisodeStatus::Failed`] with the reason, keeping the subtasks already done.
+pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecord {
+    let started = std::time::Instant::now();
+    let fault = FaultPlan::for_episode(&ctx.cfg.runtime.fault, spec.index);
+    ctx.progress
+        .event(ProgressEvent::EpisodeStarted { index: spec.index });
+    let mut record = EpisodeRecord {
+        index: spec.index,
+        id: spec.id.clone(),
+        scene: spec.scene.clone(),
+        benchmark: spec.benchmark,
+        status: EpisodeStatus::Finished,
+        subtasks: Vec::new(),
+        steps: 0,
+        wall_s: 0.0,
+        map_bytes: 0,
+        exchanges: Vec::new(),
+    };
+    let span = tracing::info_span!("episode", index = spec.index, id = %spec.id);
+    match start_actors(&spec, &ctx, &fault) {
+        Err(e) => record.status = EpisodeStatus::Failed(e.to_string()),
+        Ok((actors, inbox)) => {
+            let mut d = Driver {
+                spec: &spec,
+                ctx: &ctx,
+                actors: &actors,
+                inbox,
+                pos: spec.start.position,
+                yaw: spec.start.yaw_rad,
+                step: 0,
+                given_up: BTreeSet::new(),
+                fault,
+                map_bytes: 0,
+                exchanges: Vec::new(),
+                usage: VlmUsage::default(),
+            };
+            let result = d.run(&mut record).instrument(span).await;
+            record.map_bytes = d.map_bytes;
+            let mut log = std::mem::take(&mut d.exchanges);
+            log.sort_by_key(|(k, _)| *k);
+            record.exchanges = log
+                .into_iter()
+                .enumerate()
+                .map(|(i, (_, mut x))| {
+                    x.seq = i as u32;
+                    x
+                })
+                .collect();
+            if let Err(e) = result {
+                tracing::warn!(episode = spec.index, error = %e, "episode failed");
+                record.status = EpisodeStatus::Failed(e.to_string());
+            }
+            actors.stop();
+        }
+    }
+    record.steps = record.subtasks.iter().map(|s| s.steps).sum();
+    record.wall_s = started.elapsed().as_secs_f64();
+    record
+}
+
+struct Driver<'a> {
+    spec: &'a EpisodeSpec,
+    ctx: &'a EpisodeContext,
+    actors: &'a Actors,
+    inbox: UnboundedReceiver<DriverEvent>,
+    pos: Point3,
+    yaw: f32,
+    step: u32,
+    given_up: BTreeSet<FrontierId>,
+    fault: FaultPlan,
+    map_bytes: usize,
+    /// VLM exchanges keyed by (step, call id), numbered when the episode ends.
+    exchanges: Vec<((u32, u64), ExchangeRecord)>,
+    usage: VlmUsage,
+}
+
+impl Driver<'_> {
+    fn cfg(&self) -> &ScopeConfig {
+        &self.ctx.cfg
+    }
+
+    async fn next_event(&mut self, what: &str) -> Result<DriverEvent, ActorError> {
+        let secs = self.cfg().runtime.event_timeout_s;
+        match tokio::time::timeout(Duration::from_secs_f64(secs), self.inbox.recv()).await {
+            Ok(Some(DriverEvent::Failed(e))) => Err(e),
+            Ok(Some(ev)) => Ok(ev),
+            Ok(None) => Err(ActorError::Gone {
+                actor: "perception",
+                message: "the episode's event stream closed".into(),
+            }),
+            Err(_) => Err(ActorError::Timeout {
+                what: what.to_owned(),
+                seconds: secs,
+            }),
+        }
+    }
+
+    /// The first failure an actor's stream loop has already reported, if any.
+    fn root_cause(&mut self) -> Option<ActorError> {
+        while let Ok(ev) = self.inbox.try_recv() {
+            if let DriverEvent::Failed(e) = ev {
+                return Some(e);
+            }
+        }
+        None
+    }
+
+    async fn run(&mut self, record: &mut EpisodeRecord) -> Result<(), ActorError> {
+        let mut agent: Option<Agent> = None;
+        for sub in &self.spec.subtasks {
+            let span = tracing::info_span!("subtask", index = sub.index, kind = sub.kind.as_str());
+            let task = self.task_of(sub).instrument(span.clone()).await?;
+            match &mut agent {
+                Some(a) => a.new_subtask(task),
+                None => {
+                    agent = Some(Agent::new(
+                        &self.cfg().method,
+                        self.ctx.prompts.clone(),
+                        Sampling::navigation(&self.cfg().vlm),
+                        task,
+                    ));
+                }
+            }
+            let Some(a) = agent.as_mut() else {
+                continue;
+            };
+            let rec = self.run_subtask(a, sub).instrument(span).await?;
+            let success = match rec.success {
+                Some(true) => "true",
+                Some(false) => "false",
+                None => "none",
+            };
+            metrics::counter!(
+                "scope_subtasks_total",
+                "goal_type" => rec.goal_type.as_str(),
+                "success" => success
+            )
+            .increment(1);
+            self.ctx
+                .progress
+                .event(ProgressEvent::SubtaskFinished(&rec));
+            record.subtasks.push(rec);
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,157 @@
+//! What the agent sees: the camera views of a step, the observation gathered from perception
+//! and frontiers, and the live map handed to the progress sink.
+
+use super::setup::gone;
+use super::{Driver, ProgressEvent};
+use crate::messages::{DriverEvent, FrontierInfo, Observe};
+use crate::spec::{SubtaskGoal, SubtaskSpec};
+use crate::supervise::ActorError;
+use scope_agent::policy::MemorySnapshot;
+use scope_agent::step::Agent;
+use scope_core::frame::AgentState;
+use scope_core::{PinholeIntrinsics, Point3};
+use scope_vlm::Image;
+use std::sync::Arc;
+
+/// Camera yaw offsets (radians) of `n` views `spacing_deg` apart centred on the heading, in
+/// integration order: the side views from left to right, the forward view last.
+pub fn view_offsets(n: u32, spacing_deg: f32) -> Vec<f32> {
+    let half = (n.saturating_sub(1) / 2) as i32;
+    let mut out: Vec<f32> = (-half..=half)
+        .filter(|i| *i != 0)
+        .map(|i| (i as f32 * spacing_deg).to_radians())
+        .collect();
+    if n.is_multiple_of(2) && n > 0 {
+        out.push(((half + 1) as f32 * spacing_deg).to_radians());
+    }
+    out.push(0.0);
+    out
+}
+
+pub(super) struct Observation {
+    pub(super) snapshots: Vec<MemorySnapshot>,
+    pub(super) forward: Option<Arc<Image>>,
+    pub(super) frontiers: Vec<FrontierInfo>,
+    pub(super) live: Option<Arc<crate::live::LiveGrid>>,
+}
+
+impl Driver<'_> {
+    pub(super) async fn observe(&mut self) -> Result<Observation, ActorError> {
+        let cfg = self.cfg();
+        let r = &cfg.runtime;
+        let (n, spacing) = if self.step == 0 {
+            (r.first_views, r.first_view_spacing_deg)
+        } else {
+            (r.views, r.view_spacing_deg)
+        };
+        let agent = AgentState {
+            position: self.pos,
+            yaw_rad: self.yaw,
+        };
+        let tilt = cfg.agent.camera_tilt_deg.to_radians();
+        let poses = view_offsets(n, spacing)
+            .into_iter()
+            .map(|off| agent.camera_pose(cfg.agent.camera_height_m, off, tilt))
+            .collect();
+        let k = PinholeIntrinsics::from_hfov(
+            cfg.agent.image_width,
+            cfg.agent.image_height,
+            cfg.agent.hfov_deg,
+        )
+        .map_err(|e| ActorError::World {
+            actor: "driver",
+            message: e.to_string(),
+        })?;
+        let step = self.step;
+        let observed = self
+            .actors
+            .env
+            .send(Observe {
+                parent: tracing::Span::current(),
+                step,
+                poses,
+                intrinsics: k,
+            })
+            .await
+            .map_err(gone("env"))
+            .and_then(|r| r);
+        if let Err(e) = observed {
+            // A consumer that failed first (its stream loop reported it before dropping its
+            // port) is the cause; the renderer's failed send is only the consequence.
+            return Err(self.root_cause().unwrap_or(e));
+        }
+        let (mut perceived, mut fronts, mut live) = (None, None, None);
+        while perceived.is_none() || fronts.is_none() {
+            match self
+                .next_event("the step's perception and frontiers")
+                .await?
+            {
+                DriverEvent::Perceived {
+                    step: s,
+                    snapshots,
+                    forward,
+                    map_bytes,
+                } if s == step => {
+                    self.map_bytes = self.map_bytes.max(map_bytes);
+                    perceived = Some((snapshots, forward));
+                }
+                DriverEvent::Frontiers {
+                    step: s,
+                    frontiers,
+                    live: l,
+                } if s == step => {
+                    fronts = Some(frontiers);
+                    live = l;
+                }
+                other => tracing::debug!(?other, "event of another step ignored"),
+            }
+        }
+        let (snapshots, forward) = perceived.unwrap_or_default();
+        Ok(Observation {
+            snapshots,
+            forward,
+            frontiers: fronts.unwrap_or_default(),
+            live,
+        })
+    }
+
+    /// Hands the live map of this step to the progress sink (when the step carried a grid).
+    pub(super) fn publish_map(
+        &self,
+        agent: &Agent,
+        obs: &Observation,
+        sub: &SubtaskSpec,
+        traj: &[[f32; 3]],
+    ) -> Option<Arc<crate::live::LiveMap>> {
+        let grid = obs.live.clone()?;
+        let graph = agent.graph();
+        let frontiers = grid
+            .frontiers
+            .iter()
+            .map(|f| crate::live::LiveFrontier {
+                id: f.id.0,
+                centroid: [f.centroid.x, f.centroid.y, f.centroid.z],
+                value: graph.policy_value(f.centroid.x, f.centroid.z),
+            })
+            .collect();
+        let goal = match &sub.goal {
+            SubtaskGoal::Goat { category, .. } => category.clone(),
+            SubtaskGoal::Question { question, .. } => question.clone(),
+        };
+        let map = crate::live::LiveMap {
+            episode: self.spec.index,
+            step: self.step,
+            subtask: sub.index as u32,
+            goal,
+            grid,
+            frontiers,
+            layer: graph.scalar_layer(),
+            trajectory: traj.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect(),
+            agent: self.pos,
+            goal_points: sub.view_points.clone(),
+        };
+        let map = Arc::new(map);
+        self.ctx.progress.event(ProgressEvent::Map(map.clone()));
+        Some(map)
+    }
+}

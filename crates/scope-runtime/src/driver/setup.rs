@@ -1,0 +1,139 @@
+//! The episode's actor graph: its iceoryx2 channels on the process's node and its actors,
+//! spread over the arbiters, and how they are stopped.
+
+use super::EpisodeContext;
+use crate::actors::StepSpan;
+use crate::actors::env::EnvActor;
+use crate::actors::frontiers::FrontierActor;
+use crate::actors::perception::PerceptionActor;
+use crate::actors::vlm::{PolicyActor, PotentialEstimator, ValidatorActor};
+use crate::messages::{DriverEvent, Stop};
+use crate::spec::EpisodeSpec;
+use crate::supervise::{ActorError, FaultPlan};
+use actix::prelude::*;
+use tokio::sync::mpsc::{UnboundedReceiver, unbounded_channel};
+
+pub(super) struct Actors {
+    pub(super) env: Addr<EnvActor>,
+    pub(super) perception: Addr<PerceptionActor>,
+    pub(super) frontiers: Addr<FrontierActor>,
+    pub(super) potential: Addr<PotentialEstimator>,
+    pub(super) policy: Addr<PolicyActor>,
+    pub(super) validator: Addr<ValidatorActor>,
+    /// The current step, for the stream loops of perception and frontiers.
+    pub(super) step_span: StepSpan,
+}
+
+impl Actors {
+    pub(super) fn stop(&self) {
+        self.env.do_send(Stop);
+        self.perception.do_send(Stop);
+        self.frontiers.do_send(Stop);
+        self.potential.do_send(Stop);
+        self.policy.do_send(Stop);
+        self.validator.do_send(Stop);
+    }
+}
+
+fn transport_err(e: impl std::fmt::Display) -> ActorError {
+    ActorError::Transport {
+        actor: "driver",
+        message: e.to_string(),
+    }
+}
+
+pub(super) fn gone(actor: &'static str) -> impl FnOnce(MailboxError) -> ActorError {
+    move |e| ActorError::Gone {
+        actor,
+        message: e.to_string(),
+    }
+}
+
+/// A stable 64-bit hash of an episode id (FNV-1a), for per-episode seeds.
+fn id_hash(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+pub(super) fn start_actors(
+    spec: &EpisodeSpec,
+    ctx: &EpisodeContext,
+    fault: &FaultPlan,
+) -> Result<(Actors, UnboundedReceiver<DriverEvent>), ActorError> {
+    let cfg = &ctx.cfg;
+    let tc = &cfg.runtime.transport;
+    let i = spec.index;
+    let (w, h) = (cfg.agent.image_width, cfg.agent.image_height);
+    let snap = cfg.map.frontier.snapshot_size_px;
+    let (frames_pub, frames_sub) = ctx
+        .node
+        .frame_channel(&format!("ep{i}-frames"), w, h, tc)
+        .map_err(transport_err)?;
+    let (snaps_pub, snaps_sub) = ctx
+        .node
+        .frame_channel(&format!("ep{i}-snapshots"), snap, snap, tc)
+        .map_err(transport_err)?;
+    // Grids: one byte per cell; the map may grow to the configured maximum extent.
+    let max_cells = tc.max_grid_cells as usize;
+    let (grids_pub, grids_sub) = ctx
+        .node
+        .blob_channel::<crate::wire::OccupancyHeader>(&format!("ep{i}-grids"), max_cells, tc)
+        .map_err(transport_err)?;
+    let (tx, rx) = unbounded_channel();
+    let arb = |k: usize| ctx.arbiters[(i as usize * 6 + k) % ctx.arbiters.len()].clone();
+    let seed = ctx.seed ^ id_hash(&spec.id);
+    let step_span = StepSpan::default();
+    let perception = PerceptionActor::new(
+        i,
+        seed,
+        cfg.clone(),
+        spec.world.clone(),
+        spec.start.position,
+        frames_sub,
+        grids_pub,
+        tx.clone(),
+        fault.clone(),
+        step_span.clone(),
+    )?;
+    let env = EnvActor::new(
+        i,
+        spec.world.clone(),
+        frames_pub,
+        snaps_pub,
+        snap,
+        cfg.agent.hfov_deg,
+        cfg.vlm.image_size,
+        fault.clone(),
+    );
+    let frontiers = FrontierActor::new(
+        i,
+        cfg.clone(),
+        spec.world.clone(),
+        grids_sub,
+        snaps_sub,
+        tx,
+        fault.clone(),
+        step_span.clone(),
+    );
+    let g = ctx.gateway.clone();
+    let actors = Actors {
+        env: EnvActor::start_in_arbiter(&arb(0), move |_| env),
+        perception: PerceptionActor::start_in_arbiter(&arb(1), move |_| perception),
+        frontiers: FrontierActor::start_in_arbiter(&arb(2), move |_| frontiers),
+        potential: {
+            let (g, f) = (g.clone(), fault.clone());
+            PotentialEstimator::start_in_arbiter(&arb(3), move |_| PotentialEstimator::new(g, f))
+        },
+        policy: {
+            let (g, f) = (g.clone(), fault.clone());
+            PolicyActor::start_in_arbiter(&arb(4), move |_| PolicyActor::new(g, f))
+        },
+        validator: {
+            let f = fault.clone();
+            ValidatorActor::start_in_arbiter(&arb(5), move |_| ValidatorActor::new(g, f))
+        },
+        step_span,
+    };
+    Ok((actors, rx))
+}

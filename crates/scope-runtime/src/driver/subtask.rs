@@ -1,0 +1,349 @@
+//! The subtask loop: the task of a subtask, its steps (observe, decide, move) until it ends,
+//! the moves and geodesic distances, and the subtask's record.
+
+use super::Driver;
+use super::ProgressEvent;
+use super::record::decision_row;
+use super::setup::gone;
+use crate::messages::{Geodesic, Hop, Move, Moved, PlanHop, PlanTarget, RenderGoal};
+use crate::record::{SubtaskEnd, SubtaskRecord, VlmUsage};
+use crate::spec::{SubtaskGoal, SubtaskSpec};
+use crate::supervise::{ActorError, guarded};
+use scope_agent::step::{Agent, EndReason, EqaTask, StepOutcome, Task};
+use scope_core::frame::yaw_towards;
+use scope_core::{InstanceId, Point3};
+use scope_map::FrontierId;
+use scope_vlm::prompt::Goal;
+use scope_vlm::request::GoalKind;
+use std::sync::Arc;
+use tracing::Instrument as _;
+
+impl Driver<'_> {
+    pub(super) async fn task_of(&self, sub: &SubtaskSpec) -> Result<Task, ActorError> {
+        Ok(match &sub.goal {
+            SubtaskGoal::Goat {
+                category,
+                description,
+                image,
+                instance,
+                ..
+            } => {
+                let picture = match image {
+                    Some(g) => Some(
+                        self.actors
+                            .env
+                            .send(RenderGoal {
+                                parent: tracing::Span::current(),
+                                subtask: sub.index as u32,
+                                goal: g.clone(),
+                            })
+                            .await
+                            .map_err(gone("env"))??,
+                    ),
+                    None => None,
+                };
+                let kind = match sub.kind {
+                    crate::spec::GoalKindTag::Description => GoalKind::Description,
+                    crate::spec::GoalKindTag::Image => GoalKind::Image,
+                    _ => GoalKind::Object,
+                };
+                let mut goal = Goal::object(category.clone());
+                goal.kind = kind;
+                goal.description = description.clone();
+                goal.image = picture;
+                goal.instance = *instance;
+                Task::Goat(goal)
+            }
+            SubtaskGoal::Question {
+                question,
+                answer,
+                answer_instances,
+                ..
+            } => Task::Eqa(EqaTask {
+                question: question.clone(),
+                grounding_answer: Some(answer.clone()),
+                grounding_instances: answer_instances.clone(),
+            }),
+        })
+    }
+
+    async fn plan(&self, target: PlanTarget) -> Result<Option<Hop>, ActorError> {
+        self.actors
+            .perception
+            .send(PlanHop {
+                parent: tracing::Span::current(),
+                step: self.step,
+                from: self.pos,
+                target,
+                max_hop_m: self.cfg().agent.max_hop_m,
+            })
+            .await
+            .map_err(gone("perception"))?
+    }
+
+    /// Moves along `hop`; returns the distance travelled (metres).
+    async fn go(&mut self, hop: &Hop, traj: &mut Vec<[f32; 3]>) -> Result<f32, ActorError> {
+        let out = self
+            .actors
+            .env
+            .send(Move {
+                parent: tracing::Span::current(),
+                step: self.step,
+                from: self.pos,
+                to: hop.to,
+                max_hop_m: self.cfg().agent.max_hop_m,
+            })
+            .await
+            .map_err(gone("env"))??;
+        if (hop.to - self.pos).norm() > 1e-3 {
+            self.yaw = yaw_towards(&self.pos, &hop.to);
+        }
+        self.pos = out.position;
+        traj.push([self.pos.x, self.pos.y, self.pos.z]);
+        let bytes = self
+            .actors
+            .perception
+            .send(Moved {
+                parent: tracing::Span::current(),
+                position: self.pos,
+            })
+            .await
+            .map_err(gone("perception"))??;
+        self.map_bytes = self.map_bytes.max(bytes);
+        Ok(out.travelled_m)
+    }
+
+    async fn geodesic(&self, targets: &[Point3]) -> Result<Option<f32>, ActorError> {
+        self.actors
+            .env
+            .send(Geodesic {
+                parent: tracing::Span::current(),
+                from: self.pos,
+                targets: targets.to_vec(),
+            })
+            .await
+            .map_err(gone("env"))?
+    }
+
+    pub(super) async fn run_subtask(
+        &mut self,
+        agent: &mut Agent,
+        sub: &SubtaskSpec,
+    ) -> Result<SubtaskRecord, ActorError> {
+        let cfg = self.ctx.cfg.clone();
+        let d_gt = if sub.view_points.is_empty() {
+            None
+        } else {
+            self.geodesic(&sub.view_points).await?
+        };
+        let mut usage = VlmUsage::default();
+        let mut traj = vec![[self.pos.x, self.pos.y, self.pos.z]];
+        let mut decisions = Vec::new();
+        let mut path_m = 0.0f32;
+        let mut steps = 0u32;
+        let mut committed: Option<(InstanceId, Option<f32>, bool)> = None;
+        let mut final_conf = None;
+        let mut forced_final = false;
+        let mut answer = None;
+        let mut progress: Option<(FrontierId, f32, u32)> = None;
+        let mut last_map: Option<Arc<crate::live::LiveMap>> = None;
+        let end = loop {
+            if steps >= sub.budget {
+                break SubtaskEnd::Budget;
+            }
+            guarded("driver", || self.fault.check("driver", self.step))?;
+            // Every await of the step runs in its span; the slot lends it to the stream loops
+            // until the iteration ends (on every path: continue, break, error).
+            let span = tracing::info_span!("step", step = self.step);
+            let _current = self.actors.step_span.set(&span);
+            let obs = self.observe().instrument(span.clone()).await?;
+            steps += 1;
+            metrics::counter!("scope_steps_total").increment(1);
+            self.ctx.progress.event(ProgressEvent::Step {
+                index: self.spec.index,
+            });
+            let mut target_object = committed.map(|c| c.0);
+            if committed.is_some() {
+                last_map = self.publish_map(agent, &obs, sub, &traj).or(last_map);
+            } else {
+                let rep = self
+                    .decide(agent, &obs, &mut usage)
+                    .instrument(span.clone())
+                    .await?;
+                last_map = self.publish_map(agent, &obs, sub, &traj).or(last_map);
+                let graph = agent.graph();
+                let shown: Vec<(u32, f32)> = obs
+                    .frontiers
+                    .iter()
+                    .map(|f| (f.id.0, graph.policy_value(f.centroid.x, f.centroid.z)))
+                    .collect();
+                for d in &rep.decisions {
+                    decisions.push(decision_row(self.step, d, &shown));
+                }
+                match rep.outcome {
+                    StepOutcome::Frontier { id, .. } => {
+                        let Some(f) = obs.frontiers.iter().find(|f| f.id == id) else {
+                            self.given_up.insert(id);
+                            self.step += 1;
+                            continue;
+                        };
+                        let plan = self.plan(PlanTarget::Point(f.nav_point));
+                        match plan.instrument(span.clone()).await? {
+                            None => {
+                                self.given_up.insert(id);
+                            }
+                            Some(hop) => {
+                                let dist = hop.remaining_m;
+                                match &mut progress {
+                                    Some((pid, best, stalls)) if *pid == id => {
+                                        if dist < *best - 0.25 {
+                                            *best = dist;
+                                            *stalls = 0;
+                                        } else {
+                                            *stalls += 1;
+                                            if *stalls >= cfg.runtime.stall_steps {
+                                                self.given_up.insert(id);
+                                            }
+                                        }
+                                    }
+                                    _ => progress = Some((id, dist, 0)),
+                                }
+                                let moved =
+                                    self.go(&hop, &mut traj).instrument(span.clone()).await?;
+                                path_m += moved;
+                                if moved < 0.05 {
+                                    self.given_up.insert(id);
+                                }
+                                if dist <= cfg.agent.max_hop_m + 0.05 {
+                                    // At the navigation point: face the frontier; it is given
+                                    // up if it survives the next look.
+                                    self.yaw = yaw_towards(&self.pos, &f.centroid);
+                                    self.given_up.insert(id);
+                                }
+                            }
+                        }
+                    }
+                    StepOutcome::Object {
+                        instance,
+                        confidence,
+                        forced,
+                        ..
+                    } => {
+                        committed = Some((instance, confidence, forced));
+                        final_conf = confidence;
+                        forced_final = forced;
+                        target_object = Some(instance);
+                    }
+                    StepOutcome::Answer {
+                        answer: a,
+                        confidence,
+                        forced,
+                        ..
+                    } => {
+                        answer = Some(a);
+                        final_conf = confidence;
+                        forced_final = forced;
+                        self.step += 1;
+                        break SubtaskEnd::Answered;
+                    }
+                    StepOutcome::End(EndReason::AttemptsExhausted) => {
+                        self.step += 1;
+                        break SubtaskEnd::AttemptsExhausted;
+                    }
+                    StepOutcome::End(EndReason::NoOptions) => {
+                        self.step += 1;
+                        break SubtaskEnd::NoOptions;
+                    }
+                }
+            }
+            if let Some(inst) = target_object {
+                match self
+                    .plan(PlanTarget::Object(inst))
+                    .instrument(span.clone())
+                    .await?
+                {
+                    None => {
+                        self.step += 1;
+                        break SubtaskEnd::Unreachable;
+                    }
+                    Some(hop) if hop.remaining_m <= cfg.runtime.arrive_distance_m => {
+                        self.step += 1;
+                        break SubtaskEnd::Reached;
+                    }
+                    Some(hop) => {
+                        path_m += self.go(&hop, &mut traj).instrument(span.clone()).await?;
+                        if (hop.goal - self.pos).norm() <= cfg.runtime.arrive_distance_m {
+                            self.step += 1;
+                            break SubtaskEnd::Reached;
+                        }
+                    }
+                }
+            }
+            self.step += 1;
+        };
+        let (final_d, success, spl) = if sub.view_points.is_empty() {
+            (None, None, None)
+        } else {
+            let fd = self.geodesic(&sub.view_points).await?;
+            match d_gt {
+                None => (fd, None, None),
+                Some(dg) => {
+                    let ok = fd.is_some_and(|d| d < cfg.runtime.success_distance_m);
+                    let spl = if ok {
+                        f64::from(dg) / f64::from(dg.max(path_m)).max(1e-9)
+                    } else {
+                        0.0
+                    };
+                    (fd, Some(ok), Some(if dg <= 0.0 && ok { 1.0 } else { spl }))
+                }
+            }
+        };
+        let (goal, goal_instances, reference) = match &sub.goal {
+            SubtaskGoal::Goat {
+                category,
+                goal_instances,
+                ..
+            } => (category.clone(), goal_instances.clone(), None),
+            SubtaskGoal::Question {
+                question, answer, ..
+            } => (question.clone(), Vec::new(), Some(answer.clone())),
+        };
+        self.usage.merge(&usage);
+        // The agent's own map at the end: the last step's grid, frontiers and potentials, with
+        // the whole trajectory and the final position.
+        let agent_map_png = last_map.and_then(|m| {
+            let mut m = (*m).clone();
+            m.trajectory = traj.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
+            m.agent = self.pos;
+            m.render_png(cfg.runtime.map_px_per_cell)
+                .map_err(|e| tracing::warn!(error = %e, "cannot draw the subtask's agent map"))
+                .ok()
+        });
+        Ok(SubtaskRecord {
+            episode_index: self.spec.index,
+            episode_id: self.spec.id.clone(),
+            scene: self.spec.scene.clone(),
+            subtask: sub.index,
+            goal_type: sub.kind,
+            goal,
+            success,
+            spl,
+            d_gt_m: d_gt,
+            final_distance_m: final_d,
+            path_m,
+            steps,
+            budget: sub.budget,
+            end,
+            chosen_instance: committed.map(|c| c.0.0),
+            chosen_correct: committed.map(|c| goal_instances.contains(&c.0)),
+            final_confidence: final_conf,
+            forced: forced_final,
+            answer,
+            reference_answer: reference,
+            trajectory: traj,
+            decisions,
+            vlm: usage,
+            agent_map_png,
+        })
+    }
+}
