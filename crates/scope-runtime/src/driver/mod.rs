@@ -19,7 +19,7 @@ mod subtask;
 #[cfg(test)]
 mod tests;
 
-pub use observe::view_offsets;
+pub use observe::{view_offsets, views_for};
 
 use crate::messages::DriverEvent;
 use crate::record::{EpisodeRecord, EpisodeStatus, ExchangeRecord, SubtaskRecord, VlmUsage};
@@ -138,6 +138,7 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
                 pos: spec.start.position,
                 yaw: spec.start.yaw_rad,
                 step: 0,
+                subtask_first_step: 0,
                 given_up: BTreeSet::new(),
                 fault,
                 map_bytes: 0,
@@ -176,6 +177,8 @@ struct Driver<'a> {
     pos: Point3,
     yaw: f32,
     step: u32,
+    /// The episode step at which the current subtask began.
+    subtask_first_step: u32,
     given_up: BTreeSet<FrontierId>,
     fault: FaultPlan,
     map_bytes: usize,
