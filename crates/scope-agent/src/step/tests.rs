@@ -442,8 +442,14 @@ fn the_prefilter_runs_with_few_classes_and_its_failure_follows_the_switch() {
             CallKind::DecisionGoat => Ok("Frontier 0\nConfidence: 50\nReason: explore.".into()),
             _ => Ok(String::new()),
         });
-        let prefilters = log.iter().filter(|(k, _)| *k == CallKind::Prefilter).count();
-        assert_eq!(prefilters, 1, "two classes (bed, lamp) are enough to filter");
+        let prefilters = log
+            .iter()
+            .filter(|(k, _)| *k == CallKind::Prefilter)
+            .count();
+        assert_eq!(
+            prefilters, 1,
+            "two classes (bed, lamp) are enough to filter"
+        );
         let decision = log
             .iter()
             .find(|(k, _)| *k == CallKind::DecisionGoat)
@@ -469,4 +475,40 @@ fn the_prefilter_runs_with_few_classes_and_its_failure_follows_the_switch() {
         _ => Ok("bed".into()),
     });
     assert!(log.iter().any(|(k, _)| *k == CallKind::Prefilter));
+}
+
+/// Issue 14, item 1: the A-EQA prefilter is asked about the question, not about an object of
+/// the category "answer".
+#[test]
+fn the_eqa_prefilter_sees_the_question() {
+    let cfg = MethodConfig::default();
+    let mut a = Agent::new(
+        &cfg,
+        Arc::new(PromptSet::embedded().unwrap()),
+        Sampling::default(),
+        Task::Eqa(EqaTask {
+            question: "What colour is the lamp next to the bed?".into(),
+            grounding_answer: None,
+            grounding_instances: vec![],
+        }),
+    );
+    let (_, log) = run(&cfg, &mut a, input(1, true), |k, _, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            CallKind::Prefilter => "lamp\nbed".into(),
+            CallKind::DecisionEqa => "Frontier 0\nConfidence: 40\nReason: look further.".into(),
+            _ => String::new(),
+        })
+    });
+    let prefilter = log
+        .iter()
+        .find(|(k, _)| *k == CallKind::Prefilter)
+        .map(|(_, r)| text_of(r))
+        .expect("a prefilter call");
+    assert!(
+        prefilter.contains("What colour is the lamp next to the bed?"),
+        "{prefilter}"
+    );
+    assert!(!prefilter.contains("\"answer\""), "{prefilter}");
+    assert!(prefilter.contains("answering the question"), "{prefilter}");
 }
