@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::backend::BoxFuture;
-use crate::request::{CallKind, Grounding, Part, Sampling, Usage};
+use crate::request::{CallKind, Usage};
 use crate::surrogate::Surrogate;
 use scope_core::config::NoiseProfileKind;
 use std::collections::{HashSet, VecDeque};
