@@ -1,7 +1,7 @@
 //! Potential and class-prefilter prompts ([`PotentialPrompt`], [`PrefilterPrompt`]).
 
 use super::{Goal, ImageTable, Prompt};
-use crate::request::{CallKind, FrontierGrounding, Grounding, Image};
+use crate::request::{CallKind, FrontierGrounding, Grounding, Image, QuestionGrounding};
 use serde_json::{Value, json};
 use std::sync::Arc;
 
@@ -58,6 +58,12 @@ impl Prompt for PrefilterPrompt {
             goal: Some(self.goal.grounding()),
             classes: self.classes.clone(),
             top_k: self.top_k,
+            // A-EQA: what the question asks about is what the classes are ranked for.
+            question: self.goal.question.as_ref().map(|q| QuestionGrounding {
+                question: q.clone(),
+                answer: None,
+                instances: Vec::new(),
+            }),
             ..Grounding::default()
         };
         (ctx, g)

@@ -2,6 +2,7 @@
 
 use super::Answerer;
 use super::latency::normal;
+use super::validate::words;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -73,15 +74,46 @@ impl Answerer<'_> {
         ]
     }
 
+    /// The classes most relevant to the goal: the goal's class first, then its room mates.
+    /// For an A-EQA question the target is what the question names — classes it mentions
+    /// first, then the room mates of the first category it names — never the placeholder
+    /// category of its goal.
     pub(super) fn prefilter(&self, rng: &mut ChaCha8Rng) -> Vec<String> {
         let goal = self.goal();
+        let (target, mentioned) = match &self.g.question {
+            Some(q) => {
+                let w = words(&q.question);
+                let target = self
+                    .mentioned_category(&w)
+                    .map(|c| c.category.clone())
+                    .unwrap_or_default();
+                (target, w)
+            }
+            None => (goal.category.clone(), Vec::new()),
+        };
+        let named = |class: &str| {
+            let parts: Vec<String> = words(&class.replace('_', " "));
+            // Plurals count (`lamps` names `lamp`).
+            !parts.is_empty()
+                && mentioned.windows(parts.len()).any(|win| {
+                    win.iter()
+                        .zip(&parts)
+                        .all(|(w, p)| w == p || w.strip_suffix('s') == Some(p.as_str()))
+                })
+        };
         let mut scored: Vec<(f64, &String)> = self
             .g
             .classes
             .iter()
             .map(|c| {
                 let noise = self.p.score_noise as f64 * 0.05 * normal(rng);
-                (self.cooccurrence(c, &goal.category) + noise, c)
+                let base = if target.is_empty() {
+                    0.0
+                } else {
+                    self.cooccurrence(c, &target)
+                };
+                let bonus = if named(c) { 20.0 } else { 0.0 };
+                (base + bonus + noise, c)
             })
             .collect();
         scored.sort_by(|a, b| b.0.total_cmp(&a.0));

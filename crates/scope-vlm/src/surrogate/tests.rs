@@ -444,3 +444,28 @@ async fn respond_sleeps_the_latency_in_virtual_time() {
     assert_eq!(ans.model, "scope-surrogate");
     assert!(ans.usage.prompt_tokens > 0);
 }
+
+/// Issue 14, item 1: for an A-EQA question the prefilter ranks what the question is about
+/// (the classes it names, then their room mates), not classes near the placeholder "answer".
+#[test]
+fn the_eqa_prefilter_ranks_what_the_question_names() {
+    let set = PromptSet::embedded().unwrap();
+    let s = Surrogate::new(&cfg(NoiseProfileKind::Oracle));
+    let classes: Vec<String> = ["oven", "sink", "toilet", "lamp", "towel", "bed", "tv"]
+        .iter()
+        .map(|c| (*c).to_owned())
+        .collect();
+    let r = set
+        .request(
+            &PrefilterPrompt {
+                goal: Goal::question("What colour is the lamp next to the bed?"),
+                classes: classes.clone(),
+                top_k: 2,
+            },
+            Sampling::default(),
+        )
+        .unwrap();
+    let mut kept = parse_prefilter(&s.answer(&r).text, &classes, 2).unwrap();
+    kept.sort();
+    assert_eq!(kept, ["bed", "lamp"]);
+}
