@@ -166,7 +166,9 @@ fn leftovers(pid: i32) -> (Vec<String>, u64, u64) {
 fn killed_cancelled_and_resumed_runs_record_every_episode_exactly_once() {
     let dir = tempfile::tempdir().unwrap();
     let args = soak_args();
-    let mut rng = Rng::new(0x50a4);
+    // Two generators: the runs' plans are the same on every execution; the chaos (cancels,
+    // resumes, kill moments) draws as often as the timing lets it.
+    let (mut plans, mut rng) = (Rng::new(0x50a4), Rng::new(0xc4a0));
     let mut counts = Counts::default();
     let mut runs: Vec<(String, u32)> = Vec::new();
     let mut killed_pids = Vec::new();
@@ -175,7 +177,7 @@ fn killed_cancelled_and_resumed_runs_record_every_episode_exactly_once() {
     // each round; the daemon restarts on the same store and resumes what was queued or running.
     let mut d = Daemon::start(dir.path(), &args, &[]);
     for round in 0..KILLS {
-        runs.extend(burst(&d.addr, CHAOS_RUNS / KILLS, &mut rng));
+        runs.extend(burst(&d.addr, CHAOS_RUNS / KILLS, &mut plans));
         // A random moment once something runs (generating a run's houses comes first).
         wait_for(Duration::from_secs(120), "a running run", || {
             statuses(&d.addr).values().any(|s| s == "running")
@@ -220,7 +222,7 @@ fn killed_cancelled_and_resumed_runs_record_every_episode_exactly_once() {
 
     // Steady: the rest of the runs, with cancels and resumes, then resume whatever stays cancelled
     // until every run has finished.
-    runs.extend(burst(&d.addr, STEADY_RUNS, &mut rng));
+    runs.extend(burst(&d.addr, STEADY_RUNS, &mut plans));
     let mut last_shuffle = std::time::Instant::now();
     wait_for(Duration::from_secs(900), "every run to finish", || {
         let st = statuses(&d.addr);
