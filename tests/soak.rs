@@ -300,10 +300,11 @@ fn killed_cancelled_and_resumed_runs_record_every_episode_exactly_once() {
         .sum();
 
     // Shared memory. The last daemon stopped cleanly: nothing of it may remain. The killed ones
-    // never dropped their nodes; iceoryx2 cleans a dead node up only when a node of the *same*
-    // prefix is created, and every daemon process uses its own (`scoped_<pid>_<n>`), so their
-    // files stay: transport/mod.rs promises nothing for a process that dies without dropping
-    // its nodes. They are listed and then removed, so the machine stays clean.
+    // never dropped their nodes, and iceoryx2 cleans a dead node up only when a node of the
+    // *same* prefix is created (every daemon process has its own, `scoped_<pid>_<n>`); so each
+    // daemon removes, when it starts, what dead daemons left
+    // (`transport::remove_dead_process_files`). The last daemon started after the last kill:
+    // nothing of any killed daemon may remain either.
     let (last_left, _, _) = leftovers(pid);
     let mut killed_left = (0, 0, 0);
     for p in &killed_pids {
@@ -330,11 +331,16 @@ fn killed_cancelled_and_resumed_runs_record_every_episode_exactly_once() {
     );
     println!(
         "soak: iceoryx2 files left by the SIGKILLed daemons: {} ({:.1} MB apparent, {:.1} MB held \
-         in /dev/shm; removed by the test); by the SIGTERMed one: {}",
+         in /dev/shm); by the SIGTERMed one: {}",
         killed_left.0,
         killed_left.1 as f64 / 1e6,
         killed_left.2 as f64 / 1e6,
         last_left.len()
+    );
+    assert_eq!(
+        (killed_left.0, last_left.len()),
+        (0, 0),
+        "iceoryx2 files left by the daemons (killed, last)"
     );
     assert!(problems.is_empty(), "{}", problems.join("\n"));
     assert_eq!((lost, duplicated, failed_eps), (0, 0, 0));

@@ -558,6 +558,10 @@ fn execute(
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
+    // Runs killed with SIGKILL leave their iceoryx2 files behind (each has its own prefix).
+    if let Err(e) = scope_runtime::transport::remove_dead_process_files("scope_") {
+        tracing::warn!(error = %e, "cannot remove the shared-memory files of dead runs");
+    }
     let run_plan = RunPlan {
         cfg: Arc::new(cfg.clone()),
         seed,

@@ -129,6 +129,10 @@ pub fn start(
     max_running: usize,
     drain_timeout: Duration,
 ) -> Result<(EngineHandle, std::thread::JoinHandle<()>), String> {
+    // Daemons killed with SIGKILL leave their iceoryx2 files behind (each has its own prefix).
+    if let Err(e) = scope_runtime::transport::remove_dead_process_files("scoped_") {
+        tracing::warn!(error = %e, "cannot remove the shared-memory files of dead daemons");
+    }
     let (tx, rx) = mpsc::unbounded_channel();
     let pending = {
         let s = lock_store(&store);

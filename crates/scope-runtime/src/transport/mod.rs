@@ -401,6 +401,48 @@ pub fn remove_leftovers(prefix: &str) -> std::io::Result<usize> {
     Ok(removed)
 }
 
+/// Removes the iceoryx2 files that processes which are gone left behind: every entry of
+/// `/dev/shm` and iceoryx2's root path named `<stem><pid>_...` whose `pid` is not a running
+/// process (`/proc/<pid>` is missing). A process killed with SIGKILL never drops its nodes, and
+/// iceoryx2 only cleans dead nodes of the prefix a new node uses — ours are per process — so
+/// each process calls this at start for its own stem (`scope_`, `scoped_`). Returns how many
+/// entries were removed. Nothing of a live process is touched.
+///
+/// # Errors
+/// The first I/O error other than "not found".
+pub fn remove_dead_process_files(stem: &str) -> std::io::Result<usize> {
+    if stem.is_empty() {
+        return Ok(0);
+    }
+    let mut pids = std::collections::BTreeSet::new();
+    for path in leftover_files(stem) {
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+        let pid = name
+            .as_deref()
+            .and_then(|n| n.strip_prefix(stem))
+            .and_then(|rest| rest.split('_').next())
+            .and_then(|p| p.parse::<u32>().ok());
+        if let Some(pid) = pid {
+            pids.insert(pid);
+        }
+    }
+    let mut removed = 0;
+    for pid in pids {
+        if pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists() {
+            continue;
+        }
+        removed += remove_leftovers(&format!("{stem}{pid}_"))?;
+    }
+    if removed > 0 {
+        tracing::info!(
+            stem,
+            removed,
+            "removed shared-memory files of processes that are gone"
+        );
+    }
+    Ok(removed)
+}
+
 /// Forwards iceoryx2's log to `tracing` under the target `iceoryx2`.
 struct TracingLogger;
 
@@ -471,6 +513,33 @@ mod tests {
     use super::test_support::prefix;
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn files_of_dead_processes_are_removed_and_live_ones_kept() {
+        // A stem of this test only; a pid no process has (pid_max is at most 2^22).
+        let stem = format!("scopedeadtest{}x_", std::process::id());
+        let dead = (4_194_000u32..4_194_304)
+            .find(|p| !Path::new(&format!("/proc/{p}")).exists())
+            .unwrap();
+        let me = std::process::id();
+        let shm = Path::new(SHM_DIR);
+        let dead_file = shm.join(format!("{stem}{dead}_0_node.global_mgmt"));
+        let live_file = shm.join(format!("{stem}{me}_0_node.global_mgmt"));
+        let other = shm.join(format!("{stem}notapid_x"));
+        for f in [&dead_file, &live_file, &other] {
+            std::fs::write(f, b"x").unwrap();
+        }
+        assert_eq!(remove_dead_process_files(&stem).unwrap(), 1);
+        assert!(!dead_file.exists(), "the dead process's file is gone");
+        assert!(
+            live_file.exists() && other.exists(),
+            "nothing else is touched"
+        );
+        for f in [&live_file, &other] {
+            std::fs::remove_file(f).unwrap();
+        }
+        assert_eq!(remove_dead_process_files("").unwrap(), 0);
+    }
 
     #[test]
     fn prefixes_are_validated() {
