@@ -19,7 +19,7 @@ mod subtask;
 #[cfg(test)]
 mod tests;
 
-pub use observe::{view_offsets, views_for};
+pub use observe::view_offsets;
 
 use crate::messages::DriverEvent;
 use crate::record::{EpisodeRecord, EpisodeStatus, ExchangeRecord, SubtaskRecord, VlmUsage};
@@ -138,7 +138,6 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
                 pos: spec.start.position,
                 yaw: spec.start.yaw_rad,
                 step: 0,
-                subtask_first_step: 0,
                 given_up: BTreeSet::new(),
                 fault,
                 map_bytes: 0,
@@ -177,8 +176,6 @@ struct Driver<'a> {
     pos: Point3,
     yaw: f32,
     step: u32,
-    /// The episode step at which the current subtask began.
-    subtask_first_step: u32,
     given_up: BTreeSet<FrontierId>,
     fault: FaultPlan,
     map_bytes: usize,

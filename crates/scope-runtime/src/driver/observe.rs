@@ -8,7 +8,6 @@ use crate::spec::{SubtaskGoal, SubtaskSpec};
 use crate::supervise::ActorError;
 use scope_agent::policy::MemorySnapshot;
 use scope_agent::step::Agent;
-use scope_core::config::RuntimeConfig;
 use scope_core::frame::AgentState;
 use scope_core::{PinholeIntrinsics, Point3};
 use scope_vlm::Image;
@@ -29,17 +28,6 @@ pub fn view_offsets(n: u32, spacing_deg: f32) -> Vec<f32> {
     out
 }
 
-/// How many views a step takes and how far apart (degrees): `first_views` at the first step of
-/// every subtask — the reference restarts its step counter per subtask — and `views` after.
-/// `step_in_subtask` counts from 0 at each subtask's start.
-pub fn views_for(step_in_subtask: u32, r: &RuntimeConfig) -> (u32, f32) {
-    if step_in_subtask == 0 {
-        (r.first_views, r.first_view_spacing_deg)
-    } else {
-        (r.views, r.view_spacing_deg)
-    }
-}
-
 pub(super) struct Observation {
     pub(super) snapshots: Vec<MemorySnapshot>,
     pub(super) forward: Option<Arc<Image>>,
@@ -51,7 +39,11 @@ impl Driver<'_> {
     pub(super) async fn observe(&mut self) -> Result<Observation, ActorError> {
         let cfg = self.cfg();
         let r = &cfg.runtime;
-        let (n, spacing) = views_for(self.step - self.subtask_first_step, r);
+        let (n, spacing) = if self.step == 0 {
+            (r.first_views, r.first_view_spacing_deg)
+        } else {
+            (r.views, r.view_spacing_deg)
+        };
         let agent = AgentState {
             position: self.pos,
             yaw_rad: self.yaw,

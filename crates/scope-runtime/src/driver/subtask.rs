@@ -131,7 +131,6 @@ impl Driver<'_> {
         sub: &SubtaskSpec,
     ) -> Result<SubtaskRecord, ActorError> {
         let cfg = self.ctx.cfg.clone();
-        self.subtask_first_step = self.step;
         let d_gt = if sub.view_points.is_empty() {
             None
         } else {
