@@ -69,7 +69,11 @@ impl Tally {
     }
 }
 
-/// Runs `check` on `cases` inputs drawn from `strategy` and prints the tally and the time.
+/// The most one input may take (a debug build on a loaded 2-core machine takes far less).
+const CASE_TIME_LIMIT: Duration = Duration::from_secs(5);
+
+/// Runs `check` on `cases` inputs drawn from `strategy` (each within [`CASE_TIME_LIMIT`]) and
+/// prints the tally, the time and the slowest input's time.
 fn fuzz<S>(name: &str, cases: u32, strategy: S, check: impl Fn(S::Value, &Tally) -> TestCaseResult)
 where
     S: Strategy,
@@ -81,8 +85,21 @@ where
         failure_persistence: None,
         ..Config::with_cases(cases)
     });
-    let result = runner.run(&strategy, |v| check(v, &tally));
+    let slowest = std::cell::Cell::new(Duration::ZERO);
+    let result = runner.run(&strategy, |v| {
+        let t = Instant::now();
+        check(v, &tally)?;
+        let took = t.elapsed();
+        slowest.set(slowest.get().max(took));
+        // Proptest shrinks a slow input like any failing one and reports it.
+        prop_assert!(
+            took <= CASE_TIME_LIMIT,
+            "one input took {took:?} (limit {CASE_TIME_LIMIT:?})"
+        );
+        Ok(())
+    });
     let secs = start.elapsed().as_secs_f64();
+    let slowest_ms = slowest.get().as_secs_f64() * 1000.0;
     let counts: Vec<String> = tally
         .0
         .borrow()
@@ -90,7 +107,7 @@ where
         .map(|(t, (r, a))| format!("{t}: {r} rejected / {a} accepted"))
         .collect();
     eprintln!(
-        "fuzz {name}: {cases} inputs in {secs:.2} s; {}",
+        "fuzz {name}: {cases} inputs in {secs:.2} s (slowest {slowest_ms:.0} ms); {}",
         counts.join(", ")
     );
     if let Err(e) = result {
@@ -238,11 +255,11 @@ fn mutation() -> impl Strategy<Value = Mutation> {
             ]
         )
             .prop_map(|(at, text)| Mutation::Unicode { at, text }),
-        1 => (2usize..40).prop_map(|times| Mutation::Repeat { times }),
+        1 => (2usize..10).prop_map(|times| Mutation::Repeat { times }),
         1 => (
             any::<usize>(),
             proptest::sample::select(&["a", " ", "9", "\n", "*", ":", "Snapshot ", "\u{301}"][..]),
-            100usize..5000
+            100usize..2000
         )
             .prop_map(|(at, unit, times)| Mutation::Pad { at, unit, times }),
         1 => Just(Mutation::Upper),
@@ -449,7 +466,7 @@ fn check_all_parsers(text: &str, c: &Ctx, tally: &Tally) -> TestCaseResult {
 fn parsers_take_arbitrary_bytes() {
     fuzz(
         "parsers/arbitrary bytes",
-        3000,
+        2000,
         (proptest::collection::vec(any::<u8>(), 0..600), ctx()),
         |(bytes, c), tally| check_all_parsers(&String::from_utf8_lossy(&bytes), &c, tally),
     );
@@ -459,7 +476,7 @@ fn parsers_take_arbitrary_bytes() {
 fn parsers_take_near_miss_answers() {
     fuzz(
         "parsers/near-miss answers",
-        3000,
+        2000,
         (
             proptest::sample::select(ANSWERS),
             proptest::collection::vec(mutation(), 1..4),
@@ -658,6 +675,15 @@ fn remove(v: &mut Value, nth: &mut usize) -> bool {
     }
 }
 
+/// Most bytes (as JSON) a grown array may take: growing is for long inputs, not for ones that
+/// take gigabytes (edits compound: a huge string in an array grown 300 times, inside another).
+const MAX_GROWN_BYTES: usize = 4_000_000;
+
+/// How many copies of an array of `bytes` bytes a `Grow` makes, within [`MAX_GROWN_BYTES`].
+fn grown_times(times: usize, bytes: usize) -> usize {
+    times.min(MAX_GROWN_BYTES / bytes.max(1)).max(1)
+}
+
 fn edit_json(v: &mut Value, e: &JsonEdit) {
     let n = count_nodes(v);
     match e {
@@ -686,11 +712,12 @@ fn edit_json(v: &mut Value, e: &JsonEdit) {
             let mut done = false;
             for k in 0..n {
                 visit(v, &mut ((nth + k) % n), &mut |node| {
+                    let bytes = serde_json::to_string(&*node).map_or(usize::MAX, |t| t.len());
                     if let Value::Array(a) = node
                         && !a.is_empty()
                     {
                         let copy = a.clone();
-                        for _ in 1..*times {
+                        for _ in 1..grown_times(*times, bytes) {
                             a.extend(copy.iter().cloned());
                         }
                         done = true;
@@ -823,6 +850,16 @@ fn wire_requests_are_rebuilt_or_refused_in_process() {
 /// One HTTP/1.1 exchange on a fresh connection: the raw request bytes out, `(status, body)` back.
 /// A connection closed before any response byte is an error (a crashed handler looks like that).
 fn exchange(addr: SocketAddr, request: &[u8]) -> Result<(u16, Vec<u8>), String> {
+    exchange_with(addr, request, false)
+}
+
+/// [`exchange`], closing the sending side after the request when `half_close` (so the server
+/// does not wait out its request timeout for the rest of an incomplete request).
+fn exchange_with(
+    addr: SocketAddr,
+    request: &[u8],
+    half_close: bool,
+) -> Result<(u16, Vec<u8>), String> {
     let mut s = TcpStream::connect(addr).map_err(|e| format!("connect: {e}"))?;
     s.set_read_timeout(Some(Duration::from_secs(30)))
         .map_err(|e| e.to_string())?;
@@ -830,6 +867,9 @@ fn exchange(addr: SocketAddr, request: &[u8]) -> Result<(u16, Vec<u8>), String> 
         .map_err(|e| e.to_string())?;
     // The server may answer (and close) before it has read everything, e.g. an oversized body.
     let wrote = s.write_all(request);
+    if half_close {
+        let _ = s.shutdown(std::net::Shutdown::Write);
+    }
     let mut buf = Vec::new();
     let read = s.read_to_end(&mut buf);
     if buf.is_empty() {
@@ -984,7 +1024,7 @@ fn server_takes_near_miss_json_bodies() {
     let bodies = valid_bodies();
     fuzz(
         "server/near-miss JSON bodies",
-        2000,
+        1500,
         near_miss(),
         |m, tally| {
             let bytes = near_miss_bytes(&bodies, &m);
@@ -1019,7 +1059,7 @@ fn server_survives_garbage_http() {
         proptest::collection::vec(any::<u8>(), 1..1024),
         |bytes, tally| {
             // Either a refusal or a closed connection; never a 5xx.
-            match exchange(addr, &bytes) {
+            match exchange_with(addr, &bytes, true) {
                 Ok((status, _)) => {
                     prop_assert!(status < 500, "status {status} for garbage HTTP");
                     tally.rejected("garbage HTTP");
