@@ -40,7 +40,7 @@ use std::collections::BTreeMap;
 use std::fmt::Debug;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 // ---------------------------------------------------------------------------------------------
 // Harness: a proptest runner that counts rejected and accepted inputs per target.
@@ -61,10 +61,10 @@ impl Tally {
 }
 
 /// The most one input may take (a debug build on a loaded 2-core machine takes far less).
-const CASE_TIME_LIMIT: std::time::Duration = std::time::Duration::from_secs(5);
+const CASE_TIME_LIMIT: Duration = Duration::from_secs(5);
 
 /// Runs `check` on `cases` inputs drawn from `strategy` (each within [`CASE_TIME_LIMIT`]) and
-/// prints the tally and the time.
+/// prints the tally, the time and the slowest input's time.
 fn fuzz<S>(name: &str, cases: u32, strategy: S, check: impl Fn(S::Value, &Tally) -> TestCaseResult)
 where
     S: Strategy,
@@ -76,19 +76,21 @@ where
         failure_persistence: None,
         ..Config::with_cases(cases)
     });
+    let slowest = std::cell::Cell::new(Duration::ZERO);
     let result = runner.run(&strategy, |v| {
         let t = Instant::now();
-        let shown = format!("{v:?}");
         check(v, &tally)?;
         let took = t.elapsed();
+        slowest.set(slowest.get().max(took));
+        // Proptest shrinks a slow input like any failing one and reports it.
         prop_assert!(
             took <= CASE_TIME_LIMIT,
-            "one input took {took:?} (limit {CASE_TIME_LIMIT:?}): {}",
-            &shown[..shown.len().min(400)]
+            "one input took {took:?} (limit {CASE_TIME_LIMIT:?})"
         );
         Ok(())
     });
     let secs = start.elapsed().as_secs_f64();
+    let slowest_ms = slowest.get().as_secs_f64() * 1000.0;
     let counts: Vec<String> = tally
         .0
         .borrow()
@@ -96,12 +98,19 @@ where
         .map(|(t, (r, a))| format!("{t}: {r} rejected / {a} accepted"))
         .collect();
     eprintln!(
-        "fuzz {name}: {cases} inputs in {secs:.2} s; {}",
+        "fuzz {name}: {cases} inputs in {secs:.2} s (slowest {slowest_ms:.0} ms); {}",
         counts.join(", ")
     );
     if let Err(e) = result {
         panic!("fuzz {name}: {e:?}");
     }
+}
+
+/// Writes a scratch file afresh: removed first, because rewriting a file in place makes ext4
+/// flush it to disk (its replace-by-truncate heuristic), which costs milliseconds per input.
+fn write_fresh(path: &Path, bytes: &[u8]) {
+    let _ = std::fs::remove_file(path);
+    std::fs::write(path, bytes).unwrap();
 }
 
 /// A scratch directory for this test binary's files.
@@ -354,6 +363,15 @@ fn remove_nth(v: &mut Value, nth: usize) {
     });
 }
 
+/// Most bytes (as JSON) a grown array may take: growing is for long inputs, not for ones that
+/// take gigabytes (edits compound: a huge string in an array grown 300 times, inside another).
+const MAX_GROWN_BYTES: usize = 4_000_000;
+
+/// How many copies of an array of `bytes` bytes a `Grow` makes, within [`MAX_GROWN_BYTES`].
+fn grown_times(times: usize, bytes: usize) -> usize {
+    times.min(MAX_GROWN_BYTES / bytes.max(1)).max(1)
+}
+
 fn edit_json(v: &mut Value, e: &JsonEdit) {
     match e {
         JsonEdit::Replace { nth, with } => at_nth(v, *nth, &|_| true, &mut |n| *n = with.clone()),
@@ -371,9 +389,10 @@ fn edit_json(v: &mut Value, e: &JsonEdit) {
             *nth,
             &|n| n.as_array().is_some_and(|a| !a.is_empty()),
             &mut |n| {
+                let bytes = serde_json::to_string(&*n).map_or(usize::MAX, |t| t.len());
                 if let Value::Array(a) = n {
                     let copy = a.clone();
-                    for _ in 1..*times {
+                    for _ in 1..grown_times(*times, bytes) {
                         a.extend(copy.iter().cloned());
                     }
                 }
@@ -519,7 +538,7 @@ fn write_wrapped(dir: &Path, stem: &str, bytes: &[u8], w: Wrapping) -> PathBuf {
         }
     };
     let path = dir.join(name);
-    std::fs::write(&path, data).unwrap();
+    write_fresh(&path, &data);
     path
 }
 
@@ -593,7 +612,7 @@ fn episode_loaders_take_arbitrary_bytes() {
     let dir = scratch("episodes-bytes");
     fuzz(
         "episode loaders/arbitrary bytes",
-        2500,
+        8000,
         (proptest::collection::vec(any::<u8>(), 0..1024), wrapping()),
         |(bytes, w), tally| {
             let plain = matches!(w, Wrapping::Plain);
@@ -619,7 +638,7 @@ fn goat_loader_takes_near_miss_content_files() {
     let data = datasets(&dir.join("fixture"));
     fuzz(
         "GOAT content/near-miss files",
-        3000,
+        8000,
         (
             any::<usize>(),
             proptest::collection::vec(json_edit(), 1..4),
@@ -645,7 +664,7 @@ fn aeqa_loader_takes_near_miss_question_lists() {
     let data = datasets(&dir.join("fixture"));
     fuzz(
         "A-EQA list/near-miss files",
-        2500,
+        8000,
         (
             proptest::collection::vec(json_edit(), 1..4),
             proptest::collection::vec(byte_edit(), 0..2),
@@ -720,10 +739,10 @@ fn scene_loader_takes_arbitrary_bytes() {
     let path = dir.join("house.json");
     fuzz(
         "scene files/arbitrary bytes",
-        4000,
+        10000,
         proptest::collection::vec(any::<u8>(), 0..1024),
         |bytes, tally| {
-            std::fs::write(&path, &bytes).unwrap();
+            write_fresh(&path, &bytes);
             check_scene(&path, &bytes, tally).map(|_| ())
         },
     );
@@ -737,14 +756,14 @@ fn scene_loader_takes_near_miss_houses() {
     let cfg = ScopeConfig::default();
     fuzz(
         "scene files/near-miss houses",
-        2000,
+        3000,
         (
             proptest::collection::vec(json_edit(), 1..4),
             proptest::collection::vec(byte_edit(), 0..2),
         ),
         |(edits, byte_edits), tally| {
             let bytes = near_miss_json(&base, &edits, &byte_edits);
-            std::fs::write(&path, &bytes).unwrap();
+            write_fresh(&path, &bytes);
             if let Some(scene) = check_scene(&path, &bytes, tally)? {
                 // An accepted scene builds a world, or the world says why not.
                 let id = scene.scene_id.to_string();
@@ -959,7 +978,7 @@ fn gltf_import_takes_edited_houses() {
     eprintln!("glTF base: {} bytes", base.len());
     fuzz(
         "glTF/byte edits of a house",
-        3000,
+        10000,
         proptest::collection::vec(byte_edit(), 1..4),
         |edits, tally| {
             let mut bytes = base.clone();
@@ -979,7 +998,7 @@ fn gltf_import_takes_houses_with_edited_json_chunks() {
     let (json, bin) = chunks(&small_house_glb());
     fuzz(
         "glTF/edited JSON chunk",
-        3000,
+        5000,
         (proptest::collection::vec(json_edit(), 1..4), any::<bool>()),
         |(edits, as_glb), tally| {
             let mut doc = json.clone();
@@ -1081,14 +1100,14 @@ fn gltf_files_name_their_path() {
     let origin = path.display().to_string();
     fuzz(
         "glTF/files",
-        1000,
+        3000,
         proptest::collection::vec(byte_edit(), 0..3),
         |edits, tally| {
             let mut bytes = base.clone();
             for e in &edits {
                 edit_bytes(&mut bytes, e);
             }
-            std::fs::write(&path, &bytes).unwrap();
+            write_fresh(&path, &bytes);
             let r = import_glb(&path);
             tally.count("import_glb", &r);
             if let Err(e) = &r {
