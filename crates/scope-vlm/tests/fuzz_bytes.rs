@@ -578,7 +578,7 @@ fn odd_value() -> impl Strategy<Value = Value> {
         proptest::sample::select(&[1e39, -1e39, 1e308, -0.0, 5e-324, 0.5, 4294967296.0][..])
             .prop_map(Value::from),
         "\\PC{0,20}".prop_map(Value::String),
-        (1usize..200_000).prop_map(|n| Value::String("x".repeat(n))),
+        (1usize..20_000).prop_map(|n| Value::String("x".repeat(n))),
         Just(Value::Array(Vec::new())),
         Just(Value::Object(serde_json::Map::new())),
         (100usize..300).prop_map(deep),
@@ -677,7 +677,8 @@ fn remove(v: &mut Value, nth: &mut usize) -> bool {
 
 /// Most bytes (as JSON) a grown array may take: growing is for long inputs, not for ones that
 /// take gigabytes (edits compound: a huge string in an array grown 300 times, inside another).
-const MAX_GROWN_BYTES: usize = 4_000_000;
+/// Large bodies have their own case (4 MB, `server_refuses_oversized_and_mistyped_bodies...`).
+const MAX_GROWN_BYTES: usize = 1_000_000;
 
 /// How many copies of an array of `bytes` bytes a `Grow` makes, within [`MAX_GROWN_BYTES`].
 fn grown_times(times: usize, bytes: usize) -> usize {
