@@ -119,13 +119,32 @@ fn write_fresh(path: &Path, bytes: &[u8]) {
     std::fs::write(path, bytes).unwrap();
 }
 
-/// A scratch directory for this test binary's files.
-fn scratch(name: &str) -> PathBuf {
+/// A scratch directory for one test's files, removed when the test ends (passed or not).
+struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+        // The per-process parent goes once its last test is done.
+        if let Some(parent) = self.0.parent() {
+            let _ = std::fs::remove_dir(parent);
+        }
+    }
+}
+
+fn scratch(name: &str) -> Scratch {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
         .join(format!("scope-core-fuzz-{}", std::process::id()))
         .join(name);
     std::fs::create_dir_all(&dir).unwrap();
-    dir
+    Scratch(dir)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -368,7 +387,8 @@ fn check_file(path: &Path, bytes: &[u8], leaves: &[String], tally: &Tally) -> Te
 
 #[test]
 fn config_files_take_arbitrary_bytes() {
-    let path = scratch("bytes").join("fuzz.toml");
+    let dir = scratch("bytes");
+    let path = dir.join("fuzz.toml");
     let leaves = leaf_keys();
     fuzz(
         "config files/arbitrary bytes",
@@ -385,7 +405,8 @@ fn config_files_take_arbitrary_bytes() {
 
 #[test]
 fn config_files_take_near_misses_of_the_default_file() {
-    let path = scratch("near-miss").join("fuzz.toml");
+    let dir = scratch("near-miss");
+    let path = dir.join("fuzz.toml");
     let leaves = leaf_keys();
     let base = default_toml();
     fuzz(
