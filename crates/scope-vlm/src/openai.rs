@@ -276,9 +276,11 @@ impl OpenAiBackend {
 /// `Retry-After` (seconds, possibly fractional) or `retry-after-ms`.
 fn retry_after(h: &reqwest::header::HeaderMap) -> Option<Duration> {
     let get = |name: &str| h.get(name).and_then(|v| v.to_str().ok()).map(str::trim);
+    // Bounded like `retry-after`: a huge value from a server must not panic the conversion.
     if let Some(ms) = get("retry-after-ms").and_then(|v| v.parse::<f64>().ok())
         && ms.is_finite()
         && ms >= 0.0
+        && ms < 1e10
     {
         return Some(Duration::from_secs_f64(ms / 1000.0));
     }
@@ -539,6 +541,11 @@ mod tests {
         assert_eq!(retry_after(&h), Some(Duration::from_millis(2500)));
         h.insert("retry-after-ms", "120".parse().unwrap());
         assert_eq!(retry_after(&h), Some(Duration::from_millis(120)));
+        // A server's absurd value is ignored, not a panic (regression: `1e300` ms panicked).
+        h.insert("retry-after-ms", "1e300".parse().unwrap());
+        assert_eq!(retry_after(&h), Some(Duration::from_millis(2500)));
+        h.insert("retry-after", "1e300".parse().unwrap());
+        assert_eq!(retry_after(&h), None);
         let k = ApiKey::new(KEY);
         assert_eq!(format!("{k:?}"), "ApiKey(***)");
         let s = scrub(

@@ -57,6 +57,8 @@ fn typed<T: DeserializeOwned>(tree: &toml::Table, origin: &str) -> Result<T, Con
         let message = inner.to_string();
         let key = match unknown_field_name(&message) {
             Some(name) if path == "." || path.is_empty() => name,
+            // serde_path_to_error may already end the path with the unknown field.
+            Some(name) if path == name || path.ends_with(&format!(".{name}")) => path,
             Some(name) => format!("{path}.{name}"),
             None => path,
         };

@@ -374,6 +374,25 @@ fn check(
     }
 }
 
+/// The longest time setting accepted (seconds; ~11.6 days): beyond it a timeout means nothing,
+/// and far beyond it a conversion to a `Duration` would panic.
+pub const MAX_SECONDS: f64 = 1e6;
+
+/// A time setting: finite, in `(0, MAX_SECONDS]` (`or_zero`: `[0, MAX_SECONDS]`).
+fn seconds(key: &str, v: f64, or_zero: bool) -> Result<(), ConfigError> {
+    let low_ok = if or_zero { v >= 0.0 } else { v > 0.0 };
+    check(
+        key,
+        v,
+        v.is_finite() && low_ok && v <= MAX_SECONDS,
+        if or_zero {
+            "must be a number of seconds in [0, 1000000]"
+        } else {
+            "must be a number of seconds in (0, 1000000]"
+        },
+    )
+}
+
 fn positive(key: &str, v: f32) -> Result<(), ConfigError> {
     check(
         key,

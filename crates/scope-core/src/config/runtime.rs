@@ -1,7 +1,7 @@
 //! The actor runtime (`[runtime]`): scheduling, episode rules, the observation pattern,
 //! transport sizing and injected actor failures.
 
-use super::{ConfigError, check, positive};
+use super::{ConfigError, check, positive, seconds};
 use serde::{Deserialize, Serialize};
 
 /// How a run's episodes are scheduled.
@@ -190,12 +190,7 @@ impl RuntimeConfig {
             self.transport.frame_buffer >= 1,
             "must be at least 1",
         )?;
-        check(
-            "runtime.event_timeout_s",
-            self.event_timeout_s,
-            self.event_timeout_s.is_finite() && self.event_timeout_s > 0.0,
-            "must be a positive number of seconds",
-        )?;
+        seconds("runtime.event_timeout_s", self.event_timeout_s, false)?;
         check(
             "runtime.transport.max_grid_cells",
             self.transport.max_grid_cells,

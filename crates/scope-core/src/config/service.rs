@@ -1,7 +1,7 @@
 //! The sections around a run: evaluation metrics (`[eval]`), the evaluation daemon
 //! (`[daemon]`) and the tracing and metrics exporters (`[telemetry]`).
 
-use super::{ConfigError, check};
+use super::{ConfigError, check, seconds};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -77,12 +77,7 @@ impl EvalConfig {
             self.min_calls_for_failure_ratio >= 1,
             "must be at least 1",
         )?;
-        check(
-            "eval.max_breaker_open_s",
-            self.max_breaker_open_s,
-            self.max_breaker_open_s.is_finite() && self.max_breaker_open_s > 0.0,
-            "must be a positive, finite number of seconds",
-        )
+        seconds("eval.max_breaker_open_s", self.max_breaker_open_s, false)
     }
 }
 
@@ -175,12 +170,7 @@ impl DaemonConfig {
             self.max_seeds >= 1,
             "must be at least 1",
         )?;
-        check(
-            "daemon.drain_timeout_s",
-            self.drain_timeout_s,
-            self.drain_timeout_s.is_finite() && self.drain_timeout_s >= 0.0,
-            "must be a finite number of seconds >= 0",
-        )?;
+        seconds("daemon.drain_timeout_s", self.drain_timeout_s, true)?;
         check(
             "daemon.event_buffer",
             self.event_buffer,

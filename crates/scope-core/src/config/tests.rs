@@ -152,3 +152,26 @@ fn to_toml_round_trips() {
     let back: ScopeConfig = toml::from_str(&text).unwrap();
     assert_eq!(back, cfg);
 }
+
+/// Time settings past `MAX_SECONDS` (a `Duration` conversion would panic far beyond it) and
+/// unknown keys (once named `agent.nope.nope`) are errors that name the key once.
+#[test]
+fn huge_times_and_unknown_keys_are_named() {
+    for key in [
+        "vlm.openai.request_timeout_s",
+        "vlm.gateway.call_deadline_s",
+        "vlm.gateway.breaker_open_s",
+        "vlm.surrogate.faults.hang_s",
+        "daemon.drain_timeout_s",
+        "runtime.event_timeout_s",
+    ] {
+        let e = ScopeConfig::load(None, &[format!("{key}=1e20")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(key) && e.contains("seconds"), "{key}: {e}");
+    }
+    let e = ScopeConfig::load(None, &["agent.nope=1".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("key `agent.nope`"), "{e}");
+}

@@ -2,7 +2,7 @@
 //! grounded surrogate with its noise profiles and fault injection, the gateway, and the model
 //! prices.
 
-use super::{ConfigError, check, positive, unit};
+use super::{ConfigError, check, seconds, unit};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -422,8 +422,16 @@ impl VlmConfig {
             matches!(o.detail.as_str(), "auto" | "low" | "high"),
             "must be auto, low or high",
         )?;
-        positive("vlm.openai.connect_timeout_s", o.connect_timeout_s)?;
-        positive("vlm.openai.request_timeout_s", o.request_timeout_s)?;
+        seconds(
+            "vlm.openai.connect_timeout_s",
+            f64::from(o.connect_timeout_s),
+            false,
+        )?;
+        seconds(
+            "vlm.openai.request_timeout_s",
+            f64::from(o.request_timeout_s),
+            false,
+        )?;
         let s = &self.surrogate;
         check(
             "vlm.surrogate.time_scale",
@@ -489,13 +497,12 @@ impl VlmConfig {
             f.rate_429 + f.rate_500 + f.rate_timeout + f.rate_truncated <= 1.0,
             "the four fault rates must sum to at most 1",
         )?;
-        check(
+        seconds(
             "vlm.surrogate.faults.retry_after_s",
-            f.retry_after_s,
-            f.retry_after_s.is_finite() && f.retry_after_s >= 0.0,
-            "must be >= 0",
+            f64::from(f.retry_after_s),
+            true,
         )?;
-        positive("vlm.surrogate.faults.hang_s", f.hang_s)?;
+        seconds("vlm.surrogate.faults.hang_s", f64::from(f.hang_s), false)?;
         let g = &self.gateway;
         check(
             "vlm.gateway.max_concurrent",
@@ -509,7 +516,16 @@ impl VlmConfig {
             g.max_attempts >= 1,
             "must be at least 1",
         )?;
-        positive("vlm.gateway.backoff_base_s", g.backoff_base_s)?;
+        seconds(
+            "vlm.gateway.backoff_base_s",
+            f64::from(g.backoff_base_s),
+            false,
+        )?;
+        seconds(
+            "vlm.gateway.backoff_max_s",
+            f64::from(g.backoff_max_s),
+            false,
+        )?;
         check(
             "vlm.gateway.backoff_max_s",
             g.backoff_max_s,
@@ -517,15 +533,26 @@ impl VlmConfig {
             "must be >= vlm.gateway.backoff_base_s",
         )?;
         unit("vlm.gateway.backoff_jitter", g.backoff_jitter)?;
-        check(
+        seconds(
             "vlm.gateway.retry_after_max_s",
-            g.retry_after_max_s,
-            g.retry_after_max_s.is_finite() && g.retry_after_max_s >= 0.0,
-            "must be >= 0",
+            f64::from(g.retry_after_max_s),
+            true,
         )?;
-        positive("vlm.gateway.breaker_open_s", g.breaker_open_s)?;
-        positive("vlm.gateway.attempt_timeout_s", g.attempt_timeout_s)?;
-        positive("vlm.gateway.call_deadline_s", g.call_deadline_s)?;
+        seconds(
+            "vlm.gateway.breaker_open_s",
+            f64::from(g.breaker_open_s),
+            false,
+        )?;
+        seconds(
+            "vlm.gateway.attempt_timeout_s",
+            f64::from(g.attempt_timeout_s),
+            false,
+        )?;
+        seconds(
+            "vlm.gateway.call_deadline_s",
+            f64::from(g.call_deadline_s),
+            false,
+        )?;
         check(
             "vlm.gateway.cassette_path",
             &g.cassette_path,
