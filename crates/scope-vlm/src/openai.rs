@@ -278,9 +278,7 @@ fn retry_after(h: &reqwest::header::HeaderMap) -> Option<Duration> {
     let get = |name: &str| h.get(name).and_then(|v| v.to_str().ok()).map(str::trim);
     // Bounded like `retry-after`: a huge value from a server must not panic the conversion.
     if let Some(ms) = get("retry-after-ms").and_then(|v| v.parse::<f64>().ok())
-        && ms.is_finite()
-        && ms >= 0.0
-        && ms < 1e10
+        && (0.0..1e10).contains(&ms)
     {
         return Some(Duration::from_secs_f64(ms / 1000.0));
     }
