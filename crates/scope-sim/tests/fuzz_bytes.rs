@@ -855,6 +855,17 @@ fn regression_non_finite_house_dimensions_were_accepted() {
         *v.pointer_mut(pointer).unwrap() = Value::from(*value);
         let e = SceneSpec::from_json(&v.to_string(), "odd.json").unwrap_err();
         let shown = e.to_string();
+        // A value past f32's range may already be refused by the JSON reader (whether it is
+        // depends on serde_json's features in the build: `cargo test --workspace` enables more
+        // than `-p scope-sim`); either way the error names the file and the field.
+        if value.abs() > f64::from(f32::MAX) && !matches!(&e, SceneError::Invalid { .. }) {
+            let leaf = field.split(['.', '[']).next().unwrap_or(field);
+            assert!(
+                shown.starts_with("odd.json: ") && shown.contains(leaf),
+                "{pointer} = {value}: {shown}"
+            );
+            continue;
+        }
         assert!(
             matches!(&e, SceneError::Invalid { field: f, .. } if f == field),
             "{pointer} = {value}: {shown}"
