@@ -246,7 +246,7 @@ fn episodes_stats_on_the_fixture_in_the_real_formats() {
 }
 
 #[test]
-#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+#[cfg(feature = "real-data")]
 fn real_data_episodes_stats_on_goat_bench_and_aeqa() {
     let data = scope_sim::episodes::fixture::real_data_dir().unwrap_or_else(|e| panic!("{e}"));
     let out = ok(&["episodes", "stats", s(&data.join("goatbench"))]);

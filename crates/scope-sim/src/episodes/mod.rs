@@ -236,10 +236,10 @@ pub fn word_count(text: &str) -> usize {
     text.split_whitespace().count()
 }
 
-/// The real benchmark files for the real-data suite (tests marked `#[ignore]`, run by the test
-/// command when [`fixture::REAL_DATA_ENV`] is set). Panics, failing the test, with what is
-/// missing: a real-data test never passes without the data.
-#[cfg(test)]
+/// The real benchmark files for the real-data suite (tests built with the `real-data` feature,
+/// which the test command enables when [`fixture::REAL_DATA_ENV`] is set). Panics, failing the
+/// test, with what is missing: a real-data test never passes without the data.
+#[cfg(all(test, feature = "real-data"))]
 pub(crate) fn real_data() -> std::path::PathBuf {
     fixture::real_data_dir().unwrap_or_else(|e| panic!("{e}"))
 }

@@ -212,6 +212,7 @@ impl fmt::Display for DatasetStats {
 mod tests {
     use super::*;
     use crate::episodes::fixture::{self, write_fixture};
+    #[cfg(feature = "real-data")]
     use crate::episodes::real_data;
     use std::path::Path;
 
@@ -296,7 +297,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+    #[cfg(feature = "real-data")]
     fn real_data_stats_from_every_entry_point() {
         let root = real_data();
         check_stats(
@@ -339,7 +340,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+    #[cfg(feature = "real-data")]
     fn real_data_a_tighter_word_limit_drops_descriptions() {
         check_word_limit(&real_data(), 79, 20);
     }

@@ -5,6 +5,7 @@
 use super::*;
 use crate::episodes::aeqa::AeqaQuestionRecord;
 use crate::episodes::fixture::{self, Fixture, write_fixture};
+#[cfg(feature = "real-data")]
 use crate::episodes::real_data;
 use proptest::prelude::*;
 use serde_json::Value;
@@ -92,7 +93,7 @@ fn fixture_goat_files_round_trip_through_the_schema() {
 }
 
 #[test]
-#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+#[cfg(feature = "real-data")]
 fn real_data_goat_files_round_trip_through_the_schema() {
     let files = goat_content_files(&real_data().join("goatbench/val_unseen")).unwrap();
     assert_eq!(files.len(), 3);
@@ -105,7 +106,7 @@ fn fixture_aeqa_file_round_trips_through_the_schema() {
 }
 
 #[test]
-#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+#[cfg(feature = "real-data")]
 fn real_data_aeqa_file_round_trips_through_the_schema() {
     check_aeqa_round_trip(&real_data().join(fixture::REAL_AEQA_FILE), 184);
 }
@@ -216,7 +217,7 @@ fn fixture_goat_split_loads_with_its_counts() {
 }
 
 #[test]
-#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+#[cfg(feature = "real-data")]
 fn real_data_goat_split_loads_with_the_reference_counts() {
     let loads = check_split(
         &real_data().join("goatbench/val_unseen"),
@@ -284,7 +285,7 @@ fn fixture_aeqa_list_loads() {
 }
 
 #[test]
-#[ignore = "real-data suite: needs SCOPE_REAL_DATA (the test command runs it)"]
+#[cfg(feature = "real-data")]
 fn real_data_aeqa_list_loads() {
     let qs = check_aeqa_list(&real_data().join(fixture::REAL_AEQA_FILE), 184, 35);
     assert_eq!(qs[0].scene.0, "BFRyYbPCCPE");
