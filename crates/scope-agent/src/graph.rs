@@ -6,10 +6,13 @@
 //!
 //! - [`PotentialGraph::apply`]: an estimate at frontier position f updates every node whose
 //!   centre lies within R of f with α = max(0, 1 − ‖x − f‖/R): X ← (1−α)·X + α·X_new for the four
-//!   values. Nodes no estimate has reached start at `prior_value`. With `decay` on, a node is
-//!   first pulled towards `prior_value` by `decay_factor` per update event since it was last
-//!   touched (the reference decays the values themselves; decaying towards the prior keeps them
-//!   on the 1–5 scale, so values stay in [1, 5] for inputs in [1, 5]). With `damping` on, α is
+//!   values; f is the frontier's navigation point (the reference keys the graph there, METHOD.md
+//!   §14). Nodes no estimate has reached start at `prior_value` (0, as in the reference). With
+//!   `decay` on, a node is first pulled towards `prior_value` by `decay_factor`^k, k the number of
+//!   update events since the one that last touched it, this one included (the reference's
+//!   exponent: a node touched at event 1 and again at event 4 decays by 0.95³). With the
+//!   reference's prior 0 this is the reference's decay of the values themselves; values stay in
+//!   [min(prior, 1), 5] for inputs in [1, 5]. With `damping` on, α is
 //!   multiplied by `damping_after_first` once the node has had one update and by
 //!   `damping_after_third` once it has had three. Nodes at distance ≥ R are not touched at all.
 //! - [`PotentialGraph::visit`]: each step, nodes within `visit_radius_m` of the agent get one
@@ -209,7 +212,7 @@ impl PotentialGraph {
             let cfg = &self.cfg;
             let node = self.nodes.entry(cell).or_insert(fresh);
             if cfg.decay && node.updates > 0 {
-                let k = event.saturating_sub(node.last_event).saturating_sub(1);
+                let k = event.saturating_sub(node.last_event);
                 let f = cfg.decay_factor.powi(k.min(i32::MAX as u64) as i32);
                 node.values = Potentials::splat(cfg.prior_value).lerp(node.values, f);
             }
@@ -327,9 +330,11 @@ mod tests {
     use proptest::prelude::*;
 
     fn plain() -> GraphConfig {
+        // A non-zero prior makes the blend visible in the numbers below.
         GraphConfig {
             decay: false,
             damping: false,
+            prior_value: 3.0,
             ..GraphConfig::default()
         }
     }
@@ -398,27 +403,42 @@ mod tests {
 
     #[test]
     fn decay_and_damping_follow_the_reference() {
-        let cfg = GraphConfig::default(); // decay 0.95, damping 0.7 / 0.5
+        let cfg = GraphConfig::default(); // prior 0, decay 0.95, damping 0.7 / 0.5
         let mut g = PotentialGraph::new(&cfg, (1.0, 5.0));
         let at = NodeCell { x: 0, z: 0 };
-        g.apply(0.5, 0.5, Potentials::splat(5.0)); // event 1: α = 1 -> 5
+        g.apply(0.5, 0.5, Potentials::splat(5.0)); // event 1: α = 1 from the prior 0 -> 5
         assert!(close(g.node(at).unwrap().values.p, 5.0));
-        // Two events far away (no touch), then one at the node: k = 2 events in between.
+        // Two events far away (no touch), then one at the node (event 4): the reference decays
+        // by 0.95^(4 − 1) = 0.95³ towards 0, then blends with the damped α = 0.7.
         g.apply(100.5, 0.5, Potentials::splat(1.0));
         g.apply(100.5, 0.5, Potentials::splat(1.0));
-        g.apply(0.5, 0.5, Potentials::splat(1.0)); // event 4
-        // Decay: 3 + 2·0.95² = 4.805; damped α = 0.7: 0.3·4.805 + 0.7·1 = 2.1415.
-        let decayed = 3.0 + 2.0 * 0.95f32 * 0.95;
+        g.apply(0.5, 0.5, Potentials::splat(1.0));
+        let decayed = 5.0 * 0.95f32.powi(3);
         let v = g.node(at).unwrap().values.p;
         assert!(close(v, 0.3 * decayed + 0.7), "{v}");
-        // Third update (updates = 2 before): still 0.7; fourth (updates = 3 before): 0.5.
+        // Third update (updates = 2 before, one event since: ×0.95): still 0.7; fourth
+        // (updates = 3 before): 0.5.
         g.apply(0.5, 0.5, Potentials::splat(5.0));
-        let v3 = 0.3 * (0.3 * decayed + 0.7) + 0.7 * 5.0;
-        assert!(close(g.node(at).unwrap().values.p, v3));
+        let v3 = 0.3 * 0.95 * (0.3 * decayed + 0.7) + 0.7 * 5.0;
+        assert!(close(g.node(at).unwrap().values.p, v3), "{v3}");
         g.apply(0.5, 0.5, Potentials::splat(1.0));
-        let v4 = 0.5 * v3 + 0.5 * 1.0;
+        let v4 = 0.5 * 0.95 * v3 + 0.5 * 1.0;
         assert!(close(g.node(at).unwrap().values.p, v4));
         assert_eq!(g.node(at).unwrap().updates, 4);
+    }
+
+    #[test]
+    fn untouched_nodes_start_at_zero_as_in_the_reference() {
+        let g = PotentialGraph::new(&GraphConfig::default(), (1.0, 5.0));
+        assert_eq!(g.potential(7.5, 7.5), 0.0);
+        assert_eq!(g.exploration_value(7.5, 7.5), 0.0);
+        // What the policy is shown stays on the 1–5 scale.
+        assert_eq!(g.policy_value(7.5, 7.5), 1.0);
+        // One estimate 1 m away: α = 2/3 of the way from 0.
+        let mut g = g;
+        g.apply(0.5, 0.5, Potentials::splat(4.5));
+        let n = g.node(NodeCell { x: 1, z: 0 }).unwrap();
+        assert!(close(n.values.p, 3.0), "{:?}", n.values);
     }
 
     #[test]
@@ -526,8 +546,11 @@ mod tests {
             ups in prop::collection::vec((-10.0f32..10.0, -10.0f32..10.0, arb_pot()), 1..30),
             decay in any::<bool>(),
             damping in any::<bool>(),
+            prior_value in prop_oneof![Just(0.0f32), Just(3.0f32)],
         ) {
-            let cfg = GraphConfig { decay, damping, ..GraphConfig::default() };
+            let cfg = GraphConfig { decay, damping, prior_value, ..GraphConfig::default() };
+            // Values lie between the prior (where nodes start and decay to) and the inputs.
+            let lo = prior_value.min(1.0);
             let mut g = PotentialGraph::new(&cfg, (1.0, 5.0));
             for (x, z, e) in ups {
                 g.apply(x, z, e);
@@ -535,10 +558,10 @@ mod tests {
             }
             for (_, n) in g.nodes() {
                 for v in [n.values.p, n.values.sem, n.values.explore, n.values.goal] {
-                    prop_assert!((1.0 - 1e-4..=5.0 + 1e-4).contains(&v), "{v}");
+                    prop_assert!((lo - 1e-4..=5.0 + 1e-4).contains(&v), "{v}");
                 }
                 let e = g.node_exploration_value(n);
-                prop_assert!((0.1 - 1e-4..=5.0 + 1e-4).contains(&e), "{e}");
+                prop_assert!((0.1 * lo - 1e-4..=5.0 + 1e-4).contains(&e), "{e}");
             }
         }
 

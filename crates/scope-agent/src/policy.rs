@@ -42,7 +42,8 @@ pub struct MemorySnapshot {
 pub struct FrontierInput {
     /// Stable id.
     pub id: FrontierId,
-    /// Floor position `(x, z)` of the frontier (centroid; metres, habitat frame).
+    /// Floor position `(x, z)` of the frontier: its navigation point, where the graph is keyed
+    /// (METHOD.md §14; metres, habitat frame).
     pub position_xz: [f32; 2],
     /// Its snapshot image, once rendered.
     pub image: Option<Arc<Image>>,

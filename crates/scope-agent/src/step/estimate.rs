@@ -14,7 +14,11 @@ impl Agent {
         let goal = self.goal();
         let frontiers = self.step_ref().input.frontiers.clone();
         for f in frontiers {
-            if self.cache.get(f.id, &self.goal_key).is_some() {
+            if let Some(est) = self.cache.get(f.id, &self.goal_key) {
+                // A cache hit still feeds the graph the decision reads (once per graph): with
+                // `reference_cache` a frontier scored for an earlier goal is not rescored, but
+                // its estimate is what the graph holds there, not the prior.
+                self.use_estimate(f.id, est);
                 continue;
             }
             match &f.image {
@@ -70,9 +74,19 @@ impl Agent {
         }
     }
 
+    /// Caches a new estimate and queues it for the graph.
     pub(super) fn apply_estimate(&mut self, fid: FrontierId, est: crate::graph::Potentials) {
         self.cache.insert(fid, &self.goal_key, est);
+        self.use_estimate(fid, est);
+    }
+
+    /// Makes `est` the frontier's latest P and queues it for the graph unless the graph already
+    /// holds this frontier's estimate.
+    fn use_estimate(&mut self, fid: FrontierId, est: crate::graph::Potentials) {
         self.latest.insert(fid, est.p);
+        if self.in_graph.contains(&fid) {
+            return;
+        }
         let pos = self
             .step
             .as_ref()
@@ -92,8 +106,9 @@ impl Agent {
         let Some(st) = self.step.as_mut() else {
             return;
         };
-        for (_, ([x, z], est)) in std::mem::take(&mut st.arrived) {
+        for (fid, ([x, z], est)) in std::mem::take(&mut st.arrived) {
             self.graph.apply(x, z, est);
+            self.in_graph.insert(fid);
         }
     }
 }

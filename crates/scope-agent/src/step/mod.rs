@@ -48,7 +48,7 @@ use scope_map::FrontierId;
 use scope_vlm::parse::parse_prefilter;
 use scope_vlm::prompt::{Goal, PromptSet};
 use scope_vlm::{CallKind, Image, Sampling, VlmRequest};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
 #[derive(Debug)]
@@ -102,14 +102,15 @@ pub struct Agent {
     graph: PotentialGraph,
     cache: PotentialCache,
     latest: BTreeMap<FrontierId, f32>,
+    /// Frontiers whose estimate the graph already holds (each reaches a graph once).
+    in_graph: BTreeSet<FrontierId>,
     recon: Reconsideration,
     next_id: u64,
     step: Option<StepState>,
 }
 
 impl Agent {
-    /// An agent for one subtask. The graph persists only within the subtask; start a new agent
-    /// (or call [`Agent::new_subtask`]) for the next goal.
+    /// An agent for one subtask; call [`Agent::new_subtask`] for the episode's next goal.
     pub fn new(
         cfg: &MethodConfig,
         prompts: Arc<PromptSet>,
@@ -132,19 +133,38 @@ impl Agent {
             ),
             cache: PotentialCache::new(cfg.potential.reference_cache),
             latest: BTreeMap::new(),
+            in_graph: BTreeSet::new(),
             recon: Reconsideration::new(&cfg.validator),
             next_id: 0,
             step: None,
         }
     }
 
-    /// Switches to the next subtask's goal: a fresh graph and rejection counts; the estimate
-    /// cache persists (and with `reference_cache` answers for the new goal too).
+    /// Switches to the next subtask's goal: fresh rejection counts; the estimate cache persists.
+    /// By default the graph is rebuilt for the new goal (its estimates are the goal's own); with
+    /// `reference_cache` the estimates answer for every goal, and one graph (values, visits,
+    /// update events) lives for the whole episode, as in the reference.
     pub fn new_subtask(&mut self, task: Task) {
         let cache = std::mem::take(&mut self.cache);
         let prompts = self.prompts.clone();
+        let kept = self
+            .cfg
+            .potential
+            .reference_cache
+            .then(|| {
+                (
+                    self.graph.clone(),
+                    std::mem::take(&mut self.in_graph),
+                    std::mem::take(&mut self.latest),
+                )
+            });
         *self = Self::new(&self.cfg, prompts, self.sampling.clone(), task);
         self.cache = cache;
+        if let Some((graph, in_graph, latest)) = kept {
+            self.graph = graph;
+            self.in_graph = in_graph;
+            self.latest = latest;
+        }
     }
 
     /// The potential graph.

@@ -512,3 +512,75 @@ fn the_eqa_prefilter_sees_the_question() {
     assert!(!prefilter.contains("\"answer\""), "{prefilter}");
     assert!(prefilter.contains("answering the question"), "{prefilter}");
 }
+
+#[test]
+fn with_the_reference_cache_one_graph_lives_for_the_episode_and_hits_feed_it() {
+    let answer = |k: CallKind, _: usize, _: &VlmRequest| -> Result<String, String> {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            CallKind::DecisionGoat => "Frontier 0\nConfidence: 50\nReason: explore.".into(),
+            _ => String::new(),
+        })
+    };
+    // The frontier's node after its estimate (P 4.5, α ≈ 0.76 from the prior 0 at 0.71 m).
+    let at = |a: &Agent| a.graph().potential(2.0, -2.0);
+    for reference in [false, true] {
+        let mut cfg = MethodConfig::default();
+        cfg.potential.reference_cache = reference;
+        let mut a = agent(&cfg);
+        let (_, log) = run(&cfg, &mut a, input(1, true), answer);
+        assert_eq!(log.iter().filter(|(k, _)| *k == CallKind::Potential).count(), 1);
+        let first = at(&a);
+        assert!(first > 3.0, "{first}");
+        // Same step inputs again: a cache hit within the subtask is not applied twice.
+        run(&cfg, &mut a, input(1, true), answer);
+        assert_eq!(at(&a), first);
+        let events = a.graph().events();
+        a.new_subtask(Task::Goat(Goal::object("sofa")));
+        if reference {
+            // The episode's graph carries over, values, visits and events included.
+            assert_eq!(at(&a), first);
+            assert_eq!(a.graph().events(), events);
+        } else {
+            // A fresh graph for the new goal, which rescores the frontier.
+            assert_eq!(a.graph().events(), 0);
+        }
+        let (_, log) = run(&cfg, &mut a, input(1, true), answer);
+        let rescored = log.iter().filter(|(k, _)| *k == CallKind::Potential).count();
+        assert_eq!(rescored, usize::from(!reference), "reference_cache = {reference}");
+        // Either way the frontier's node holds its estimate, never the prior.
+        assert!(at(&a) > 3.0, "reference_cache = {reference}: {}", at(&a));
+        let decision = log
+            .iter()
+            .find(|(k, _)| *k == CallKind::DecisionGoat)
+            .map(|(_, r)| text_of(r))
+            .unwrap();
+        assert!(!decision.contains("score 1.00"), "{decision}");
+    }
+}
+
+#[test]
+fn a_cache_hit_in_a_fresh_graph_feeds_it() {
+    // With the reference cache, a hit in a graph that never saw the frontier (a new agent
+    // sharing the cache) still applies the estimate instead of leaving the prior.
+    let mut cfg = MethodConfig::default();
+    cfg.potential.reference_cache = true;
+    let mut a = agent(&cfg);
+    run(&cfg, &mut a, input(1, true), |k, _, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            _ => "Frontier 0\nConfidence: 50\nReason: explore.".into(),
+        })
+    });
+    let cache = a.cache().clone();
+    let mut b = agent(&cfg);
+    b.cache = cache;
+    let (_, log) = run(&cfg, &mut b, input(1, true), |k, _, _| {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            _ => "Frontier 0\nConfidence: 50\nReason: explore.".into(),
+        })
+    });
+    assert!(log.iter().all(|(k, _)| *k != CallKind::Potential));
+    assert!(b.graph().potential(2.0, -2.0) > 3.0);
+}

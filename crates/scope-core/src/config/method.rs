@@ -149,10 +149,10 @@ pub struct GraphConfig {
     pub cell_m: f32,
     /// Radius R of an estimate's influence (metres): α = max(0, 1 − d/R).
     pub radius_m: f32,
-    /// Value of a node no estimate has reached yet (1–5 scale).
+    /// Value of a node no estimate has reached yet, in [0, score_max] (0: the reference).
     pub prior_value: f32,
-    /// Decay a node towards `prior_value` by `decay_factor` per update event since it was last
-    /// touched (the reference).
+    /// Decay a node towards `prior_value` by `decay_factor` per update event since the one that
+    /// last touched it, the current one included (the reference, whose prior is 0).
     pub decay: bool,
     /// Decay per update event (dimensionless, in (0, 1]).
     pub decay_factor: f32,
@@ -186,7 +186,7 @@ impl Default for GraphConfig {
             enabled: true,
             cell_m: 1.0,
             radius_m: 3.0,
-            prior_value: 3.0,
+            prior_value: 0.0,
             decay: true,
             decay_factor: 0.95,
             damping: true,
@@ -329,8 +329,8 @@ impl MethodConfig {
         check(
             "method.graph.prior_value",
             g.prior_value,
-            g.prior_value >= p.score_min && g.prior_value <= p.score_max,
-            "must lie in [method.potential.score_min, method.potential.score_max]",
+            g.prior_value >= 0.0 && g.prior_value <= p.score_max,
+            "must lie in [0, method.potential.score_max]",
         )?;
         check(
             "method.graph.decay_factor",

@@ -113,7 +113,7 @@ impl Driver<'_> {
             .filter(|f| !self.given_up.contains(&f.id))
             .map(|f| FrontierInput {
                 id: f.id,
-                position_xz: [f.centroid.x, f.centroid.z],
+                position_xz: [f.nav_point.x, f.nav_point.z],
                 image: f.image.clone(),
             })
             .collect();
