@@ -1,12 +1,14 @@
 //! Self-reconsideration (METHOD.md §9): the bookkeeping of the CONFIRM / REJECT loop.
 //!
-//! Triggered only when the policy picks a snapshot-object pair. [`Reconsideration`] counts
-//! rejections per object instance over a subtask: a choice rejected `accept_after_rejections`
-//! (3) times is accepted without validation when it is picked again. After each rejection the
-//! policy is re-consulted with a note that escalates with the number of rejections in the step
-//! (`reject_notes`: reconsider → that class was not suitable → make your best choice). An unclear
-//! verdict (no CONFIRM/REJECT in the answer) or a failed call counts as `unclear_verdict`
-//! (CONFIRM in the reference). The decision attempts of the policy bound the loop (see
+//! Triggered only when the policy picks a snapshot-object pair (or, in A-EQA, a snapshot with an
+//! answer). As in the reference, [`Reconsideration`] counts rejections per step, keyed by the
+//! choice (snapshot, object): a choice rejected `accept_after_rejections` (3) times in a step is
+//! accepted without validation when it is picked again. Each rejection appends a note for the
+//! policy's next decision call, escalating with that choice's own rejections (`reject_notes`:
+//! reconsider → that class was not suitable → make your best choice); the notes of a step
+//! accumulate. An unclear verdict (no CONFIRM/REJECT in the answer) or a failed call counts as
+//! `unclear_verdict` (CONFIRM in the reference). The decision attempts of the policy bound the
+//! loop; what happens when they run out after a rejection is `on_exhausted` (see
 //! [`crate::step`]).
 
 use scope_core::InstanceId;
@@ -29,38 +31,49 @@ pub struct AppliedVerdict {
     pub reason: String,
 }
 
-/// Rejection counts of one subtask and the note escalation of one step.
+/// What a rejection is counted against: a snapshot (index into the step's input snapshots)
+/// and the chosen object in it (`None` for an A-EQA answer from the snapshot).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ChoiceKey {
+    /// The snapshot's index in the step's input.
+    pub snapshot: usize,
+    /// The chosen object (GOAT).
+    pub object: Option<InstanceId>,
+}
+
+/// Rejection counts and notes of one step.
 #[derive(Clone, Debug)]
 pub struct Reconsideration {
     cfg: ValidatorConfig,
-    rejections: HashMap<InstanceId, u32>,
-    step_rejections: u32,
+    rejections: HashMap<ChoiceKey, u32>,
+    notes: Vec<String>,
 }
 
 impl Reconsideration {
-    /// Fresh counts for a new subtask.
+    /// Fresh counts.
     pub fn new(cfg: &ValidatorConfig) -> Self {
         Self {
             cfg: cfg.clone(),
             rejections: HashMap::new(),
-            step_rejections: 0,
+            notes: Vec::new(),
         }
     }
 
-    /// Resets the per-step note escalation (rejection counts per object persist).
+    /// Starts a step: rejection counts and notes are per step, as in the reference.
     pub fn begin_step(&mut self) {
-        self.step_rejections = 0;
+        self.rejections.clear();
+        self.notes.clear();
     }
 
-    /// Whether a chosen object must be validated: the validator is on and the object has been
-    /// rejected fewer than `accept_after_rejections` times.
-    pub fn needs_validation(&self, instance: InstanceId) -> bool {
-        self.cfg.enabled && self.rejections(instance) < self.cfg.accept_after_rejections
+    /// Whether a choice must be validated: the validator is on and the choice has been rejected
+    /// fewer than `accept_after_rejections` times in this step.
+    pub fn needs_validation(&self, key: ChoiceKey) -> bool {
+        self.cfg.enabled && self.rejections(key) < self.cfg.accept_after_rejections
     }
 
-    /// Times an object was rejected in this subtask.
-    pub fn rejections(&self, instance: InstanceId) -> u32 {
-        self.rejections.get(&instance).copied().unwrap_or(0)
+    /// Times a choice was rejected in this step.
+    pub fn rejections(&self, key: ChoiceKey) -> u32 {
+        self.rejections.get(&key).copied().unwrap_or(0)
     }
 
     /// Reads a validate answer (`Err` = the call failed, with its message).
@@ -86,16 +99,22 @@ impl Reconsideration {
         }
     }
 
-    /// Records a rejection of `instance` (class `class`) and returns the note for the policy's
-    /// next decision call.
-    pub fn record_rejection(&mut self, instance: InstanceId, class: &str) -> String {
-        *self.rejections.entry(instance).or_insert(0) += 1;
-        self.step_rejections += 1;
-        let i =
-            (self.step_rejections as usize - 1).min(self.cfg.reject_notes.len().saturating_sub(1));
-        self.cfg.reject_notes.get(i).map_or_else(String::new, |n| {
-            n.replace("{class}", &class.replace('_', " "))
-        })
+    /// Records a rejection of the choice `key` (object class `class`) and appends its note: the
+    /// n-th rejection of this choice gets the n-th note (the last one repeats).
+    pub fn record_rejection(&mut self, key: ChoiceKey, class: &str) {
+        let n = self.rejections.entry(key).or_insert(0);
+        *n += 1;
+        let i = (*n as usize - 1).min(self.cfg.reject_notes.len().saturating_sub(1));
+        if let Some(note) = self.cfg.reject_notes.get(i) {
+            self.notes
+                .push(note.replace("{class}", &class.replace('_', " ")));
+        }
+    }
+
+    /// The step's notes so far, one line per rejection, for the next decision prompt (`None`
+    /// before any rejection).
+    pub fn note(&self) -> Option<String> {
+        (!self.notes.is_empty()).then(|| self.notes.join("\n"))
     }
 }
 
@@ -130,29 +149,68 @@ mod tests {
     use super::*;
 
     #[test]
-    fn notes_escalate_and_three_rejections_accept() {
+    fn notes_escalate_per_choice_accumulate_and_counts_are_per_step() {
         let mut r = Reconsideration::new(&ValidatorConfig::default());
-        let a = InstanceId(5);
+        let a = ChoiceKey {
+            snapshot: 0,
+            object: Some(InstanceId(5)),
+        };
+        let b = ChoiceKey {
+            snapshot: 1,
+            object: Some(InstanceId(6)),
+        };
         assert!(r.needs_validation(a));
-        let n1 = r.record_rejection(a, "dining_table");
+        assert_eq!(r.note(), None);
+        r.record_rejection(a, "dining_table");
+        let n1 = r.note().unwrap();
         assert!(
             n1.contains("dining table") && n1.contains("Reconsider"),
             "{n1}"
         );
-        let n2 = r.record_rejection(a, "dining_table");
-        assert!(n2.contains("not suitable"), "{n2}");
-        assert!(r.needs_validation(a));
-        let n3 = r.record_rejection(a, "dining_table");
-        assert!(n3.contains("best choice"), "{n3}");
-        assert!(!r.needs_validation(a));
-        assert!(r.needs_validation(InstanceId(6)));
-        // The last note repeats.
-        assert_eq!(r.record_rejection(InstanceId(6), "x"), n3);
-        r.begin_step();
+        // Another choice starts at the first note, and the notes accumulate.
+        r.record_rejection(b, "sofa");
+        let lines: Vec<String> = r.note().unwrap().lines().map(str::to_owned).collect();
+        assert_eq!(lines.len(), 2);
         assert!(
-            r.record_rejection(InstanceId(6), "x")
-                .contains("Reconsider")
+            lines[1].contains("sofa") && lines[1].contains("Reconsider"),
+            "{lines:?}"
         );
+        // The same choice escalates on its own count.
+        r.record_rejection(a, "dining_table");
+        assert!(
+            r.note()
+                .unwrap()
+                .lines()
+                .last()
+                .unwrap()
+                .contains("not suitable")
+        );
+        assert!(r.needs_validation(a));
+        r.record_rejection(a, "dining_table");
+        assert!(
+            r.note()
+                .unwrap()
+                .lines()
+                .last()
+                .unwrap()
+                .contains("best choice")
+        );
+        assert!(!r.needs_validation(a));
+        assert!(r.needs_validation(b));
+        // The last note repeats.
+        r.record_rejection(a, "dining_table");
+        assert!(
+            r.note()
+                .unwrap()
+                .lines()
+                .last()
+                .unwrap()
+                .contains("best choice")
+        );
+        // A new step forgets counts and notes.
+        r.begin_step();
+        assert!(r.needs_validation(a));
+        assert_eq!(r.note(), None);
     }
 
     #[test]
@@ -175,6 +233,9 @@ mod tests {
             enabled: false,
             ..ValidatorConfig::default()
         });
-        assert!(!off.needs_validation(InstanceId(1)));
+        assert!(!off.needs_validation(ChoiceKey {
+            snapshot: 0,
+            object: Some(InstanceId(1)),
+        }));
     }
 }

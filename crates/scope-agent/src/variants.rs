@@ -341,6 +341,7 @@ mod tests {
             ("method.potential.reference_cache", "true"),
             ("method.graph.policy_value", "\"potential\""),
             ("method.policy.prefilter_on_failure", "\"first-k\""),
+            ("method.validator.on_exhausted", "\"stop\""),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_owned(), v.to_owned()))

@@ -73,6 +73,8 @@ pub enum SubtaskEnd {
     AttemptsExhausted,
     /// Nothing left to choose from.
     NoOptions,
+    /// The decision attempts ran out right after a rejection (`on_exhausted = "stop"`).
+    RejectedAtLimit,
     /// The planner could not reach the chosen target on the agent's map.
     Unreachable,
 }

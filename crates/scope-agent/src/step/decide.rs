@@ -8,7 +8,7 @@ use super::{
 use crate::policy::{
     FrontierInput, filter_snapshots, frontier_view, prefilter_request, seen_classes, snapshot_views,
 };
-use scope_core::InstanceId;
+use crate::validator::ChoiceKey;
 use scope_core::config::ExplorationKind;
 use scope_map::FrontierId;
 use scope_vlm::VlmRequest;
@@ -202,17 +202,11 @@ impl Agent {
             Ok((choice, confidence, reason)) => {
                 let needs = match &choice {
                     RecordedChoice::Snapshot {
-                        instance: Some(i), ..
-                    } => self.recon.needs_validation(*i),
-                    RecordedChoice::Snapshot {
-                        instance: None,
-                        snapshot,
-                        ..
-                    } => {
-                        // A-EQA answers are keyed by their snapshot's index.
-                        self.recon
-                            .needs_validation(InstanceId(u32::MAX - *snapshot as u32))
-                    }
+                        instance, snapshot, ..
+                    } => self.recon.needs_validation(ChoiceKey {
+                        snapshot: *snapshot,
+                        object: *instance,
+                    }),
                     _ => false,
                 };
                 if needs {

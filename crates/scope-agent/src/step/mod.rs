@@ -18,9 +18,10 @@
 //!    malformed or out-of-range answer costs one attempt and is re-asked with the parser's note.
 //! 3. **Validate** (snapshot-object choices only): CONFIRM acts; REJECT re-consults the policy
 //!    with an escalating note, costing one attempt. A choice rejected 3 times is accepted when
-//!    picked again. When the attempts (5 SCOPE, 3 3D-Mem) run out after a rejection, the rejected
-//!    choice is executed (`forced`); when they run out on malformed answers, the subtask ends
-//!    where the agent stands.
+//!    picked again; counts and notes are per step, keyed by (snapshot, object). When the
+//!    attempts (5 SCOPE, 3 3D-Mem) run out after a rejection, the rejected choice is executed
+//!    (`forced`, the paper) or the subtask ends where the agent stands (`on_exhausted = "stop"`,
+//!    the reference code); when they run out on malformed answers, the subtask ends there.
 //!
 //! The nearest-frontier baseline skips 1, offers only the nearest frontier (as "keep exploring")
 //! and calls the VLM only when there are snapshots to recognise the goal in.
@@ -147,17 +148,13 @@ impl Agent {
     pub fn new_subtask(&mut self, task: Task) {
         let cache = std::mem::take(&mut self.cache);
         let prompts = self.prompts.clone();
-        let kept = self
-            .cfg
-            .potential
-            .reference_cache
-            .then(|| {
-                (
-                    self.graph.clone(),
-                    std::mem::take(&mut self.in_graph),
-                    std::mem::take(&mut self.latest),
-                )
-            });
+        let kept = self.cfg.potential.reference_cache.then(|| {
+            (
+                self.graph.clone(),
+                std::mem::take(&mut self.in_graph),
+                std::mem::take(&mut self.latest),
+            )
+        });
         *self = Self::new(&self.cfg, prompts, self.sampling.clone(), task);
         self.cache = cache;
         if let Some((graph, in_graph, latest)) = kept {

@@ -209,6 +209,92 @@ fn rejected_at_the_limit_is_forced_and_confidence_recorded() {
     assert_eq!(rep.decisions[0].confidence, Some(40.0));
 }
 
+#[test]
+fn at_the_limit_after_a_rejection_the_switch_executes_or_stops() {
+    for (on_exhausted, want) in [
+        (
+            scope_core::config::OnExhausted::Execute,
+            StepOutcome::Object {
+                instance: InstanceId(7),
+                snapshot: 0,
+                confidence: Some(65.0),
+                forced: true,
+            },
+        ),
+        (
+            scope_core::config::OnExhausted::Stop,
+            StepOutcome::End(EndReason::RejectedAtLimit),
+        ),
+    ] {
+        let mut cfg = MethodConfig::default();
+        cfg.policy.max_attempts = 3;
+        cfg.validator.on_exhausted = on_exhausted;
+        let mut a = agent(&cfg);
+        let (rep, log) = run(&cfg, &mut a, input(1, true), |k, n, _| {
+            Ok(match k {
+                CallKind::Potential => POT.into(),
+                CallKind::DecisionGoat if n == 1 => {
+                    "Snapshot 0, Object 1\nConfidence: 40\nReason: lamp".into()
+                }
+                CallKind::DecisionGoat => "Snapshot 0, Object 0\nConfidence: 65".into(),
+                CallKind::Validate => "REJECT\nReason: no.".into(),
+                _ => String::new(),
+            })
+        });
+        assert_eq!(rep.outcome, want, "{on_exhausted:?}");
+        assert_eq!(rep.decisions.len(), 3);
+        assert!(
+            rep.decisions
+                .iter()
+                .all(|d| d.verdict == Some(Verdict::Reject))
+        );
+        // The notes accumulate, one per rejected choice, escalating per choice: the lamp's first
+        // rejection gets the first note although it is the step's second rejection.
+        let prompts: Vec<String> = log
+            .iter()
+            .filter(|(k, _)| *k == CallKind::DecisionGoat)
+            .map(|(_, r)| text_of(r))
+            .collect();
+        assert_eq!(prompts.len(), 3);
+        assert!(!prompts[0].contains("rejected"));
+        assert!(
+            prompts[1].contains("Your previous choice (bed)"),
+            "{}",
+            prompts[1]
+        );
+        let third = &prompts[2];
+        assert!(third.contains("Your previous choice (bed)"), "{third}");
+        assert!(third.contains("Your previous choice (lamp)"), "{third}");
+        assert!(!third.contains("not suitable"), "{third}");
+    }
+}
+
+#[test]
+fn rejection_counts_are_per_step() {
+    // Rejected three times in one step, the bed is validated again in the next step.
+    let mut cfg = MethodConfig::default();
+    cfg.policy.max_attempts = 3;
+    let mut a = agent(&cfg);
+    let script = |k: CallKind, _: usize, _: &VlmRequest| -> Result<String, String> {
+        Ok(match k {
+            CallKind::Potential => POT.into(),
+            CallKind::DecisionGoat => "Snapshot 0, Object 0\nConfidence: 65".into(),
+            CallKind::Validate => "REJECT\nReason: no.".into(),
+            _ => String::new(),
+        })
+    };
+    let (_, log) = run(&cfg, &mut a, input(1, true), script);
+    assert_eq!(
+        log.iter().filter(|(k, _)| *k == CallKind::Validate).count(),
+        3
+    );
+    let (_, log) = run(&cfg, &mut a, input(1, true), script);
+    assert_eq!(
+        log.iter().filter(|(k, _)| *k == CallKind::Validate).count(),
+        3
+    );
+}
+
 /// Drains every need of a step, answering potentials with scores that differ per frontier
 /// in the given order (forward or reversed), and returns the decision request's text.
 fn decision_text_after_answering(reverse: bool) -> (String, f32) {
@@ -529,7 +615,12 @@ fn with_the_reference_cache_one_graph_lives_for_the_episode_and_hits_feed_it() {
         cfg.potential.reference_cache = reference;
         let mut a = agent(&cfg);
         let (_, log) = run(&cfg, &mut a, input(1, true), answer);
-        assert_eq!(log.iter().filter(|(k, _)| *k == CallKind::Potential).count(), 1);
+        assert_eq!(
+            log.iter()
+                .filter(|(k, _)| *k == CallKind::Potential)
+                .count(),
+            1
+        );
         let first = at(&a);
         assert!(first > 3.0, "{first}");
         // Same step inputs again: a cache hit within the subtask is not applied twice.
@@ -546,8 +637,15 @@ fn with_the_reference_cache_one_graph_lives_for_the_episode_and_hits_feed_it() {
             assert_eq!(a.graph().events(), 0);
         }
         let (_, log) = run(&cfg, &mut a, input(1, true), answer);
-        let rescored = log.iter().filter(|(k, _)| *k == CallKind::Potential).count();
-        assert_eq!(rescored, usize::from(!reference), "reference_cache = {reference}");
+        let rescored = log
+            .iter()
+            .filter(|(k, _)| *k == CallKind::Potential)
+            .count();
+        assert_eq!(
+            rescored,
+            usize::from(!reference),
+            "reference_cache = {reference}"
+        );
         // Either way the frontier's node holds its estimate, never the prior.
         assert!(at(&a) > 3.0, "reference_cache = {reference}: {}", at(&a));
         let decision = log

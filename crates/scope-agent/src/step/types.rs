@@ -121,6 +121,9 @@ pub enum EndReason {
     AttemptsExhausted,
     /// No snapshot and no frontier to choose from.
     NoOptions,
+    /// The attempts ran out right after a rejection and `on_exhausted = "stop"` (the reference
+    /// code returns no choice then).
+    RejectedAtLimit,
 }
 
 /// The decision of a step.

@@ -1,10 +1,11 @@
 //! The validation loop of a step: the validator call on a snapshot-object choice (or an A-EQA
-//! answer), and its verdict: CONFIRM acts, REJECT re-consults the policy with an escalating
-//! note or, at the attempt limit, forces the rejected choice.
+//! answer), and its verdict: CONFIRM acts, REJECT re-consults the policy with the step's notes
+//! or, at the attempt limit, executes the rejected choice (`forced`) or stops, per
+//! `method.validator.on_exhausted`.
 
-use super::{Agent, AgentError, DecisionRecord, RecordedChoice, Task};
-use crate::validator::validate_request;
-use scope_core::InstanceId;
+use super::{Agent, AgentError, DecisionRecord, EndReason, RecordedChoice, StepOutcome, Task};
+use crate::validator::{ChoiceKey, validate_request};
+use scope_core::config::OnExhausted;
 use scope_vlm::VlmRequest;
 use scope_vlm::parse::Verdict;
 use scope_vlm::prompt::{EqaClaim, Goal};
@@ -83,35 +84,54 @@ impl Agent {
         }
         let (key, class) = match &choice {
             RecordedChoice::Snapshot {
-                instance: Some(i),
-                snapshot,
-                ..
+                instance, snapshot, ..
             } => {
                 let st = self.step_ref();
-                let class = st.input.snapshots[*snapshot]
-                    .objects
-                    .iter()
-                    .find(|o| o.instance == *i)
-                    .map_or_else(|| "object".to_owned(), |o| o.class.clone());
-                (*i, class)
-            }
-            RecordedChoice::Snapshot { snapshot, .. } => {
-                (InstanceId(u32::MAX - *snapshot as u32), "answer".to_owned())
+                let class = match instance {
+                    Some(i) => st.input.snapshots[*snapshot]
+                        .objects
+                        .iter()
+                        .find(|o| o.instance == *i)
+                        .map_or_else(|| "object".to_owned(), |o| o.class.clone()),
+                    None => "answer".to_owned(),
+                };
+                (
+                    ChoiceKey {
+                        snapshot: *snapshot,
+                        object: *instance,
+                    },
+                    class,
+                )
             }
             _ => unreachable!("only snapshot choices are validated"),
         };
-        let note = self.recon.record_rejection(key, &class);
+        self.recon.record_rejection(key, &class);
+        let note = self.recon.note();
         let max = self.cfg.policy.max_attempts;
+        let on_exhausted = self.cfg.validator.on_exhausted;
         let st = self.step_mut();
         if st.attempts >= max {
-            self.finish(
-                now_s,
-                choice,
-                confidence,
-                reason,
-                Some(Verdict::Reject),
-                true,
-            );
+            match on_exhausted {
+                OnExhausted::Execute => self.finish(
+                    now_s,
+                    choice,
+                    confidence,
+                    reason,
+                    Some(Verdict::Reject),
+                    true,
+                ),
+                OnExhausted::Stop => {
+                    st.decisions.push(DecisionRecord {
+                        attempt: st.attempts,
+                        at_s: now_s,
+                        choice,
+                        confidence,
+                        reason,
+                        verdict: Some(Verdict::Reject),
+                    });
+                    st.outcome = Some(StepOutcome::End(EndReason::RejectedAtLimit));
+                }
+            }
             return Ok(());
         }
         st.decisions.push(DecisionRecord {
@@ -122,7 +142,7 @@ impl Agent {
             reason,
             verdict: Some(Verdict::Reject),
         });
-        st.note = Some(note);
+        st.note = note;
         st.deciding = false;
         self.maybe_decide()
     }

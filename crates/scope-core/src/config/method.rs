@@ -56,6 +56,18 @@ pub enum UnclearVerdict {
     Reject,
 }
 
+/// What happens when a step's decision attempts run out right after a rejection (METHOD.md §9,
+/// §14).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OnExhausted {
+    /// Execute the rejected choice (the paper's statistics of choices "executed at the retry
+    /// limit"; default).
+    Execute,
+    /// Return no choice: the subtask ends where the agent stands (the reference code).
+    Stop,
+}
+
 /// The navigation method (crate `scope-agent`, METHOD.md §6–§9, §11): which components run and
 /// every constant they use. The variants in `config/variants/` switch parts of it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -252,7 +264,11 @@ pub struct ValidatorConfig {
     pub accept_after_rejections: u32,
     /// What an unclear verdict or a failed call counts as: `"confirm"` or `"reject"`.
     pub unclear_verdict: UnclearVerdict,
-    /// Notes for the policy after the 1st, 2nd, 3rd... rejection in a step (the last one repeats);
+    /// When the attempts run out after a rejection: `"execute"` the rejected choice (the paper)
+    /// or `"stop"` where the agent stands (the reference code).
+    pub on_exhausted: OnExhausted,
+    /// Notes for the policy after the 1st, 2nd, 3rd... rejection of one choice in a step (the
+    /// last one repeats); each rejected choice appends its note to the next decision prompt.
     /// `{class}` is replaced by the rejected object's class.
     pub reject_notes: Vec<String>,
 }
@@ -263,6 +279,7 @@ impl Default for ValidatorConfig {
             enabled: true,
             accept_after_rejections: 3,
             unclear_verdict: UnclearVerdict::Confirm,
+            on_exhausted: OnExhausted::Execute,
             reject_notes: vec![
                 "Your previous choice ({class}) was checked and rejected: it does not seem to be the goal. Reconsider all options.".into(),
                 "The {class} you chose was rejected again: that class was not suitable. Choose a different object or a frontier.".into(),

@@ -31,8 +31,8 @@ mod world;
 pub use layers::load_layers;
 pub use map::{DetectionConfig, FrontierConfig, MapConfig, PlanningConfig, SnapshotConfig};
 pub use method::{
-    ExplorationKind, GraphConfig, MethodConfig, PolicyConfig, PolicyValue, PotentialAggregate,
-    PotentialConfig, PrefilterFallback, UnclearVerdict, ValidatorConfig,
+    ExplorationKind, GraphConfig, MethodConfig, OnExhausted, PolicyConfig, PolicyValue,
+    PotentialAggregate, PotentialConfig, PrefilterFallback, UnclearVerdict, ValidatorConfig,
 };
 pub use overrides::{Override, RUN_OVERRIDABLE, parse_override, run_may_set};
 pub use runtime::{RuntimeConfig, RuntimeFaultConfig, Schedule, TransportConfig};

@@ -43,6 +43,7 @@ fn subtask_strategy() -> impl Strategy<Value = SubtaskRecord> {
         Just(SubtaskEnd::Budget),
         Just(SubtaskEnd::AttemptsExhausted),
         Just(SubtaskEnd::NoOptions),
+        Just(SubtaskEnd::RejectedAtLimit),
         Just(SubtaskEnd::Unreachable),
     ];
     let goals = prop_oneof![

@@ -254,6 +254,10 @@ impl Driver<'_> {
                         self.step += 1;
                         break SubtaskEnd::NoOptions;
                     }
+                    StepOutcome::End(EndReason::RejectedAtLimit) => {
+                        self.step += 1;
+                        break SubtaskEnd::RejectedAtLimit;
+                    }
                 }
             }
             if let Some(inst) = target_object {
