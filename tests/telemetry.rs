@@ -214,6 +214,42 @@ fn chrome_trace_holds_the_span_tree_of_a_run() {
             "no `{actor}` span inside a step"
         );
     }
+    // Views per step (METHOD.md §2, §14): the first step of every subtask looks around with 7
+    // views, every later step with 3 (the reference restarts its step counter per subtask).
+    let subtask_ivs = intervals(&evs, "subtask");
+    let step_ivs = intervals(&evs, "step");
+    let observe_views = |b: f64, x: f64| -> Vec<u32> {
+        evs.iter()
+            .filter(|e| e.begin && e.name == "actor.env" && b <= e.ts && e.ts <= x)
+            .filter(|e| e.arg("kind").as_deref() == Some("observe"))
+            .filter_map(|e| e.arg("views").and_then(|v| v.parse::<u32>().ok()))
+            .collect()
+    };
+    let mut first_steps = 0;
+    for (root, subs) in &subtask_ivs {
+        for &(sb, sx) in subs {
+            let steps_in: Vec<(f64, f64)> = step_ivs
+                .get(root)
+                .into_iter()
+                .flatten()
+                .copied()
+                .filter(|(b, x)| sb <= *b && *x <= sx)
+                .collect();
+            for (i, (b, x)) in steps_in.iter().enumerate() {
+                let want = if i == 0 { 7 } else { 3 };
+                assert_eq!(
+                    observe_views(*b, *x),
+                    vec![want],
+                    "step {i} of a subtask observes {want} views"
+                );
+            }
+            first_steps += usize::from(!steps_in.is_empty());
+        }
+    }
+    assert!(
+        first_steps >= 2,
+        "the episode needs two subtasks to show it: {first_steps}"
+    );
     let calls = contained(&evs, "step", |e| e.name == "vlm.call");
     assert!(calls >= 1, "no vlm.call inside a step");
     for e in evs.iter().filter(|e| e.name == "vlm.call") {

@@ -35,9 +35,10 @@ pub struct RuntimeConfig {
     pub step_budget_area_factor: f32,
     /// Step budget of an A-EQA question.
     pub aeqa_step_budget: u32,
-    /// Views observed at step 0 (centred on the heading).
+    /// Views observed at the first step of every subtask (centred on the heading; the
+    /// reference restarts its step counter per subtask).
     pub first_views: u32,
-    /// Spacing of the step-0 views (degrees).
+    /// Spacing of the first-step views (degrees).
     pub first_view_spacing_deg: f32,
     /// Views observed at later steps (the forward view is integrated last).
     pub views: u32,

@@ -36,10 +36,11 @@ pub(super) struct Observation {
 }
 
 impl Driver<'_> {
-    pub(super) async fn observe(&mut self) -> Result<Observation, ActorError> {
+    /// Observes the step's views: `first_views` at the first step of a subtask, `views` after.
+    pub(super) async fn observe(&mut self, first: bool) -> Result<Observation, ActorError> {
         let cfg = self.cfg();
         let r = &cfg.runtime;
-        let (n, spacing) = if self.step == 0 {
+        let (n, spacing) = if first {
             (r.first_views, r.first_view_spacing_deg)
         } else {
             (r.views, r.view_spacing_deg)
@@ -131,7 +132,7 @@ impl Driver<'_> {
             .map(|f| crate::live::LiveFrontier {
                 id: f.id.0,
                 centroid: [f.centroid.x, f.centroid.y, f.centroid.z],
-                value: graph.policy_value(f.centroid.x, f.centroid.z),
+                value: graph.policy_value(f.nav_point.x, f.nav_point.z),
             })
             .collect();
         let goal = match &sub.goal {

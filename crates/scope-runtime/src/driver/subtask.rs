@@ -156,7 +156,9 @@ impl Driver<'_> {
             // until the iteration ends (on every path: continue, break, error).
             let span = tracing::info_span!("step", step = self.step);
             let _current = self.actors.step_span.set(&span);
-            let obs = self.observe().instrument(span.clone()).await?;
+            // The first step of every subtask looks around (the reference restarts its step
+            // counter per subtask).
+            let obs = self.observe(steps == 0).instrument(span.clone()).await?;
             steps += 1;
             metrics::counter!("scope_steps_total").increment(1);
             self.ctx.progress.event(ProgressEvent::Step {
@@ -175,7 +177,7 @@ impl Driver<'_> {
                 let shown: Vec<(u32, f32)> = obs
                     .frontiers
                     .iter()
-                    .map(|f| (f.id.0, graph.policy_value(f.centroid.x, f.centroid.z)))
+                    .map(|f| (f.id.0, graph.policy_value(f.nav_point.x, f.nav_point.z)))
                     .collect();
                 for d in &rep.decisions {
                     decisions.push(decision_row(self.step, d, &shown));
