@@ -47,6 +47,18 @@ pub struct FrontierInput {
     pub position_xz: [f32; 2],
     /// Its snapshot image, once rendered.
     pub image: Option<Arc<Image>>,
+    /// What the agent's own detector found in that image (with the detector's misses and
+    /// confusions), largest first: the only source of the text description of `scope-no-fimg`.
+    pub detected: Vec<DetectedClass>,
+}
+
+/// One class the agent's detector found in a frontier's snapshot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectedClass {
+    /// The detected class name (possibly confused with a similar one).
+    pub class: String,
+    /// Fraction of the image its mask covers, in [0, 1].
+    pub pixel_share: f32,
 }
 
 /// Every distinct object class of the snapshots, sorted.
@@ -136,8 +148,9 @@ pub fn snapshot_views(snapshots: &[MemorySnapshot], shown: &[ShownSnapshot]) -> 
         .collect()
 }
 
-/// A frontier in words: the classes its image shows, its distance and its direction relative
-/// to the agent's heading (yaw 0 looks along −z, positive turns left).
+/// A frontier in words: the classes the agent detected in its snapshot (never the renderer's
+/// ground truth: the description goes to real models too), its distance and its direction
+/// relative to the agent's heading (yaw 0 looks along −z, positive turns left).
 pub fn describe_frontier(
     f: &FrontierInput,
     agent_xz: [f32; 2],
@@ -163,18 +176,14 @@ pub fn describe_frontier(
         _ => "to the right",
     };
     let mut classes: Vec<(String, f32)> = Vec::new();
-    if let Some(img) = &f.image {
-        for v in &img.visible {
-            if v.pixel_share < cfg.frontier_text_min_share
-                || ["wall", "floor", "ceiling"].contains(&v.category.as_str())
-            {
-                continue;
-            }
-            let name = v.category.replace('_', " ");
-            match classes.iter_mut().find(|(c, _)| *c == name) {
-                Some((_, s)) => *s += v.pixel_share,
-                None => classes.push((name, v.pixel_share)),
-            }
+    for d in &f.detected {
+        if d.pixel_share < cfg.frontier_text_min_share {
+            continue;
+        }
+        let name = d.class.replace('_', " ");
+        match classes.iter_mut().find(|(c, _)| *c == name) {
+            Some((_, s)) => *s += d.pixel_share,
+            None => classes.push((name, d.pixel_share)),
         }
     }
     classes.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
@@ -257,32 +266,33 @@ mod tests {
     }
 
     #[test]
-    fn text_description_names_classes_distance_direction() {
+    fn text_description_names_detected_classes_distance_direction() {
+        // The image's grounding (the renderer's truth) says kitchen counter; the agent's
+        // detector saw a counter and a tiny cup. Only the detections reach the text.
         let img = Image::reference(ImageId(2)).with_grounding(
-            vec![
-                VisibleInstance {
-                    id: InstanceId(1),
-                    category: "wall".into(),
-                    pixel_share: 0.5,
-                },
-                VisibleInstance {
-                    id: InstanceId(2),
-                    category: "kitchen_counter".into(),
-                    pixel_share: 0.2,
-                },
-                VisibleInstance {
-                    id: InstanceId(3),
-                    category: "cup".into(),
-                    pixel_share: 0.001,
-                },
-            ],
+            vec![VisibleInstance {
+                id: InstanceId(2),
+                category: "kitchen_counter".into(),
+                pixel_share: 0.2,
+            }],
             None,
         );
+        let detected = vec![
+            DetectedClass {
+                class: "counter".into(),
+                pixel_share: 0.2,
+            },
+            DetectedClass {
+                class: "cup".into(),
+                pixel_share: 0.001,
+            },
+        ];
         // Agent at the origin facing −z; frontier 2 m along −x: to the left.
         let f = FrontierInput {
             id: FrontierId(0),
             position_xz: [-2.0, 0.0],
             image: Some(Arc::new(img)),
+            detected,
         };
         let cfg = PolicyConfig {
             frontier_images: false,
@@ -291,8 +301,14 @@ mod tests {
         let d = describe_frontier(&f, [0.0, 0.0], 0.0, &cfg);
         assert_eq!(
             d,
-            "an unexplored area 2.0 m away, to the left; visible there: kitchen counter."
+            "an unexplored area 2.0 m away, to the left; visible there: counter."
         );
+        // Without detections nothing is named, whatever the image shows.
+        let blind = FrontierInput {
+            detected: Vec::new(),
+            ..f.clone()
+        };
+        assert!(describe_frontier(&blind, [0.0, 0.0], 0.0, &cfg).contains("nothing recognisable"));
         let v = frontier_view(&f, Some(3.5), [0.0, 0.0], 0.0, &cfg);
         assert!(v.image.is_none() && v.description.is_some());
         let ahead = FrontierInput {

@@ -8,7 +8,7 @@
 //! not current, so each handler opens its `actor.*` span under the carried one.
 
 use crate::supervise::ActorError;
-use scope_agent::policy::MemorySnapshot;
+use scope_agent::policy::{DetectedClass, MemorySnapshot};
 use scope_core::world::MoveOutcome;
 use scope_core::{InstanceId, PinholeIntrinsics, Point3, Pose};
 use scope_map::FrontierId;
@@ -190,6 +190,8 @@ pub struct FrontierInfo {
     pub view_from: (Point3, f32),
     /// Its snapshot, once rendered.
     pub image: Option<Arc<Image>>,
+    /// What the agent's detector found in the snapshot (empty until it is rendered).
+    pub detected: Vec<DetectedClass>,
 }
 
 /// What the perception and frontier actors tell the driver.
@@ -221,6 +223,8 @@ pub enum DriverEvent {
         frontier: FrontierId,
         /// Its image (`None`: it could not be made).
         image: Option<Arc<Image>>,
+        /// What the agent's detector found in it.
+        detected: Vec<DetectedClass>,
     },
     /// An actor's stream loop failed; the episode fails.
     Failed(ActorError),

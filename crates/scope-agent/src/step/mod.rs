@@ -271,8 +271,8 @@ impl Agent {
         })
     }
 
-    /// Hands over a rendered frontier snapshot (`None`: the render failed; the frontier then
-    /// gets the fallback estimate).
+    /// Hands over a rendered frontier snapshot and what the agent's detector found in it
+    /// (`None`: the render failed; the frontier then gets the fallback estimate).
     ///
     /// # Errors
     /// [`AgentError::Prompt`] when a request cannot be rendered.
@@ -280,6 +280,7 @@ impl Agent {
         &mut self,
         id: CallId,
         image: Option<Arc<Image>>,
+        detected: Vec<crate::policy::DetectedClass>,
     ) -> Result<(), AgentError> {
         let Some(st) = self.step.as_mut() else {
             return Ok(());
@@ -289,6 +290,7 @@ impl Agent {
         };
         if let Some(f) = st.input.frontiers.iter_mut().find(|f| f.id == fid) {
             f.image = image.clone();
+            f.detected = detected;
         }
         match image {
             Some(img) => {

@@ -35,6 +35,7 @@ fn input(n_frontiers: u32, images: bool) -> StepInput {
                 id: FrontierId(i),
                 position_xz: [i as f32 * 4.0 + 2.0, -2.0],
                 image: images.then(|| img(100 + u64::from(i))),
+                detected: Vec::new(),
             })
             .collect(),
     }
@@ -61,7 +62,7 @@ fn run(
         match need {
             Need::Render { id, frontier } => {
                 agent
-                    .handle_render(id, Some(img(500 + u64::from(frontier.0))))
+                    .handle_render(id, Some(img(500 + u64::from(frontier.0))), Vec::new())
                     .unwrap();
             }
             Need::Vlm { id, request } => {

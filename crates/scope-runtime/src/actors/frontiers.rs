@@ -5,16 +5,20 @@
 //! and each snapshot runs in an `actor.frontiers` span (kind `grid` / `snapshot`) under the
 //! driver's current step ([`StepSpan`]).
 
+use crate::actors::perception::SceneCategories;
 use crate::actors::{StepSpan, traced_blocking};
 use crate::images::{ImageRole, image_id, vlm_image};
 use crate::messages::{DriverEvent, FrontierInfo, Stop};
 use crate::supervise::{ActorError, FaultPlan};
-use crate::transport::{BlobSubscriber, FrameSubscriber, ReceivedBlob};
+use crate::transport::{BlobSubscriber, FrameSubscriber, ReceivedBlob, ReceivedFrame};
 use crate::wire::{GRID_EXPLORED, GRID_ISLAND, GRID_NAVIGABLE, OccupancyHeader};
 use actix::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use scope_agent::policy::DetectedClass;
 use scope_core::Point3;
 use scope_core::config::ScopeConfig;
-use scope_map::{Cell, FrontierId, FrontierTracker, GridWindow, OccupancyGrid};
+use scope_map::{Cell, Detector, FrontierId, FrontierTracker, GridWindow, OccupancyGrid};
 use scope_sim::sim_world::SimWorld;
 use scope_vlm::Image;
 use std::collections::BTreeMap;
@@ -28,7 +32,50 @@ struct State {
     tracker: FrontierTracker,
     views: BTreeMap<FrontierId, (Point3, f32)>,
     images: BTreeMap<FrontierId, Arc<Image>>,
+    detected: BTreeMap<FrontierId, Vec<DetectedClass>>,
+    /// The agent's detector, run over each snapshot for the text description of a frontier
+    /// (`scope-no-fimg`): its misses and confusions, never the renderer's truth.
+    detector: Detector,
+    /// Seed of the detector's draws; each snapshot draws from its own stream (seed, frontier),
+    /// so the result does not depend on the order snapshots arrive in.
+    detection_seed: u64,
     fault: FaultPlan,
+}
+
+/// The classes the agent's detector finds in a frontier snapshot, largest mask first.
+fn detect_classes(
+    st: &State,
+    frame: &ReceivedFrame,
+    scene: &scope_sim::scene::SceneSpec,
+) -> Vec<DetectedClass> {
+    let h = *frame.header();
+    let k = h.intrinsics();
+    let mut rng = ChaCha8Rng::seed_from_u64(st.detection_seed ^ (u64::from(h.view) << 20));
+    let n = k.pixel_count().max(1) as f32;
+    match st.detector.detect(
+        frame.instance(),
+        frame.depth_m(),
+        &k,
+        &h.pose(),
+        &SceneCategories(scene),
+        &mut rng,
+    ) {
+        Ok(dets) => {
+            let mut out: Vec<DetectedClass> = dets
+                .into_iter()
+                .map(|d| DetectedClass {
+                    class: d.category,
+                    pixel_share: d.pixels as f32 / n,
+                })
+                .collect();
+            out.sort_by(|a, b| b.pixel_share.total_cmp(&a.pixel_share));
+            out
+        }
+        Err(e) => {
+            tracing::warn!(frontier = h.view, error = %e, "detection on a frontier snapshot failed");
+            Vec::new()
+        }
+    }
 }
 
 /// The FrontierExtractor actor of one episode.
@@ -50,10 +97,12 @@ impl std::fmt::Debug for FrontierActor {
 
 impl FrontierActor {
     /// A FrontierExtractor reading `grids` and `snapshots`, reporting to `inbox`; its work is
-    /// traced under the step in `step_span`.
+    /// traced under the step in `step_span`. `seed` is the episode's seed (the detector's draws
+    /// on snapshots derive from it).
     #[allow(clippy::too_many_arguments)] // the actor's whole configuration, built once
     pub fn new(
         episode: u32,
+        seed: u64,
         cfg: Arc<ScopeConfig>,
         world: Arc<SimWorld>,
         grids: BlobSubscriber<OccupancyHeader>,
@@ -68,6 +117,10 @@ impl FrontierActor {
                 tracker: FrontierTracker::new(&cfg.map.frontier),
                 views: BTreeMap::new(),
                 images: BTreeMap::new(),
+                detected: BTreeMap::new(),
+                detector: Detector::new(&cfg.map.detection),
+                // Distinct from perception's stream (which uses `detection.seed ^ seed`).
+                detection_seed: cfg.map.detection.seed ^ seed.rotate_left(17) ^ 0x5eed_f12e,
                 fault,
             })),
             grids: Some(grids),
@@ -134,6 +187,7 @@ fn update(
     for id in &upd.removed {
         st.views.remove(id);
         st.images.remove(id);
+        st.detected.remove(id);
     }
     let frontiers = st
         .tracker
@@ -145,6 +199,7 @@ fn update(
             nav_point: f.nav_point,
             view_from: st.views.get(&f.id).copied().unwrap_or((agent, f.yaw_rad)),
             image: st.images.get(&f.id).cloned(),
+            detected: st.detected.get(&f.id).cloned().unwrap_or_default(),
         })
         .collect();
     let live = live_map.then(|| {
@@ -241,12 +296,20 @@ impl Actor for FrontierActor {
                         )
                         .ok()
                         .map(Arc::new);
+                        let mut guard = lock(&st);
+                        let detected = if img.is_some() {
+                            detect_classes(&guard, &frame, world.scene())
+                        } else {
+                            Vec::new()
+                        };
                         if let Some(img) = &img {
-                            lock(&st).images.insert(id, img.clone());
+                            guard.images.insert(id, img.clone());
+                            guard.detected.insert(id, detected.clone());
                         }
                         Ok(DriverEvent::FrontierImage {
                             frontier: id,
                             image: img,
+                            detected,
                         })
                     })
                     .await;

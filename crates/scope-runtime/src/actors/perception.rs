@@ -39,7 +39,7 @@ fn map_err(e: impl std::fmt::Display) -> ActorError {
 
 /// Categories from the scene, for the detector's noise model (which confuses and misses on
 /// top of the renderer's instance channel).
-struct SceneCategories<'a>(&'a SceneSpec);
+pub(crate) struct SceneCategories<'a>(pub(crate) &'a SceneSpec);
 
 impl CategoryLookup for SceneCategories<'_> {
     fn category(&self, id: InstanceId) -> Option<&str> {

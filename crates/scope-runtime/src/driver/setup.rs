@@ -108,6 +108,7 @@ pub(super) fn start_actors(
     );
     let frontiers = FrontierActor::new(
         i,
+        seed,
         cfg.clone(),
         spec.world.clone(),
         grids_sub,

@@ -115,6 +115,7 @@ impl Driver<'_> {
                 id: f.id,
                 position_xz: [f.nav_point.x, f.nav_point.z],
                 image: f.image.clone(),
+                detected: f.detected.clone(),
             })
             .collect();
         agent
@@ -194,16 +195,16 @@ impl Driver<'_> {
                         tracing::warn!(frontier = frontier.0, error = %e, "frontier snapshot failed");
                         renders.remove(&frontier);
                         agent
-                            .handle_render(id, None)
+                            .handle_render(id, None, Vec::new())
                             .map_err(|e| ActorError::Agent(e.to_string()))?;
                     }
                     Some(Done::Rendered(..)) | None => {}
                 },
                 ev = tokio::time::timeout(Duration::from_secs_f64(secs), self.inbox.recv()) => match ev {
-                    Ok(Some(DriverEvent::FrontierImage { frontier, image })) => {
+                    Ok(Some(DriverEvent::FrontierImage { frontier, image, detected })) => {
                         if let Some(id) = renders.remove(&frontier) {
                             agent
-                                .handle_render(id, image)
+                                .handle_render(id, image, detected)
                                 .map_err(|e| ActorError::Agent(e.to_string()))?;
                         }
                     }
