@@ -104,6 +104,7 @@ fn prompt_inputs() -> (Vec<MemorySnapshot>, Vec<FrontierInput>) {
             id: FrontierId(i),
             position_xz: [i as f32 * 3.0, 5.0],
             image: Some(img(3000 + u64::from(i))),
+            detected: Vec::new(),
         })
         .collect();
     (snaps, fronts)

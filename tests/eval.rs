@@ -442,7 +442,11 @@ fn nearest_frontier_runs_and_an_oracle_vlm_beats_a_weak_one() {
             .all(|r| r["vlm"]["calls"].get("potential").is_none()),
         "nearest-frontier makes no potential calls"
     );
-    // SR and the share of correct object choices, with 30-step subtasks.
+    // SR and the share of correct object choices over 12 episodes (100 subtasks) with 30-step
+    // subtasks at 96² (the two profiles run at once). Measured: oracle SR 67.0 with 100 % right
+    // choices, weak 48.0 and 83.3 %. Four episodes (34 subtasks) were too few: SR has a
+    // sampling error of about ±8 points there, and the oracle's margin swung from +14.7 to −5.9
+    // over small changes of the agent that moved where the weak profile's draws land.
     let run = |profile: &str| -> (f64, f64) {
         let out = tmp.path().join(profile);
         let set = format!("vlm.surrogate.profile=\"{profile}\"");
@@ -450,11 +454,17 @@ fn nearest_frontier_runs_and_an_oracle_vlm_beats_a_weak_one() {
             &out,
             &[
                 "--episodes",
-                "4",
+                "12",
                 "--set",
                 &set,
                 "--set",
                 "runtime.step_budget_min=30",
+                "--set",
+                "agent.image_width=96",
+                "--set",
+                "agent.image_height=96",
+                "--set",
+                "map.frontier.snapshot_size_px=96",
             ],
         );
         ok(&o);
@@ -470,12 +480,11 @@ fn nearest_frontier_runs_and_an_oracle_vlm_beats_a_weak_one() {
             100.0 * chosen.iter().filter(|c| **c).count() as f64 / chosen.len().max(1) as f64;
         (s["overall"]["sr"].as_f64().unwrap(), correct)
     };
-    let ((oracle_sr, oracle_ok), (weak_sr, weak_ok)) = (run("oracle"), run("weak"));
-    // SR over 34 subtasks has a sampling error of about ±8 points, and navigation noise on top:
-    // the oracle's 10-point SR margin shrank from 14.7 to 5.9 points over small changes of the
-    // agent (the weak profile's draws land differently), while its right-choice margin stayed
-    // about 20 points. SR must still favour the oracle; the direct measure of decisions that
-    // depend on the VLM is the share of right object choices, with a 10-point margin.
+    let ((oracle_sr, oracle_ok), (weak_sr, weak_ok)) = std::thread::scope(|sc| {
+        let oracle = sc.spawn(|| run("oracle"));
+        let weak = run("weak");
+        (oracle.join().unwrap(), weak)
+    });
     assert!(
         oracle_sr > weak_sr,
         "oracle SR {oracle_sr:.1} should beat weak SR {weak_sr:.1}"
@@ -483,6 +492,35 @@ fn nearest_frontier_runs_and_an_oracle_vlm_beats_a_weak_one() {
     assert!(
         oracle_ok >= weak_ok + 10.0,
         "oracle picks the right object {oracle_ok:.0}% of the time, weak {weak_ok:.0}%"
+    );
+}
+
+#[test]
+fn an_aeqa_run_reports_llm_match_and_the_ece_of_its_answers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("aeqa");
+    let (o, _) = eval(&out, &["--benchmark", "aeqa", "--episodes", "3"]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("LLM-Match"), "{stdout}");
+    assert!(stdout.contains("ECE of final answers"), "{stdout}");
+    let m: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let cal = &m["eqa_calibration"];
+    let (n, skipped) = (cal["n"].as_u64().unwrap(), cal["skipped"].as_u64().unwrap());
+    assert_eq!(n + skipped, 3, "{cal}");
+    let ece = cal["ece"].as_f64().unwrap();
+    assert!((0.0..=100.0).contains(&ece), "{ece}");
+    // The answered, marked questions are binned (those with a stated confidence).
+    let marked = m["marks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|x| !x.is_null())
+        .count() as u64;
+    assert!(
+        n <= marked && (marked == 0 || n > 0),
+        "{n} binned of {marked} marked: {m}"
     );
 }
 
