@@ -685,6 +685,12 @@ fn execute(
             m.unscored
         );
     }
+    if let Some(c) = &metrics.eqa_calibration {
+        println!(
+            "ECE of final answers {:.1} (n = {}, {} skipped: unanswered or unmarked)",
+            c.ece, c.n, c.skipped
+        );
+    }
     println!("results: {} (store {})", out.display(), db.display());
     if summary.failed.is_empty() {
         Ok(run_id.to_owned())

@@ -5,7 +5,8 @@
 //!   the final choices when there are GOAT subtasks ([`crate::metrics::goat_calibration`]).
 //! - A-EQA: the judge's mark of every answer ([`crate::judge`]), a blind answer for every
 //!   question the agent left unanswered ([`crate::blind`]) marked by the same judge, and
-//!   LLM-Match / LLM-SPL over both ([`crate::metrics::llm_match`]).
+//!   LLM-Match / LLM-SPL over both ([`crate::metrics::llm_match`]), and the ECE of the answers
+//!   (confidence against the judge's mark, [`crate::metrics::eqa_calibration`]).
 //!
 //! [`evaluate`] is `async` and takes the gateway and prompts from its caller: it never builds a
 //! runtime, so a daemon calls it from inside its own tokio runtime and the CLI wraps it in a
@@ -16,8 +17,8 @@
 use crate::blind::blind_answers;
 use crate::judge::{judge_answers, judge_blind_answers};
 use crate::metrics::{
-    Calibration, GoatMetrics, JudgedQuestion, LlmMatch, MetricsError, goat_calibration,
-    goat_metrics, llm_match,
+    Calibration, GoatMetrics, JudgedQuestion, LlmMatch, MetricsError, eqa_calibration,
+    goat_calibration, goat_metrics, llm_match,
 };
 use scope_core::ScopeConfig;
 use scope_runtime::record::{EpisodeRecord, SubtaskRecord};
@@ -29,8 +30,8 @@ use serde::{Deserialize, Serialize};
 /// Why an evaluation could not be computed.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
-    /// The ECE of the final choices failed (a recorded confidence outside [0, 100], or zero
-    /// bins).
+    /// The ECE of the final choices or answers failed (a recorded confidence outside [0, 100],
+    /// a judge mark outside 1..=5, or zero bins).
     #[error("ECE of the final choices: {0}")]
     Calibration(MetricsError),
     /// LLM-Match failed (a judge mark outside 1..=5).
@@ -56,6 +57,10 @@ pub struct Evaluation {
     pub calibration: Option<Calibration>,
     /// LLM-Match and LLM-SPL (with the blind fallbacks counted); `None` without questions.
     pub llm_match: Option<LlmMatch>,
+    /// ECE of the A-EQA final answers (confidence against the judge's mark as (s − 1)/4;
+    /// unanswered and unmarked questions skipped); `None` without questions.
+    #[serde(default)]
+    pub eqa_calibration: Option<Calibration>,
     /// The judge's mark of each question's answer; `None` when unanswered or the judge failed.
     pub marks: Vec<Option<u8>>,
     /// Answered questions the judge could not mark (scored 0).
@@ -157,6 +162,10 @@ pub async fn evaluate(
         .map(|(q, (m, b))| JudgedQuestion::from_record(q, *m, *b))
         .collect();
     out.llm_match = Some(llm_match(&judged).map_err(EvalError::LlmMatch)?);
+    out.eqa_calibration = Some(
+        eqa_calibration(&questions, &marks, cfg.eval.success_bins)
+            .map_err(EvalError::Calibration)?,
+    );
     out.unmarked = questions
         .iter()
         .zip(&marks)
@@ -208,6 +217,7 @@ mod tests {
             SubtaskEnd::Budget
         };
         r.chosen_correct = None;
+        r.final_confidence = answer.map(|_| 70.0);
         r
     }
 
@@ -265,6 +275,10 @@ mod tests {
         assert!((m.llm_match - 200.0 / 3.0).abs() < 1e-9, "{}", m.llm_match);
         assert_eq!((ev.unmarked, ev.blind_failed, ev.blind_unmarked), (0, 0, 0));
         assert_eq!(ev.calibration, None);
+        // The answered question (confidence 70, mark 5: correctness 1) is the one binned.
+        let cal = ev.eqa_calibration.clone().unwrap();
+        assert_eq!((cal.n, cal.skipped), (1, 2));
+        assert!((cal.ece - 30.0).abs() < 1e-9, "{}", cal.ece);
         // Blind calls went through the gateway and were accounted under their own kind.
         let stats = gateway.stats();
         assert_eq!(stats.per_kind[&CallKind::BlindAnswer].calls, 2);

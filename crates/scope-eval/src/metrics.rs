@@ -22,6 +22,14 @@ pub enum MetricsError {
     /// A judge mark outside 1..=5.
     #[error("LLM-Match mark {0} is outside 1..=5")]
     BadMark(u8),
+    /// A graded correctness that is not a finite number in [0, 1].
+    #[error("correctness {value} at index {index} is not in [0, 1]")]
+    BadCorrectness {
+        /// Index of the value.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
     /// A confidence that is not a finite number in [0, 100].
     #[error("confidence {value} at index {index} is not in [0, 100]")]
     BadConfidence {
@@ -289,6 +297,22 @@ pub fn ece(
     correct: &[bool],
     bins: usize,
 ) -> Result<Calibration, MetricsError> {
+    let graded: Vec<f64> = correct.iter().map(|&ok| f64::from(u8::from(ok))).collect();
+    ece_graded(confidences_pct, &graded, bins)
+}
+
+/// As [`ece`], with graded correctness: each choice is right by `correctness` in [0, 1] (an
+/// A-EQA answer by its LLM-Match score (s − 1)/4, METHOD.md §10), acc(B) the bin's mean of it.
+/// With 0/1 values this is [`ece`].
+///
+/// # Errors
+/// As [`ece`]; [`MetricsError::BadCorrectness`] for a correctness outside [0, 1].
+pub fn ece_graded(
+    confidences_pct: &[f64],
+    correctness: &[f64],
+    bins: usize,
+) -> Result<Calibration, MetricsError> {
+    let correct = correctness;
     if bins == 0 {
         return Err(MetricsError::NoBins);
     }
@@ -300,18 +324,19 @@ pub fn ece(
     }
     let mut count = vec![0u32; bins];
     let mut conf_sum = vec![0.0f64; bins];
-    let mut right = vec![0u32; bins];
+    let mut right = vec![0.0f64; bins];
     for (index, (&c, &ok)) in confidences_pct.iter().zip(correct).enumerate() {
         if !c.is_finite() || !(0.0..=100.0).contains(&c) {
             return Err(MetricsError::BadConfidence { index, value: c });
+        }
+        if !ok.is_finite() || !(0.0..=1.0).contains(&ok) {
+            return Err(MetricsError::BadCorrectness { index, value: ok });
         }
         // Truncation is the binning; 100 % goes into the last bin.
         let b = ((c / 100.0 * bins as f64) as usize).min(bins - 1);
         count[b] += 1;
         conf_sum[b] += c;
-        if ok {
-            right[b] += 1;
-        }
+        right[b] += ok;
     }
     let n = confidences_pct.len();
     let width = 100.0 / bins as f64;
@@ -325,7 +350,7 @@ pub fn ece(
         } else {
             let k = f64::from(count[b]);
             let mean_conf = conf_sum[b] / k;
-            let acc = 100.0 * f64::from(right[b]) / k;
+            let acc = 100.0 * right[b] / k;
             cal.ece += f64::from(count[b]) / n as f64 * (acc - mean_conf).abs();
             (Some(mean_conf), Some(acc))
         };
@@ -365,6 +390,38 @@ pub fn goat_calibration(
         }
     }
     let mut cal = ece(&conf, &correct, bins)?;
+    cal.skipped = skipped;
+    Ok(cal)
+}
+
+/// ECE of the A-EQA final answers: each answered question's `final_confidence` against its
+/// judge mark as correctness (s − 1)/4 (METHOD.md §10; `marks` in record order of the
+/// questions). Questions without an answer, a confidence or a mark are skipped and counted.
+///
+/// # Errors
+/// As [`ece_graded`]; [`MetricsError::BadMark`] for a mark outside 1..=5.
+pub fn eqa_calibration(
+    questions: &[SubtaskRecord],
+    marks: &[Option<u8>],
+    bins: usize,
+) -> Result<Calibration, MetricsError> {
+    let mut conf = Vec::new();
+    let mut correct = Vec::new();
+    let mut skipped = 0;
+    for (q, m) in questions
+        .iter()
+        .filter(|r| r.goal_type == GoalKindTag::Question)
+        .zip(marks)
+    {
+        match (q.answer.as_ref(), q.final_confidence, m) {
+            (Some(_), Some(c), Some(mark)) => {
+                conf.push(f64::from(c));
+                correct.push(llm_match_score(*mark)? / 100.0);
+            }
+            _ => skipped += 1,
+        }
+    }
+    let mut cal = ece_graded(&conf, &correct, bins)?;
     cal.skipped = skipped;
     Ok(cal)
 }
@@ -610,6 +667,45 @@ pub(crate) mod tests {
         let ok: Vec<bool> = (0..10).map(|i| i < 7).collect();
         close(ece(&c, &ok, 10).unwrap().ece, 0.0);
         assert_eq!(ece(&[], &[], 10).unwrap().ece, 0.0);
+    }
+
+    #[test]
+    fn graded_ece_and_the_eqa_answers() {
+        // Two answers at 80 % (bin 8): marks 5 and 3 → correctness 1 and 0.5, acc 75 %;
+        // one at 20 % (bin 2) with mark 1 → 0. ECE = 2/3·|75 − 80| + 1/3·|0 − 20| = 10.
+        let cal = ece_graded(&[80.0, 80.0, 20.0], &[1.0, 0.5, 0.0], 10).unwrap();
+        close(cal.ece, 10.0);
+        // 0/1 correctness is the plain ECE.
+        let c = [95.0, 100.0, 25.0];
+        close(
+            ece_graded(&c, &[1.0, 0.0, 1.0], 10).unwrap().ece,
+            ece(&c, &[true, false, true], 10).unwrap().ece,
+        );
+        assert!(matches!(
+            ece_graded(&[50.0], &[1.5], 10),
+            Err(MetricsError::BadCorrectness { index: 0, .. })
+        ));
+        let q = |answer: Option<&str>, conf: Option<f32>| {
+            let mut r = rec(GoalKindTag::Question, None, None, None);
+            r.answer = answer.map(str::to_owned);
+            r.final_confidence = conf;
+            r
+        };
+        let qs = vec![
+            q(Some("blue"), Some(80.0)),
+            q(Some("red"), Some(80.0)),
+            q(Some("a sofa"), Some(20.0)),
+            q(None, None),
+            q(Some("unmarked"), Some(90.0)),
+        ];
+        let marks = [Some(5), Some(3), Some(1), Some(4), None];
+        let cal = eqa_calibration(&qs, &marks, 10).unwrap();
+        assert_eq!((cal.n, cal.skipped), (3, 2));
+        close(cal.ece, 10.0);
+        assert!(matches!(
+            eqa_calibration(&qs[..1], &[Some(9)], 10),
+            Err(MetricsError::BadMark(9))
+        ));
     }
 
     #[test]
