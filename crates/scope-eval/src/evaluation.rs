@@ -150,7 +150,7 @@ pub async fn evaluate(
     if questions.is_empty() {
         return Ok(out);
     }
-    let judge = Sampling::judge(&cfg.vlm);
+    let judge = Sampling::judge(&cfg.vlm).with_model(&cfg.eval.judge.model);
     let asks = cfg.eval.judge_max_asks;
     let marks = judge_answers(gateway, prompts, &judge, &questions, asks).await;
     let blind = Sampling::blind(&cfg.vlm);

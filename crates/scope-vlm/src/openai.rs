@@ -144,7 +144,11 @@ impl OpenAiBackend {
             }
         }
         Ok(ChatRequest {
-            model: self.model.clone(),
+            model: req
+                .sampling
+                .model
+                .clone()
+                .unwrap_or_else(|| self.model.clone()),
             messages: vec![ChatMessage {
                 role: "user".into(),
                 content: MessageContent::Parts(parts),
@@ -403,6 +407,7 @@ mod tests {
                 top_p: 0.95,
                 max_tokens: 64,
                 seed: Some(5),
+                model: None,
             },
             grounding: Grounding::default(),
         }
@@ -460,6 +465,14 @@ mod tests {
         // Without send_grounding no extension field is sent.
         let b2 = backend(&srv.url, 5.0, false);
         assert!(b2.body(&request()).unwrap().scope.is_none());
+        // A request with its own model (the answer judge's) names it; an empty name does not.
+        let mut judged = request();
+        judged.sampling = judged.sampling.with_model("gpt-4-1106-preview");
+        assert_eq!(b2.body(&judged).unwrap().model, "gpt-4-1106-preview");
+        assert_ne!(judged.hash(), request().hash());
+        judged.sampling = judged.sampling.with_model("");
+        assert_eq!(b2.body(&judged).unwrap().model, "m-1");
+        assert_eq!(judged.hash(), request().hash());
     }
 
     #[tokio::test]

@@ -236,9 +236,20 @@ pub struct Sampling {
     pub max_tokens: u32,
     /// Sampling seed, when the server supports one.
     pub seed: Option<u64>,
+    /// The model to ask instead of the backend's (the answer judge has its own); `None`: the
+    /// backend's model.
+    #[serde(default)]
+    pub model: Option<String>,
 }
 
 impl Sampling {
+    /// This sampling sent to `model` instead of the backend's model (an empty name keeps the
+    /// backend's).
+    pub fn with_model(mut self, model: &str) -> Self {
+        self.model = (!model.is_empty()).then(|| model.to_owned());
+        self
+    }
+
     /// Navigation-call sampling from `[vlm]`.
     pub fn navigation(cfg: &scope_core::config::VlmConfig) -> Self {
         Self {
@@ -246,6 +257,7 @@ impl Sampling {
             top_p: cfg.top_p,
             max_tokens: cfg.max_tokens,
             seed: None,
+            model: None,
         }
     }
 
@@ -262,6 +274,7 @@ impl Sampling {
             top_p: 1.0,
             max_tokens: cfg.max_tokens,
             seed: Some(cfg.judge_seed),
+            model: None,
         }
     }
 }
@@ -273,6 +286,7 @@ impl Default for Sampling {
             top_p: 0.95,
             max_tokens: 4096,
             seed: None,
+            model: None,
         }
     }
 }
@@ -460,7 +474,19 @@ impl VlmRequest {
 
     /// The cassette key: kind, sampling, every text, every image's content digest, grounding.
     pub fn hash(&self) -> RequestHash {
-        self.hash_with(|h, img| h.update(img.content_digest()))
+        let base = self.hash_with(|h, img| h.update(img.content_digest()));
+        // A model override names who answers: a cassette must not replay one model's answers
+        // for another. Without one the hash is what it always was.
+        match &self.sampling.model {
+            None => base,
+            Some(m) => {
+                let mut h = Sha256::new();
+                h.update(base.0);
+                h.update(b"model");
+                h.update(m.as_bytes());
+                RequestHash(h.finalize().into())
+            }
+        }
     }
 
     /// A key that names images by id instead of content: the same on both sides of the HTTP

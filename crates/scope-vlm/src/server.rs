@@ -139,6 +139,8 @@ pub fn request_from_wire(body: &ChatRequest) -> Result<VlmRequest, String> {
             top_p: body.top_p.unwrap_or(d.top_p),
             max_tokens: body.max_tokens.unwrap_or(d.max_tokens),
             seed: body.seed,
+            // The surrogate answers whatever model is asked for (its key names no model).
+            model: None,
         },
         grounding: ext.grounding.clone(),
     })

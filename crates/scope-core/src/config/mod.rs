@@ -36,7 +36,7 @@ pub use method::{
 };
 pub use overrides::{Override, RUN_OVERRIDABLE, parse_override, run_may_set};
 pub use runtime::{RuntimeConfig, RuntimeFaultConfig, Schedule, TransportConfig};
-pub use service::{DEFAULT_VARIANTS_DIR, DaemonConfig, EvalConfig, TelemetryConfig};
+pub use service::{DEFAULT_VARIANTS_DIR, DaemonConfig, EvalConfig, JudgeConfig, TelemetryConfig};
 pub use vlm::{
     CassetteMode, FaultConfig, GatewayConfig, ModelPrice, NoiseProfile, NoiseProfileKind,
     OpenAiConfig, SurrogateConfig, VlmBackendKind, VlmConfig, VlmImageFormat,

@@ -32,6 +32,26 @@ pub struct EvalConfig {
     /// built-in variants only. The default `config/variants` may be missing (then: built-ins);
     /// any other directory must exist. The operator's setting: a run cannot change it.
     pub variants_dir: String,
+    /// The A-EQA answer judge (`[eval.judge]`).
+    pub judge: JudgeConfig,
+}
+
+/// The answer judge of A-EQA (METHOD.md §10, §14).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JudgeConfig {
+    /// The model the judge asks (the reference judge: `gpt-4-1106-preview`); empty: the
+    /// navigation model of `[vlm]`. Sent only by the `openai` backend. The operator's setting: a
+    /// run cannot change which model the operator's key pays for.
+    pub model: String,
+}
+
+impl Default for JudgeConfig {
+    fn default() -> Self {
+        Self {
+            model: "gpt-4-1106-preview".to_owned(),
+        }
+    }
 }
 
 impl Default for EvalConfig {
@@ -43,6 +63,7 @@ impl Default for EvalConfig {
             min_calls_for_failure_ratio: 20,
             max_breaker_open_s: 300.0,
             variants_dir: DEFAULT_VARIANTS_DIR.to_owned(),
+            judge: JudgeConfig::default(),
         }
     }
 }

@@ -213,7 +213,11 @@ impl Gateway {
         let span = tracing::info_span!(
             "vlm.call",
             gen_ai.operation.name = "chat",
-            gen_ai.request.model = self.backend.model(),
+            gen_ai.request.model = req
+                .sampling
+                .model
+                .as_deref()
+                .unwrap_or(self.backend.model()),
             gen_ai.response.model = tracing::field::Empty,
             gen_ai.response.finish_reasons = tracing::field::Empty,
             gen_ai.usage.input_tokens = tracing::field::Empty,

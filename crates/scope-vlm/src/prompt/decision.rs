@@ -140,6 +140,7 @@ impl Prompt for DecisionGoatPrompt {
         let (fronts, fg) = frontiers_ctx(&self.frontiers, images);
         let ctx = json!({
             "goal": goal, "forward": forward, "snapshots": snaps, "frontiers": fronts,
+            "scored": self.frontiers.iter().any(|f| f.score.is_some()),
             "note": self.note.clone().unwrap_or_default(),
         });
         let g = Grounding {
@@ -163,6 +164,7 @@ impl Prompt for DecisionEqaPrompt {
         let ctx = json!({
             "question": self.question, "forward": forward, "snapshots": snaps,
             "frontiers": fronts, "note": self.note.clone().unwrap_or_default(),
+            "scored": self.frontiers.iter().any(|f| f.score.is_some()),
         });
         let g = Grounding {
             snapshots: sg,

@@ -1,6 +1,7 @@
 //! Unit tests of template loading and rendering.
 
 use super::*;
+use crate::request::{GoalKind, ImageId};
 
 fn texts(r: &VlmRequest) -> String {
     r.parts
@@ -120,4 +121,97 @@ fn text_that_looks_like_a_marker_stays_text() {
     };
     let r = set.request(&p, Sampling::default()).unwrap();
     assert_eq!(r.image_count(), 0);
+}
+
+#[test]
+fn decision_wording_carries_what_the_reference_tells_the_model() {
+    let set = PromptSet::embedded().unwrap();
+    let img = |id| std::sync::Arc::new(Image::reference(ImageId(id)));
+    let scored = vec![FrontierView {
+        image: Some(img(2)),
+        description: None,
+        score: Some(3.25),
+    }];
+    let unscored = vec![FrontierView {
+        score: None,
+        ..scored[0].clone()
+    }];
+    let goat = |goal: Goal, frontiers: Vec<FrontierView>| {
+        let p = DecisionGoatPrompt {
+            goal,
+            forward: None,
+            snapshots: Vec::new(),
+            frontiers,
+            note: None,
+        };
+        texts(&set.request(&p, Sampling::default()).unwrap())
+    };
+    // Object goals are asked as the reference asks them.
+    let t = goat(Goal::object("dining_table"), scored.clone());
+    assert!(t.contains("Can you find the dining table?"), "{t}");
+    // The caveat on detected names and a worked answer.
+    assert!(t.contains("can be wrong"), "{t}");
+    assert!(
+        t.contains("For example") && t.contains("Snapshot 2, Object 1"),
+        "{t}"
+    );
+    // Scores are described where some are shown, and not at all where none are (3dmem,
+    // nearest-frontier).
+    assert!(t.contains("potential score from 1.00"), "{t}");
+    let bare = goat(Goal::object("dining_table"), unscored.clone());
+    assert!(!bare.to_lowercase().contains("score"), "{bare}");
+    // Description goals name the category and ask for both.
+    let desc = Goal {
+        kind: GoalKind::Description,
+        category: "chair".into(),
+        description: Some("the red chair by the window".into()),
+        image: None,
+        instance: None,
+        question: None,
+    };
+    let t = goat(desc, unscored.clone());
+    assert!(t.contains("Can you find the chair described as"), "{t}");
+    assert!(t.contains("must be a chair and fit every detail"), "{t}");
+    // A-EQA: the same caveat, example and score rule.
+    let eqa = |frontiers: Vec<FrontierView>| {
+        let p = DecisionEqaPrompt {
+            question: "What colour is the sofa?".into(),
+            answer: None,
+            answer_instances: Vec::new(),
+            forward: None,
+            snapshots: Vec::new(),
+            frontiers,
+            note: None,
+        };
+        texts(&set.request(&p, Sampling::default()).unwrap())
+    };
+    let t = eqa(scored);
+    assert!(
+        t.contains("can be wrong") && t.contains("For example"),
+        "{t}"
+    );
+    assert!(t.contains("potential score"), "{t}");
+    assert!(!eqa(unscored).to_lowercase().contains("score"));
+}
+
+#[test]
+fn the_judge_gets_a_rubric_for_every_mark() {
+    let set = PromptSet::embedded().unwrap();
+    let p = JudgePrompt {
+        question: "What colour is the bed?".into(),
+        reference: "blue".into(),
+        extra_answers: vec!["navy".into()],
+        candidate: "dark blue".into(),
+    };
+    let t = texts(&set.request(&p, Sampling::default()).unwrap());
+    for mark in [
+        "5 - correct",
+        "4 - mostly correct",
+        "3 - partly correct",
+        "2 - mostly wrong",
+        "1 - wrong",
+    ] {
+        assert!(t.contains(mark), "{mark} not in {t}");
+    }
+    assert!(t.contains("Also acceptable: navy") && t.contains("Answer to grade: dark blue"));
 }
