@@ -89,6 +89,7 @@ fn prompt_inputs() -> (Vec<MemorySnapshot>, Vec<FrontierInput>) {
     let img = |id| Arc::new(Image::reference(ImageId(id)));
     let snaps = (0..20)
         .map(|s| MemorySnapshot {
+            view_point_xz: [0.0, 0.0],
             image: img(1000 + s),
             objects: (0..4)
                 .map(|o| MemoryObjectView {

@@ -511,6 +511,14 @@ fn an_aeqa_run_reports_llm_match_and_the_ece_of_its_answers() {
     assert_eq!(n + skipped, 3, "{cal}");
     let ece = cal["ece"].as_f64().unwrap();
     assert!((0.0..=100.0).contains(&ece), "{ece}");
+    // Generated questions know their evidence: LLM-SPL has a d_gt for each (METHOD.md §10).
+    let lm = &m["llm_match"];
+    assert_eq!(lm["without_d_gt"].as_u64(), Some(0), "{lm}");
+    assert!(lm["llm_spl"].as_f64().unwrap() <= lm["llm_match"].as_f64().unwrap() + 1e-9);
+    let rows = lines(&out.join("subtasks.jsonl"));
+    assert!(rows.iter().all(|r| r["d_gt_m"].as_f64().is_some()), "a question without d_gt");
+    // Questions are not GOAT subtasks: their evidence points judge no success.
+    assert!(rows.iter().all(|r| r["success"].is_null() && r["spl"].is_null()));
     // The answered, marked questions are binned (those with a stated confidence).
     let marked = m["marks"]
         .as_array()

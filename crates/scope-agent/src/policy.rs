@@ -33,6 +33,9 @@ pub struct MemoryObjectView {
 pub struct MemorySnapshot {
     /// The snapshot image (VLM resolution).
     pub image: Arc<Image>,
+    /// The floor point `(x, z)` its frame was taken from (metres, habitat frame): where an
+    /// A-EQA agent walks to before answering from it.
+    pub view_point_xz: [f32; 2],
     /// Its objects.
     pub objects: Vec<MemoryObjectView>,
 }
@@ -242,10 +245,12 @@ mod tests {
         let img = Arc::new(Image::reference(ImageId(1)));
         let snaps = vec![
             MemorySnapshot {
+                view_point_xz: [0.0, 0.0],
                 image: img.clone(),
                 objects: vec![obj(1, "bed"), obj(2, "lamp")],
             },
             MemorySnapshot {
+                view_point_xz: [0.0, 0.0],
                 image: img.clone(),
                 objects: vec![obj(3, "sink")],
             },

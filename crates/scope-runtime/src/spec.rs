@@ -129,8 +129,9 @@ pub struct SubtaskSpec {
     pub kind: GoalKindTag,
     /// The goal.
     pub goal: SubtaskGoal,
-    /// Floor points from which the goal counts as reached (metres, habitat frame); empty for
-    /// A-EQA questions.
+    /// Floor points from which the goal counts as reached (metres, habitat frame); for A-EQA
+    /// questions, the points the evidence is seen from, which give LLM-SPL its d_gt (no
+    /// success is judged against them).
     pub view_points: Vec<Point3>,
     /// Step budget.
     pub budget: u32,
@@ -214,23 +215,48 @@ pub fn goat_episodes(
         .collect()
 }
 
-fn question_subtask(q: &EqaQuestion, cfg: &ScopeConfig) -> SubtaskSpec {
+/// Floor points the evidence of a question is seen from: for each answer instance the world
+/// knows, the navigable points nearest to below its centre and just off each side of its box
+/// (metres, habitat frame, at the floor height `floor_y`). LLM-SPL's d_gt is the geodesic from
+/// the start to the nearest of them; empty when the world knows none (real A-EQA questions
+/// name no evidence object in our worlds).
+fn evidence_points(world: &dyn World, instances: &[InstanceId], floor_y: f32) -> Vec<Point3> {
+    let mut out: Vec<Point3> = Vec::new();
+    for id in instances {
+        let Ok(o) = world.object(*id) else {
+            continue;
+        };
+        let (hx, hz) = (o.extent_m[0] / 2.0 + 0.25, o.extent_m[2] / 2.0 + 0.25);
+        let c = o.center;
+        for (dx, dz) in [(0.0, 0.0), (hx, 0.0), (-hx, 0.0), (0.0, hz), (0.0, -hz)] {
+            if let Ok(p) = world.snap_point(&Point3::new(c.x + dx, floor_y, c.z + dz))
+                && !out.iter().any(|q| (q - p).norm() < 1e-3)
+            {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+fn question_subtask(q: &EqaQuestion, world: &dyn World, cfg: &ScopeConfig) -> SubtaskSpec {
+    let answer_instances: Vec<InstanceId> = q
+        .object_id
+        .as_deref()
+        .and_then(instance_of_object_id)
+        .into_iter()
+        .collect();
     SubtaskSpec {
         index: 0,
         kind: GoalKindTag::Question,
+        view_points: evidence_points(world, &answer_instances, q.start.position.y),
         goal: SubtaskGoal::Question {
             question: q.question.clone(),
             answer: q.answer.clone(),
             extra_answers: q.extra_answers.clone(),
             category: q.category.clone(),
-            answer_instances: q
-                .object_id
-                .as_deref()
-                .and_then(instance_of_object_id)
-                .into_iter()
-                .collect(),
+            answer_instances,
         },
-        view_points: Vec::new(),
         budget: cfg.runtime.aeqa_step_budget,
     }
 }
@@ -289,7 +315,7 @@ pub fn generated(
                             q.id.0.clone(),
                             scene.clone(),
                             q.start,
-                            vec![question_subtask(q, cfg)],
+                            vec![question_subtask(q, world.as_ref(), cfg)],
                             world.clone(),
                         )
                     })
@@ -432,7 +458,7 @@ pub fn from_dataset(
                         scene: q.scene.0.clone(),
                         benchmark,
                         start: q.start,
-                        subtasks: vec![question_subtask(&q, cfg)],
+                        subtasks: vec![question_subtask(&q, world.as_ref(), cfg)],
                         world,
                     });
                 }

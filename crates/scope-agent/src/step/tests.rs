@@ -16,6 +16,7 @@ fn input(n_frontiers: u32, images: bool) -> StepInput {
         agent_yaw_rad: 0.0,
         forward: Some(img(1)),
         snapshots: vec![MemorySnapshot {
+            view_point_xz: [0.0, 0.0],
             image: img(10),
             objects: vec![
                 MemoryObjectView {

@@ -211,7 +211,12 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
                     })
                 })
                 .collect();
-            Some(MemorySnapshot { image, objects })
+            let eye = st.memory.frame(s.frame)?.world_from_camera.translation;
+            Some(MemorySnapshot {
+                image,
+                view_point_xz: [eye.x, eye.z],
+                objects,
+            })
         })
         .collect();
     Ok(Some(DriverEvent::Perceived {

@@ -7,7 +7,7 @@ use super::record::decision_row;
 use super::setup::gone;
 use crate::messages::{Geodesic, Hop, Move, Moved, PlanHop, PlanTarget, RenderGoal};
 use crate::record::{SubtaskEnd, SubtaskRecord, VlmUsage};
-use crate::spec::{SubtaskGoal, SubtaskSpec};
+use crate::spec::{GoalKindTag, SubtaskGoal, SubtaskSpec};
 use crate::supervise::{ActorError, guarded};
 use scope_agent::step::{Agent, EndReason, EqaTask, StepOutcome, Task};
 use scope_core::frame::yaw_towards;
@@ -147,9 +147,17 @@ impl Driver<'_> {
         let mut answer = None;
         let mut progress: Option<(FrontierId, f32, u32)> = None;
         let mut last_map: Option<Arc<crate::live::LiveMap>> = None;
+        // A-EQA: the observation point of the snapshot the answer came from, while the agent
+        // walks there before answering (METHOD.md §14; the walk counts in the path).
+        let mut observing: Option<Point3> = None;
         let end = loop {
             if steps >= sub.budget {
-                break SubtaskEnd::Budget;
+                // An answer already given stands; the walk to its view point was cut short.
+                break if answer.is_some() {
+                    SubtaskEnd::Answered
+                } else {
+                    SubtaskEnd::Budget
+                };
             }
             guarded("driver", || self.fault.check("driver", self.step))?;
             // Every await of the step runs in its span; the slot lends it to the stream loops
@@ -165,7 +173,7 @@ impl Driver<'_> {
                 index: self.spec.index,
             });
             let mut target_object = committed.map(|c| c.0);
-            if committed.is_some() {
+            if committed.is_some() || observing.is_some() {
                 last_map = self.publish_map(agent, &obs, sub, &traj).or(last_map);
             } else {
                 let rep = self
@@ -237,16 +245,29 @@ impl Driver<'_> {
                         target_object = Some(instance);
                     }
                     StepOutcome::Answer {
+                        snapshot,
                         answer: a,
                         confidence,
                         forced,
-                        ..
                     } => {
                         answer = Some(a);
                         final_conf = confidence;
                         forced_final = forced;
-                        self.step += 1;
-                        break SubtaskEnd::Answered;
+                        let near = cfg.map.planning.observe_distance_aeqa_m;
+                        let point = obs
+                            .snapshots
+                            .get(snapshot)
+                            .map(|s| {
+                                Point3::new(s.view_point_xz[0], self.pos.y, s.view_point_xz[1])
+                            })
+                            .filter(|p| (p - self.pos).norm() > near);
+                        match point {
+                            Some(p) => observing = Some(p),
+                            None => {
+                                self.step += 1;
+                                break SubtaskEnd::Answered;
+                            }
+                        }
                     }
                     StepOutcome::End(EndReason::AttemptsExhausted) => {
                         self.step += 1;
@@ -259,6 +280,28 @@ impl Driver<'_> {
                     StepOutcome::End(EndReason::RejectedAtLimit) => {
                         self.step += 1;
                         break SubtaskEnd::RejectedAtLimit;
+                    }
+                }
+            }
+            if let Some(point) = observing {
+                let near = cfg.map.planning.observe_distance_aeqa_m;
+                match self
+                    .plan(PlanTarget::Point(point))
+                    .instrument(span.clone())
+                    .await?
+                {
+                    // Nowhere nearer to go on the agent's map: it answers from where it stands.
+                    None => {
+                        self.step += 1;
+                        break SubtaskEnd::Answered;
+                    }
+                    Some(hop) => {
+                        let moved = self.go(&hop, &mut traj).instrument(span.clone()).await?;
+                        path_m += moved;
+                        if (point - self.pos).norm() <= near || moved < 0.05 {
+                            self.step += 1;
+                            break SubtaskEnd::Answered;
+                        }
                     }
                 }
             }
@@ -287,23 +330,25 @@ impl Driver<'_> {
             }
             self.step += 1;
         };
-        let (final_d, success, spl) = if sub.view_points.is_empty() {
-            (None, None, None)
-        } else {
-            let fd = self.geodesic(&sub.view_points).await?;
-            match d_gt {
-                None => (fd, None, None),
-                Some(dg) => {
-                    let ok = fd.is_some_and(|d| d < cfg.runtime.success_distance_m);
-                    let spl = if ok {
-                        f64::from(dg) / f64::from(dg.max(path_m)).max(1e-9)
-                    } else {
-                        0.0
-                    };
-                    (fd, Some(ok), Some(if dg <= 0.0 && ok { 1.0 } else { spl }))
+        // Success and SPL are GOAT's; a question's view points only give LLM-SPL its d_gt.
+        let (final_d, success, spl) =
+            if sub.view_points.is_empty() || sub.kind == GoalKindTag::Question {
+                (None, None, None)
+            } else {
+                let fd = self.geodesic(&sub.view_points).await?;
+                match d_gt {
+                    None => (fd, None, None),
+                    Some(dg) => {
+                        let ok = fd.is_some_and(|d| d < cfg.runtime.success_distance_m);
+                        let spl = if ok {
+                            f64::from(dg) / f64::from(dg.max(path_m)).max(1e-9)
+                        } else {
+                            0.0
+                        };
+                        (fd, Some(ok), Some(if dg <= 0.0 && ok { 1.0 } else { spl }))
+                    }
                 }
-            }
-        };
+            };
         let (goal, goal_instances, reference) = match &sub.goal {
             SubtaskGoal::Goat {
                 category,
