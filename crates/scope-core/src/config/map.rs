@@ -205,6 +205,12 @@ pub struct SnapshotConfig {
     pub image_size: u32,
     /// Lloyd iterations of each 2-means split.
     pub kmeans_iterations: u32,
+    /// Snapshots persist across the steps of an episode (as 3D-Mem's clustering): objects stay
+    /// on their snapshot's frame, only objects without one are clustered, a group prefers a frame
+    /// that already backs a snapshot and joins that snapshot, so no two snapshots share a frame.
+    /// `false`: every step clusters all objects from scratch (two groups may then land on one
+    /// frame, and snapshots may move between frames from step to step).
+    pub incremental: bool,
 }
 
 impl Default for SnapshotConfig {
@@ -212,6 +218,7 @@ impl Default for SnapshotConfig {
         Self {
             image_size: 360,
             kmeans_iterations: 10,
+            incremental: true,
         }
     }
 }
