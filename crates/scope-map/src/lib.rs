@@ -13,7 +13,8 @@
 //! - [`detection`]: detections from the renderer's instance channel through a configurable noise
 //!   model, back-projected to 3D.
 //! - [`objects`]: object memory (one object per instance: merged points, class votes, frames).
-//! - [`snapshots`]: memory snapshots by bisecting 2-means, images kept at the VLM resolution.
+//! - [`snapshots`]: memory snapshots by bisecting 2-means, kept from step to step of an episode
+//!   ([`SnapshotMemory`]: one snapshot per frame), images kept at the VLM resolution.
 //! - [`topdown`]: the top-down map image (occupancy, explored, frontiers with ids, objects,
 //!   trajectory, an optional scalar layer).
 //!
@@ -42,5 +43,5 @@ pub use frontier::{Frontier, FrontierId, FrontierTracker, FrontierUpdate, Fronti
 pub use grid::{Cell, GridWindow};
 pub use objects::{FrameId, FrameRecord, MemoryObject, ObjectMemory};
 pub use planning::{Path, PlanError, PlanningGrid};
-pub use snapshots::{Snapshot, cluster_snapshots, downscale_rgb};
+pub use snapshots::{Snapshot, SnapshotMemory, cluster_snapshots, downscale_rgb};
 pub use volume::{FreeSpaceMap, IntegrateStats, OccupancyGrid};
