@@ -20,7 +20,9 @@ use scope_core::config::ScopeConfig;
 use scope_core::{InstanceId, Point3};
 use scope_map::detection::CategoryLookup;
 use scope_map::objects::FrameId;
-use scope_map::{Detector, FreeSpaceMap, ObjectMemory, OccupancyGrid, PlanningGrid};
+use scope_map::{
+    Detector, FreeSpaceMap, ObjectMemory, OccupancyGrid, PlanningGrid, SnapshotMemory,
+};
 use scope_sim::scene::SceneSpec;
 use scope_sim::sim_world::SimWorld;
 use scope_vlm::Image;
@@ -55,6 +57,7 @@ struct State {
     map: FreeSpaceMap,
     detector: Detector,
     memory: ObjectMemory,
+    snapshots: SnapshotMemory,
     rng: ChaCha8Rng,
     frame_images: BTreeMap<FrameId, Arc<Image>>,
     planning: Option<PlanningGrid>,
@@ -106,6 +109,7 @@ impl PerceptionActor {
             episode,
             detector: Detector::new(&cfg.map.detection),
             memory: ObjectMemory::new(cfg.map.detection.point_grid_m),
+            snapshots: SnapshotMemory::new(),
             rng: ChaCha8Rng::seed_from_u64(cfg.map.detection.seed ^ seed),
             cfg,
             world,
@@ -195,7 +199,9 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     let occ = st.map.occupancy(&agent);
     publish_grid(&st.grids, &occ, st.episode, h.step, &agent)?;
     st.planning = Some(PlanningGrid::build(&occ, &st.cfg.map.planning));
-    let snapshots = scope_map::snapshots::cluster_snapshots(&st.memory, &st.cfg.map.snapshot)
+    let snapshots = st
+        .snapshots
+        .update(&st.memory, &st.cfg.map.snapshot)
         .into_iter()
         .filter_map(|s| {
             let image = st.frame_images.get(&s.frame)?.clone();
