@@ -199,7 +199,8 @@ def bridge_factory(
         if b.proc.poll() is None or b.client.node is not None:
             b.stop(expect_code=None)
     left = iox_env.wait_clean()
-    assert not left, f"iceoryx2 files left behind: {left}"
+    owners = [Path(p).read_text(errors="replace")[:200] for p in left if p.endswith("node.details")]
+    assert not left, f"iceoryx2 files left behind: {left}; their nodes: {owners}"
 
 
 @pytest.fixture()

@@ -15,6 +15,7 @@ answers with an error status, :class:`BridgeTimeout` when it does not answer in 
 from __future__ import annotations
 
 import ctypes
+import gc
 import itertools
 import os
 import time
@@ -188,12 +189,12 @@ class BridgeClient:
 
     @staticmethod
     def _open_retry(deadline: float, fn: Any) -> Any:
-        last: Optional[BaseException] = None
+        last = ""
         while True:
             try:
                 return fn()
             except Exception as e:  # DoesNotExist until the server has created it
-                last = e
+                last = f"{type(e).__name__}: {e}"  # not the exception: its frames hold ports
             if time.monotonic() >= deadline:
                 raise BridgeTimeout(
                     int(Status.INTERNAL), f"the bridge's services did not appear in time: {last}"
@@ -213,8 +214,11 @@ class BridgeClient:
         *,
         protocol: int = PROTOCOL_VERSION,
         timeout: Optional[float] = None,
+        notify: bool = True,
     ) -> Reply:
-        """Sends raw payload bytes under a header; returns the reply whatever its status."""
+        """Sends raw payload bytes under a header; returns the reply whatever its status.
+        With `notify` (the default) it wakes the server through `P/ctl/wake`; without, the
+        server finds the request at its next poll."""
         client = self._ports["client"]
         request_id = next(self._ids)
         req = client.loan_slice_uninit(max(1, len(payload)))
@@ -227,7 +231,8 @@ class BridgeClient:
         else:
             ctypes.memset(req.payload_ptr, 0x20, 1)  # one space: an empty JSON body
         pending = req.assume_init().send()
-        self._ports["notifier"].notify()
+        if notify:
+            self._ports["notifier"].notify()
         listener = self._ports["listener"]
         deadline = time.monotonic() + (self.request_timeout if timeout is None else timeout)
         while True:
@@ -368,6 +373,7 @@ class BridgeClient:
                     pass
         self._services.clear()
         self.node = None
+        gc.collect()  # ports caught in reference cycles go now, not at some later collection
 
     def __enter__(self) -> "BridgeClient":
         return self

@@ -20,6 +20,7 @@ import logging
 import math
 import os
 import sys
+import time
 import traceback
 from types import ModuleType
 from typing import Any, Dict, Optional, Tuple
@@ -68,6 +69,8 @@ MAX_ACTIVE_REQUESTS_PER_CLIENT = 4
 MAX_RESPONSE_BUFFER = 4
 MAX_LOANED_REQUESTS = 2
 MAX_BORROWED_RESPONSES = 2
+#: How long a `shutdown` waits for its client to take the reply before the server exits.
+SHUTDOWN_LINGER_S = 2.0
 #: Initial size of the response samples (they grow by powers of two).
 INITIAL_RESPONSE_BYTES = 64 * 1024
 
@@ -244,6 +247,12 @@ class BridgeServer:
             self._ports["notifier"].notify()
         except Exception as e:  # a missing listener is not an error
             log.debug("notifying %s failed: %s", done_service(self.prefix), e)
+        if self.stop:
+            # The response lives in this process's shared memory: leaving now could take it
+            # away before the client has read it. Wait (briefly) until the client lets go.
+            deadline = time.monotonic() + SHUTDOWN_LINGER_S
+            while active.is_connected and time.monotonic() < deadline:
+                time.sleep(0.001)
 
     def _respond(
         self, active: Any, kind: int, request_id: int, status: Status, body: Dict[str, Any]
@@ -428,6 +437,7 @@ class BridgeServer:
             raise Failure(Status.RENDER_FAILED, f"cannot publish the frame: {e}") from e
         return {
             "seq": self.seq,
+            "request_id": request_id,
             "width": w,
             "height": h,
             "flags": int(flags),

@@ -234,14 +234,16 @@ class NavGrid:
         return dist, prev
 
     def _visible(self, a: "np.ndarray[Any, Any]", b: "np.ndarray[Any, Any]") -> bool:
+        """Whether the straight segment a–b stays on free cells (sampled every cell/4)."""
         length = float(np.hypot(b[0] - a[0], b[2] - a[2]))
         n = max(2, int(math.ceil(length / (self.cell * 0.25))) + 1)
-        for s in np.linspace(0.0, 1.0, n):
-            x = float(a[0] + (b[0] - a[0]) * s)
-            z = float(a[2] + (b[2] - a[2]) * s)
-            if not self.is_free_xz(x, z):
-                return False
-        return True
+        s = np.linspace(0.0, 1.0, n)
+        cols = np.floor((a[0] + (b[0] - a[0]) * s - self.x0) / self.cell).astype(np.int64)
+        rows = np.floor((a[2] + (b[2] - a[2]) * s - self.z0) / self.cell).astype(np.int64)
+        inside = (rows >= 0) & (rows < self.nz) & (cols >= 0) & (cols < self.nx)
+        if not np.all(inside):
+            return False
+        return bool(np.all(self.free[rows, cols]))
 
     def path(self, start: "np.ndarray[Any, Any]", end: "np.ndarray[Any, Any]") -> Optional[List["np.ndarray[Any, Any]"]]:
         """The shortened path (points on the floor) from `start` to `end`, or None."""
@@ -255,6 +257,8 @@ class NavGrid:
         dist, prev = self._dijkstra(sc)
         if not np.isfinite(dist[ec]):
             return None
+        if self._visible(s, e):
+            return [s, e]  # the straight segment is free: nothing is shorter
         cells = [ec]
         while cells[-1] != sc:
             k = int(prev[cells[-1]])

@@ -1,0 +1,106 @@
+"""The server process's life: start-up failures, signals, shutdown, and what it leaves behind."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, Dict
+
+import pytest
+
+from conftest import Bridge, IoxEnv, connect, server_config, spawn, unique_prefix
+from scope_habitat.cli import EXIT_NO_HABITAT, EXIT_SERVICES, EXIT_USAGE
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_bridge_cleanly(bridge_factory: Any, scene_files: Dict[str, str], sig: int) -> None:
+    b: Bridge = bridge_factory()
+    b.client.load_scene({"scene": scene_files["scene"], "semantic": "on"})
+    with b.client.render([1.0, 0.0, 3.0], yaw_rad=0.0) as f:
+        assert f.header.width == 33
+    b.client.close()
+    b.proc.send_signal(sig)
+    assert b.proc.wait(timeout=20) == 0, b.log()
+    assert "shutting down" in b.log()
+    # The fixture then checks that no iceoryx2 file of the session is left.
+
+
+def test_a_shutdown_request_stops_the_bridge(bridge_factory: Any) -> None:
+    b: Bridge = bridge_factory()
+    b.client.shutdown()
+    assert b.proc.wait(timeout=20) == 0, b.log()
+    b.client.close()
+
+
+def test_missing_habitat_sim_exits_with_a_clear_message(tmp_path: Path, iox_env: IoxEnv) -> None:
+    log_path = tmp_path / "bridge.log"
+    proc = spawn(unique_prefix("nohabitat"), server_config(iox_env, tmp_path / "c.json"), log_path, standin=False)
+    assert proc.wait(timeout=60) == EXIT_NO_HABITAT
+    log = log_path.read_text()
+    assert "cannot import habitat_sim" in log
+    assert sys.executable in log, "the message names the interpreter"
+    assert "conda install habitat-sim=0.2.5" in log
+    assert iox_env.wait_clean() == []
+
+
+def test_check_reports_a_missing_habitat_sim(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "scope_habitat", "check"],
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": ""},
+        capture_output=True,
+        timeout=60,
+    )
+    assert out.returncode == EXIT_NO_HABITAT
+    assert out.stdout == b""
+    assert b"cannot import habitat_sim" in out.stderr
+
+
+def test_a_bad_configuration_is_a_usage_error(tmp_path: Path, iox_env: IoxEnv) -> None:
+    cfg = tmp_path / "bad.json"
+    cfg.write_text(json.dumps({"frames": {"max_width": 64, "colour": 3}}))
+    log_path = tmp_path / "bridge.log"
+    proc = spawn(unique_prefix("badcfg"), cfg, log_path)
+    assert proc.wait(timeout=60) == EXIT_USAGE
+    assert "unknown field(s) colour" in log_path.read_text()
+    missing = spawn(unique_prefix("nocfg"), tmp_path / "absent.json", log_path)
+    assert missing.wait(timeout=60) == EXIT_USAGE
+    assert "absent.json" in log_path.read_text()
+
+
+def test_a_prefix_in_use_is_refused(bridge_factory: Any, tmp_path: Path, iox_env: IoxEnv) -> None:
+    b: Bridge = bridge_factory()
+    log_path = tmp_path / "second.log"
+    second = spawn(b.prefix, server_config(iox_env, tmp_path / "c2.json"), log_path)
+    assert second.wait(timeout=60) == EXIT_SERVICES
+    assert "another bridge" in log_path.read_text()
+    assert b.client.hello()["pid"] == b.proc.pid, "the first bridge is untouched"
+
+
+def test_the_prefix_of_a_killed_bridge_can_be_served_again(tmp_path: Path, iox_env: IoxEnv) -> None:
+    prefix = unique_prefix("killed")
+    cfg = server_config(iox_env, tmp_path / "c.json")
+    first_log = tmp_path / "first.log"
+    first = spawn(prefix, cfg, first_log)
+    client = connect(prefix, iox_env, first, first_log)
+    assert client.hello()["pid"] == first.pid
+    client.close()
+    first.kill()  # SIGKILL: nothing is cleaned up by the bridge itself
+    first.wait(timeout=20)
+    assert iox_env.leftovers(), "a killed bridge leaves its iceoryx2 files"
+    second_log = tmp_path / "second.log"
+    second = spawn(prefix, cfg, second_log)
+    client = connect(prefix, iox_env, second, second_log)
+    try:
+        assert client.hello()["pid"] == second.pid, second_log.read_text()
+        client.shutdown()
+        assert second.wait(timeout=20) == 0, second_log.read_text()
+    finally:
+        if second.poll() is None:
+            second.kill()
+            second.wait()
+        client.close()
+    left = iox_env.wait_clean()
+    assert left == [], f"left after the dead bridge's clean-up: {left}"
