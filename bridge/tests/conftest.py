@@ -129,7 +129,7 @@ def server_config(env: IoxEnv, path: Path, **overrides: Any) -> Path:
         "defaults": {"sensor": {"width": 33, "height": 25, "hfov_deg": 90.0}},
         "frames": {"max_width": 64, "max_height": 64},
         "ctl": {"poll_interval_ms": 5},
-        "iceoryx2": {"root_path": env.root, "prefix": env.prefix},
+        "iceoryx2": {"root_path": env.root},
         "log_level": "debug",
     }
     for k, v in overrides.items():
@@ -144,13 +144,18 @@ def spawn(
     log_path: Path,
     *,
     standin: bool = True,
+    iox_prefix: Optional[str] = None,
 ) -> "subprocess.Popen[bytes]":
+    """Starts `python -m scope_habitat serve`; the iceoryx2 file prefix is given on the command
+    line (as the Rust supervisor does), the rest in the configuration file."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(STANDIN) if standin else ""
     env.pop("IOX2_LOG_LEVEL", None)
     args = [sys.executable, "-m", "scope_habitat", "serve", "--service", prefix]
     if config is not None:
         args += ["--config", str(config)]
+    if iox_prefix is not None:
+        args += ["--iceoryx2-prefix", iox_prefix]
     log = open(log_path, "wb")
     try:
         return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
@@ -188,7 +193,7 @@ def bridge_factory(
         prefix = unique_prefix(request.node.name)
         cfg = server_config(iox_env, tmp_path / f"bridge{n}.json", **config_overrides)
         log_path = tmp_path / f"bridge{n}.log"
-        proc = spawn(prefix, cfg, log_path)
+        proc = spawn(prefix, cfg, log_path, iox_prefix=iox_env.prefix)
         client = connect(prefix, iox_env, proc, log_path)
         b = Bridge(prefix=prefix, proc=proc, client=client, log_path=log_path, env=iox_env)
         started.append(b)

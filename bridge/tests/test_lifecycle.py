@@ -37,7 +37,13 @@ def test_a_shutdown_request_stops_the_bridge(bridge_factory: Any) -> None:
 
 def test_missing_habitat_sim_exits_with_a_clear_message(tmp_path: Path, iox_env: IoxEnv) -> None:
     log_path = tmp_path / "bridge.log"
-    proc = spawn(unique_prefix("nohabitat"), server_config(iox_env, tmp_path / "c.json"), log_path, standin=False)
+    proc = spawn(
+        unique_prefix("nohabitat"),
+        server_config(iox_env, tmp_path / "c.json"),
+        log_path,
+        standin=False,
+        iox_prefix=iox_env.prefix,
+    )
     assert proc.wait(timeout=60) == EXIT_NO_HABITAT
     log = log_path.read_text()
     assert "cannot import habitat_sim" in log
@@ -62,10 +68,10 @@ def test_a_bad_configuration_is_a_usage_error(tmp_path: Path, iox_env: IoxEnv) -
     cfg = tmp_path / "bad.json"
     cfg.write_text(json.dumps({"frames": {"max_width": 64, "colour": 3}}))
     log_path = tmp_path / "bridge.log"
-    proc = spawn(unique_prefix("badcfg"), cfg, log_path)
+    proc = spawn(unique_prefix("badcfg"), cfg, log_path, iox_prefix=iox_env.prefix)
     assert proc.wait(timeout=60) == EXIT_USAGE
     assert "unknown field(s) colour" in log_path.read_text()
-    missing = spawn(unique_prefix("nocfg"), tmp_path / "absent.json", log_path)
+    missing = spawn(unique_prefix("nocfg"), tmp_path / "absent.json", log_path, iox_prefix=iox_env.prefix)
     assert missing.wait(timeout=60) == EXIT_USAGE
     assert "absent.json" in log_path.read_text()
 
@@ -73,7 +79,9 @@ def test_a_bad_configuration_is_a_usage_error(tmp_path: Path, iox_env: IoxEnv) -
 def test_a_prefix_in_use_is_refused(bridge_factory: Any, tmp_path: Path, iox_env: IoxEnv) -> None:
     b: Bridge = bridge_factory()
     log_path = tmp_path / "second.log"
-    second = spawn(b.prefix, server_config(iox_env, tmp_path / "c2.json"), log_path)
+    second = spawn(
+        b.prefix, server_config(iox_env, tmp_path / "c2.json"), log_path, iox_prefix=iox_env.prefix
+    )
     assert second.wait(timeout=60) == EXIT_SERVICES
     assert "another bridge" in log_path.read_text()
     assert b.client.hello()["pid"] == b.proc.pid, "the first bridge is untouched"
@@ -83,7 +91,7 @@ def test_the_prefix_of_a_killed_bridge_can_be_served_again(tmp_path: Path, iox_e
     prefix = unique_prefix("killed")
     cfg = server_config(iox_env, tmp_path / "c.json")
     first_log = tmp_path / "first.log"
-    first = spawn(prefix, cfg, first_log)
+    first = spawn(prefix, cfg, first_log, iox_prefix=iox_env.prefix)
     client = connect(prefix, iox_env, first, first_log)
     assert client.hello()["pid"] == first.pid
     client.close()
@@ -91,7 +99,7 @@ def test_the_prefix_of_a_killed_bridge_can_be_served_again(tmp_path: Path, iox_e
     first.wait(timeout=20)
     assert iox_env.leftovers(), "a killed bridge leaves its iceoryx2 files"
     second_log = tmp_path / "second.log"
-    second = spawn(prefix, cfg, second_log)
+    second = spawn(prefix, cfg, second_log, iox_prefix=iox_env.prefix)
     client = connect(prefix, iox_env, second, second_log)
     try:
         assert client.hello()["pid"] == second.pid, second_log.read_text()
@@ -104,3 +112,13 @@ def test_the_prefix_of_a_killed_bridge_can_be_served_again(tmp_path: Path, iox_e
         client.close()
     left = iox_env.wait_clean()
     assert left == [], f"left after the dead bridge's clean-up: {left}"
+
+
+def test_an_invalid_iceoryx2_prefix_is_a_start_up_error(tmp_path: Path, iox_env: IoxEnv) -> None:
+    log_path = tmp_path / "bridge.log"
+    proc = spawn(
+        unique_prefix("badiox"), server_config(iox_env, tmp_path / "c.json"), log_path,
+        iox_prefix="bad/prefix",
+    )
+    assert proc.wait(timeout=60) == EXIT_SERVICES
+    assert "cannot create the iceoryx2 node" in log_path.read_text()

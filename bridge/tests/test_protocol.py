@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+from typing import Any, Dict
 
 import pytest
 
@@ -12,7 +13,7 @@ from scope_habitat import protocol
 from scope_habitat.protocol import FrameHeader, RequestHeader, ResponseHeader
 
 
-def offsets(cls: type) -> dict:
+def offsets(cls: Any) -> Dict[str, int]:
     return {name: getattr(cls, name).offset for name, _ in cls._fields_}
 
 

@@ -80,6 +80,15 @@ def _parser() -> argparse.ArgumentParser:
         choices=["debug", "info", "warning", "error"],
         help="overrides the configuration's log_level",
     )
+    serve.add_argument(
+        "--iceoryx2-prefix",
+        help="iceoryx2's global file prefix (overrides iceoryx2.prefix; the Rust side's node "
+        "must use the same)",
+    )
+    serve.add_argument(
+        "--iceoryx2-root",
+        help="iceoryx2's root folder (overrides iceoryx2.root_path; default /tmp/iceoryx2/)",
+    )
     check = sub.add_parser(
         "check", help="import habitat_sim and iceoryx2, log their versions, and exit"
     )
@@ -106,11 +115,25 @@ def _check(level: Optional[str]) -> int:
     return EXIT_OK
 
 
-def _serve(service: str, config: Optional[str], level: Optional[str]) -> int:
+def _serve(
+    service: str,
+    config: Optional[str],
+    level: Optional[str],
+    iox_prefix: Optional[str],
+    iox_root: Optional[str],
+) -> int:
+    from dataclasses import replace
+
     from .settings import ServerSettings, SettingsError
 
     try:
         settings = ServerSettings.load(config)
+        iox = settings.iceoryx2
+        if iox_prefix is not None:
+            iox = replace(iox, prefix=iox_prefix)
+        if iox_root is not None:
+            iox = replace(iox, root_path=iox_root)
+        settings = replace(settings, iceoryx2=iox)
     except SettingsError as e:
         _setup_logging(level or "info")
         log.error("%s", e)
@@ -152,4 +175,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "check":
         return _check(args.log_level)
-    return _serve(args.service, args.config, args.log_level)
+    return _serve(
+        args.service, args.config, args.log_level, args.iceoryx2_prefix, args.iceoryx2_root
+    )

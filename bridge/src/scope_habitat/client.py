@@ -98,13 +98,13 @@ class Frame:
             if off + ln > n_bytes:
                 raise ValueError(f"frame plane {off}+{ln} exceeds the payload of {n_bytes} bytes")
         self.payload_len = n_bytes
-        self.depth = buf[hdr.depth_offset : hdr.depth_offset + hdr.depth_len].view(
+        self.depth: "np.ndarray[Any, Any]" = buf[hdr.depth_offset : hdr.depth_offset + hdr.depth_len].view(
             np.float32
         ).reshape(hgt, w)
-        self.semantic = buf[hdr.semantic_offset : hdr.semantic_offset + hdr.semantic_len].view(
+        self.semantic: "np.ndarray[Any, Any]" = buf[hdr.semantic_offset : hdr.semantic_offset + hdr.semantic_len].view(
             np.uint32
         ).reshape(hgt, w)
-        self.rgb = buf[hdr.rgb_offset : hdr.rgb_offset + hdr.rgb_len].reshape(hgt, w, 3)
+        self.rgb: "np.ndarray[Any, Any]" = buf[hdr.rgb_offset : hdr.rgb_offset + hdr.rgb_len].reshape(hgt, w, 3)
         for a in (self.depth, self.semantic, self.rgb):
             a.flags.writeable = False
         self.payload_ptr = int(sample.payload_ptr)

@@ -23,7 +23,7 @@ import ctypes
 import enum
 import json
 import math
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Mapping
 
 #: Version of this protocol. A `hello` reply reports it; every other request whose header
 #: carries a different value is refused with :attr:`Status.PROTOCOL_MISMATCH`.
@@ -272,8 +272,6 @@ def decode_body(data: bytes) -> Dict[str, Any]:
     return value
 
 
-def vec3(value: Optional[Sequence[float]]) -> Optional[List[float]]:
-    """A 3-vector as a JSON list (None stays None)."""
-    if value is None:
-        return None
+def vec3(value: Any) -> List[float]:
+    """A 3-vector (a sequence or numpy array of 3 numbers) as a JSON list of floats."""
     return [float(value[0]), float(value[1]), float(value[2])]

@@ -119,8 +119,18 @@ class BridgeServer:
     def open(self) -> None:
         """Creates the node, the services and the ports."""
         iox = self.settings.iceoryx2
-        config = make_config(iox.root_path, iox.prefix)
-        self.node = make_node(config, f"scope_habitat/{self.prefix}")
+        try:
+            config = make_config(iox.root_path, iox.prefix)
+            self.node = make_node(config, f"scope_habitat/{self.prefix}")
+        except Exception as e:
+            raise StartupError(
+                f"cannot create the iceoryx2 node (root {iox.root_path or 'default'}, prefix "
+                f"{iox.prefix or 'default'}): {e}"
+            ) from e
+        try:
+            service_name(ctl_service(self.prefix))
+        except Exception as e:
+            raise StartupError(f"{self.prefix!r} is not a valid service prefix: {e}") from e
         fs = self.settings.frames
         max_clients = self.settings.ctl.max_clients
         max_nodes = max(max_clients, fs.max_subscribers) + 1

@@ -301,9 +301,9 @@ class HabitatSession:
             raise Failure(Status.RENDER_FAILED, f"habitat_sim could not render: {e}") from e
         return Rendered(
             observations=observations,
-            agent_position=vec3(np.asarray(after.position)) or [0.0, 0.0, 0.0],
+            agent_position=vec3(np.asarray(after.position)),
             agent_rotation_xyzw=poses.rotation_to_xyzw(after.rotation),
-            camera_position=vec3(np.asarray(camera.position)) or [0.0, 0.0, 0.0],
+            camera_position=vec3(np.asarray(camera.position)),
             camera_rotation_xyzw=poses.rotation_to_xyzw(camera.rotation),
             semantic=loaded.semantic,
         )

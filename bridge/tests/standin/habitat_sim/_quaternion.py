@@ -10,7 +10,7 @@ the attributes `w`, `x`, `y`, `z`, `real`, `imag` (settable, as `quat_from_coeff
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +39,7 @@ class quaternion:  # noqa: N801 - the name numpy-quaternion uses
         return np.array([self.x, self.y, self.z], dtype=np.float64)
 
     @imag.setter
-    def imag(self, value: Sequence[float]) -> None:
+    def imag(self, value: Any) -> None:
         self.x, self.y, self.z = (float(v) for v in value)
 
     @property

@@ -4,7 +4,7 @@ constants bound in `src/esp/bindings/GeoBindings.cpp` and `BBox`/`OBB` of `Bindi
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +20,7 @@ class BBox:
     """An axis-aligned box (`box3f`): read-only `center` and `sizes`. An empty box (as HM3D
     annotations sometimes hold) has `min = +FLT_MAX`, `max = −FLT_MAX`, like Eigen's."""
 
-    def __init__(self, lo: Sequence[float], hi: Sequence[float]) -> None:
+    def __init__(self, lo: Any, hi: Any) -> None:
         self._lo = np.asarray(lo, dtype=np.float32)
         self._hi = np.asarray(hi, dtype=np.float32)
 
