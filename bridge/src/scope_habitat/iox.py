@@ -8,6 +8,7 @@ uses iceoryx2's defaults unless configured otherwise).
 
 from __future__ import annotations
 
+import functools
 import logging
 from typing import Any, Optional
 
@@ -52,6 +53,7 @@ def make_node(config: Any, name: str) -> Any:
     )
 
 
+@functools.lru_cache(maxsize=1)
 def iceoryx2_version() -> str:
     """The installed iceoryx2 Python package's version."""
     try:
