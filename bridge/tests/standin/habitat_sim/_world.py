@@ -94,22 +94,29 @@ class Scene:
     ) -> Tuple["np.ndarray[Any, Any]", "np.ndarray[Any, Any]"]:
         """Ray casting: `dirs` (N × 3, not normalised) from `origin`; returns the ray
         parameter `t` of the nearest hit in `(near, far]` (0 where nothing is hit) and the
-        index of the box hit (−1 where nothing)."""
+        index of the box hit (−1 where nothing). Rays go in chunks to bound the memory."""
         n = dirs.shape[0]
+        t_out = np.zeros(n)
+        idx_out = np.full(n, -1, dtype=np.int64)
         if not self.boxes:
-            return np.zeros(n), np.full(n, -1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / dirs  # N × 3
-            t1 = (self.lo[None, :, :] - origin[None, None, :]) * inv[:, None, :]  # N × M × 3
-            t2 = (self.hi[None, :, :] - origin[None, None, :]) * inv[:, None, :]
-        tmin = np.nanmax(np.minimum(t1, t2), axis=2)
-        tmax = np.nanmin(np.maximum(t1, t2), axis=2)
-        hit = (tmax >= tmin) & (tmin > near) & (tmin <= far)
-        t = np.where(hit, tmin, np.inf)
-        idx = np.argmin(t, axis=1)
-        best = t[np.arange(n), idx]
-        found = np.isfinite(best)
-        return np.where(found, best, 0.0), np.where(found, idx, -1)
+            return t_out, idx_out
+        chunk = max(1, 2_000_000 // max(1, len(self.boxes)))
+        for a in range(0, n, chunk):
+            d = dirs[a : a + chunk]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / d  # k × 3
+                t1 = (self.lo[None, :, :] - origin[None, None, :]) * inv[:, None, :]  # k × M × 3
+                t2 = (self.hi[None, :, :] - origin[None, None, :]) * inv[:, None, :]
+                tmin = np.nanmax(np.minimum(t1, t2), axis=2)
+                tmax = np.nanmin(np.maximum(t1, t2), axis=2)
+            hit = (tmax >= tmin) & (tmin > near) & (tmin <= far)
+            t = np.where(hit, tmin, np.inf)
+            idx = np.argmin(t, axis=1)
+            best = t[np.arange(d.shape[0]), idx]
+            found = np.isfinite(best)
+            t_out[a : a + chunk] = np.where(found, best, 0.0)
+            idx_out[a : a + chunk] = np.where(found, idx, -1)
+        return t_out, idx_out
 
 
 class NavGrid:
