@@ -158,9 +158,25 @@ def spawn(
         args += ["--iceoryx2-prefix", iox_prefix]
     log = open(log_path, "wb")
     try:
-        return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
+        proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env)
     finally:
         log.close()
+    _SPAWNED.append(proc)
+    return proc
+
+
+#: Every server a test started; whatever still runs when the test ends is killed.
+_SPAWNED: List["subprocess.Popen[bytes]"] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_stray_servers() -> Iterator[None]:
+    yield
+    while _SPAWNED:
+        proc = _SPAWNED.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def connect(prefix: str, env: IoxEnv, proc: "subprocess.Popen[bytes]", log_path: Path) -> BridgeClient:
@@ -194,7 +210,7 @@ def bridge_factory(
         cfg = server_config(iox_env, tmp_path / f"bridge{n}.json", **config_overrides)
         log_path = tmp_path / f"bridge{n}.log"
         proc = spawn(prefix, cfg, log_path, iox_prefix=iox_env.prefix)
-        client = connect(prefix, iox_env, proc, log_path)
+        client = connect(prefix, iox_env, proc, log_path)  # kills the server if it fails
         b = Bridge(prefix=prefix, proc=proc, client=client, log_path=log_path, env=iox_env)
         started.append(b)
         return b

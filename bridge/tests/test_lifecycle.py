@@ -92,11 +92,13 @@ def test_the_prefix_of_a_killed_bridge_can_be_served_again(tmp_path: Path, iox_e
     cfg = server_config(iox_env, tmp_path / "c.json")
     first_log = tmp_path / "first.log"
     first = spawn(prefix, cfg, first_log, iox_prefix=iox_env.prefix)
-    client = connect(prefix, iox_env, first, first_log)
-    assert client.hello()["pid"] == first.pid
-    client.close()
-    first.kill()  # SIGKILL: nothing is cleaned up by the bridge itself
-    first.wait(timeout=20)
+    try:
+        client = connect(prefix, iox_env, first, first_log)
+        assert client.hello()["pid"] == first.pid
+        client.close()
+    finally:
+        first.kill()  # SIGKILL: nothing is cleaned up by the bridge itself
+        first.wait(timeout=20)
     assert iox_env.leftovers(), "a killed bridge leaves its iceoryx2 files"
     second_log = tmp_path / "second.log"
     second = spawn(prefix, cfg, second_log, iox_prefix=iox_env.prefix)
@@ -122,3 +124,39 @@ def test_an_invalid_iceoryx2_prefix_is_a_start_up_error(tmp_path: Path, iox_env:
     )
     assert proc.wait(timeout=60) == EXIT_SERVICES
     assert "cannot create the iceoryx2 node" in log_path.read_text()
+
+
+def test_a_client_waits_for_the_server_port_not_just_the_service(iox_env: IoxEnv) -> None:
+    """`P/ctl` exists a moment before the server's port: a request sent then reaches nobody,
+    so the client waits until the service has a server."""
+    import ctypes
+
+    import iceoryx2 as iox2
+
+    from scope_habitat.client import BridgeClient, BridgeTimeout
+    from scope_habitat.iox import make_config, make_node
+    from scope_habitat.protocol import RequestHeader, ResponseHeader, ctl_service
+
+    prefix = unique_prefix("noserver")
+    node = make_node(make_config(iox_env.root, iox_env.prefix), "test/half-started-bridge")
+    service = (
+        node.service_builder(iox2.ServiceName.new(ctl_service(prefix)))
+        .request_response(iox2.Slice[ctypes.c_uint8], iox2.Slice[ctypes.c_uint8])
+        .request_header(RequestHeader)
+        .response_header(ResponseHeader)
+        .request_payload_alignment(iox2.Alignment.new(8))
+        .response_payload_alignment(iox2.Alignment.new(8))
+        .create()
+    )
+    try:
+        with pytest.raises(BridgeTimeout, match="has no server"):
+            BridgeClient(
+                prefix, connect_timeout=0.3, iceoryx2_root=iox_env.root, iceoryx2_prefix=iox_env.prefix
+            )
+    finally:
+        del service
+        del node
+        import gc
+
+        gc.collect()
+    assert iox_env.wait_clean() == []

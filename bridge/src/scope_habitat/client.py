@@ -165,6 +165,12 @@ class BridgeClient:
             .open(),
         )
         self._services["ctl"] = ctl
+        # The service exists a moment before the server's port does, and a request sent in
+        # between reaches nobody: wait for the server port too.
+        while int(ctl.dynamic_config.number_of_servers) < 1:
+            if time.monotonic() >= deadline:
+                raise BridgeTimeout(int(Status.INTERNAL), f"{ctl_service(prefix)} has no server")
+            time.sleep(0.005)
         frames = (
             self.node.service_builder(service_name(frames_service(prefix)))
             .publish_subscribe(iox2.Slice[ctypes.c_uint8])
@@ -231,6 +237,10 @@ class BridgeClient:
         else:
             ctypes.memset(req.payload_ptr, 0x20, 1)  # one space: an empty JSON body
         pending = req.assume_init().send()
+        if int(pending.number_of_server_connections) == 0:
+            raise BridgeDisconnected(
+                int(Status.INTERNAL), f"request {request_id} reached no server (is the bridge gone?)"
+            )
         if notify:
             self._ports["notifier"].notify()
         listener = self._ports["listener"]
