@@ -516,9 +516,15 @@ fn an_aeqa_run_reports_llm_match_and_the_ece_of_its_answers() {
     assert_eq!(lm["without_d_gt"].as_u64(), Some(0), "{lm}");
     assert!(lm["llm_spl"].as_f64().unwrap() <= lm["llm_match"].as_f64().unwrap() + 1e-9);
     let rows = lines(&out.join("subtasks.jsonl"));
-    assert!(rows.iter().all(|r| r["d_gt_m"].as_f64().is_some()), "a question without d_gt");
+    assert!(
+        rows.iter().all(|r| r["d_gt_m"].as_f64().is_some()),
+        "a question without d_gt"
+    );
     // Questions are not GOAT subtasks: their evidence points judge no success.
-    assert!(rows.iter().all(|r| r["success"].is_null() && r["spl"].is_null()));
+    assert!(
+        rows.iter()
+            .all(|r| r["success"].is_null() && r["spl"].is_null())
+    );
     // The answered, marked questions are binned (those with a stated confidence).
     let marked = m["marks"]
         .as_array()
@@ -529,6 +535,35 @@ fn an_aeqa_run_reports_llm_match_and_the_ece_of_its_answers() {
     assert!(
         n <= marked && (marked == 0 || n > 0),
         "{n} binned of {marked} marked: {m}"
+    );
+}
+
+#[test]
+fn decision_prompts_send_every_shown_object_with_its_crop() {
+    // The same episode with and without crops: a decision that shows snapshots sends one image
+    // more per shown object (METHOD.md §8, §14), so across the run the crop run sends more.
+    let tmp = tempfile::tempdir().unwrap();
+    let images = |name: &str, extra: &[&str]| -> (usize, usize) {
+        let out = tmp.path().join(name);
+        let mut args = vec!["--episodes", "1"];
+        args.extend_from_slice(extra);
+        let (o, _) = eval(&out, &args);
+        ok(&o);
+        let store = scope_eval::store::Store::open(&db_of(&out)).unwrap();
+        let run = store.list_runs().unwrap().remove(0).run_id;
+        let ex = store.exchanges(&run, 0).unwrap();
+        let decisions: Vec<_> = ex.iter().filter(|e| e.kind == "decision-goat").collect();
+        assert!(!decisions.is_empty());
+        (
+            decisions.iter().map(|e| e.image_hashes.len()).sum(),
+            decisions.len(),
+        )
+    };
+    let (with, n_with) = images("crops", &[]);
+    let (without, n_without) = images("names", &["--set", "map.snapshot.object_crops=false"]);
+    assert!(
+        with as f64 / n_with as f64 > without as f64 / n_without as f64 + 0.5,
+        "images per decision: {with}/{n_with} with crops, {without}/{n_without} without"
     );
 }
 

@@ -17,17 +17,29 @@ pub enum ImageRole {
     Frontier(u32),
     /// A goal picture, by subtask index.
     Goal(u32),
+    /// The crop of an object in a memory frame: frame index (below 2^20) and instance id
+    /// (below 2^16; HM3D's and generated houses' semantic ids are).
+    Crop {
+        /// The frame index within the episode.
+        frame: u32,
+        /// The object's instance id.
+        instance: u32,
+    },
 }
 
 /// The id of an image: the episode's queue index in the top 24 bits, the role in the next 4,
 /// the role's number in the low 36. Unique within a process run and stable across schedules.
 pub fn image_id(episode: u32, role: ImageRole) -> ImageId {
     let (r, n) = match role {
-        ImageRole::Frame(n) => (1u64, n),
-        ImageRole::Frontier(n) => (2, n),
-        ImageRole::Goal(n) => (3, n),
+        ImageRole::Frame(n) => (1u64, u64::from(n)),
+        ImageRole::Frontier(n) => (2, u64::from(n)),
+        ImageRole::Goal(n) => (3, u64::from(n)),
+        ImageRole::Crop { frame, instance } => (
+            4,
+            (u64::from(frame & 0xF_FFFF) << 16) | u64::from(instance & 0xFFFF),
+        ),
     };
-    ImageId((u64::from(episode) << 40) | (r << 36) | u64::from(n))
+    ImageId((u64::from(episode) << 40) | (r << 36) | n)
 }
 
 /// Instances visible in an instance channel with their share of the pixels, largest first

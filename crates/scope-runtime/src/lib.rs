@@ -19,6 +19,7 @@
 #![warn(missing_docs)]
 
 pub mod actors;
+pub mod crops;
 pub mod driver;
 pub mod health;
 pub mod images;

@@ -332,6 +332,11 @@ pub struct ObjectGrounding {
     pub category: String,
     /// The instance it is (None for a false detection).
     pub instance: Option<InstanceId>,
+    /// Its crop, when the prompt shows one: a surrogate judges the object by what the crop
+    /// shows (its largest visible object), as a model would, so a crop showing the wrong thing
+    /// misleads it.
+    #[serde(default)]
+    pub crop: Option<ImageId>,
 }
 
 /// One memory snapshot of a decision prompt.

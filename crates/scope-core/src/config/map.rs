@@ -211,6 +211,15 @@ pub struct SnapshotConfig {
     /// `false`: every step clusters all objects from scratch (two groups may then land on one
     /// frame, and snapshots may move between frames from step to step).
     pub incremental: bool,
+    /// Every object shown in a decision prompt comes with its crop (METHOD.md §8, §14): the
+    /// object's mask bounding box in its snapshot's frame, padded, cut from that frame's image
+    /// at the VLM resolution. `false`: class names only.
+    pub object_crops: bool,
+    /// Padding around a crop's mask box, as a fraction of the box's longer side (≥ 0).
+    pub crop_padding: f32,
+    /// Smallest crop side (pixels of the VLM-resolution frame image; smaller boxes grow about
+    /// their centre).
+    pub crop_min_px: u32,
 }
 
 impl Default for SnapshotConfig {
@@ -219,6 +228,9 @@ impl Default for SnapshotConfig {
             image_size: 360,
             kmeans_iterations: 10,
             incremental: true,
+            object_crops: true,
+            crop_padding: 0.15,
+            crop_min_px: 32,
         }
     }
 }
@@ -387,6 +399,18 @@ impl MapConfig {
             s.kmeans_iterations,
             s.kmeans_iterations >= 1,
             "must be at least 1",
+        )?;
+        check(
+            "map.snapshot.crop_padding",
+            s.crop_padding,
+            s.crop_padding.is_finite() && (0.0..=2.0).contains(&s.crop_padding),
+            "must be in [0, 2]",
+        )?;
+        check(
+            "map.snapshot.crop_min_px",
+            s.crop_min_px,
+            (1..=s.image_size).contains(&s.crop_min_px),
+            "must be in 1..=map.snapshot.image_size",
         )?;
         let p = &self.planning;
         check(

@@ -8,6 +8,7 @@
 //! planning query in one under the span its message carries.
 
 use crate::actors::{StepSpan, traced_blocking};
+use crate::crops::{CropPlan, cut_crop, plan_crop};
 use crate::images::{ImageRole, image_id, room_type_at, visible_instances};
 use crate::messages::{DriverEvent, Hop, Moved, PlanHop, PlanTarget, Stop};
 use crate::supervise::{ActorError, FaultPlan};
@@ -60,6 +61,10 @@ struct State {
     snapshots: SnapshotMemory,
     rng: ChaCha8Rng,
     frame_images: BTreeMap<FrameId, Arc<Image>>,
+    /// Crop plans of every detection of a kept frame (`map.snapshot.object_crops`).
+    crop_plans: BTreeMap<(FrameId, InstanceId), CropPlan>,
+    /// Crops cut for the snapshots shown, per (frame, object); dropped when no longer shown.
+    crops: BTreeMap<(FrameId, InstanceId), Arc<Image>>,
     planning: Option<PlanningGrid>,
     grids: BlobPublisher<OccupancyHeader>,
     fault: FaultPlan,
@@ -115,6 +120,8 @@ impl PerceptionActor {
             world,
             map,
             frame_images: BTreeMap::new(),
+            crop_plans: BTreeMap::new(),
+            crops: BTreeMap::new(),
             planning: None,
             grids,
             fault,
@@ -186,6 +193,21 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         let img = Arc::new(img);
         if !dets.is_empty() {
             st.frame_images.insert(fid, img.clone());
+            if st.cfg.map.snapshot.object_crops {
+                for d in &dets {
+                    if let Some(plan) = plan_crop(
+                        d.bbox_px,
+                        k.width,
+                        k.height,
+                        frame.instance(),
+                        size,
+                        &st.cfg.map.snapshot,
+                        scene,
+                    ) {
+                        st.crop_plans.insert((fid, d.instance), plan);
+                    }
+                }
+            }
         }
         if last {
             forward = Some(img);
@@ -199,32 +221,56 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     let occ = st.map.occupancy(&agent);
     publish_grid(&st.grids, &occ, st.episode, h.step, &agent)?;
     st.planning = Some(PlanningGrid::build(&occ, &st.cfg.map.planning));
-    let snapshots = st
-        .snapshots
-        .update(&st.memory, &st.cfg.map.snapshot)
-        .into_iter()
-        .filter_map(|s| {
-            let image = st.frame_images.get(&s.frame)?.clone();
-            let objects = s
-                .objects
-                .iter()
-                .filter_map(|i| {
-                    let o = st.memory.objects().get(i)?;
-                    Some(MemoryObjectView {
-                        instance: *i,
-                        class: o.class().to_owned(),
-                        crop: None,
-                    })
-                })
-                .collect();
-            let eye = st.memory.frame(s.frame)?.world_from_camera.translation;
-            Some(MemorySnapshot {
-                image,
-                view_point_xz: [eye.x, eye.z],
-                objects,
-            })
-        })
-        .collect();
+    let clustered = st.snapshots.update(&st.memory, &st.cfg.map.snapshot);
+    let mut shown_crops: BTreeMap<(FrameId, InstanceId), Arc<Image>> = BTreeMap::new();
+    let mut snapshots = Vec::with_capacity(clustered.len());
+    for s in clustered {
+        let Some(image) = st.frame_images.get(&s.frame).cloned() else {
+            continue;
+        };
+        let Some(frame_rec) = st.memory.frame(s.frame) else {
+            continue;
+        };
+        let eye = frame_rec.world_from_camera.translation;
+        let mut objects = Vec::with_capacity(s.objects.len());
+        for i in &s.objects {
+            let Some(o) = st.memory.objects().get(i) else {
+                continue;
+            };
+            let key = (s.frame, *i);
+            let crop = match st.crops.get(&key) {
+                Some(c) => Some(c.clone()),
+                None => st.crop_plans.get(&key).and_then(|plan| {
+                    let id = image_id(
+                        st.episode,
+                        ImageRole::Crop {
+                            frame: s.frame.0,
+                            instance: i.0,
+                        },
+                    );
+                    cut_crop(&image, plan, id)
+                        .map_err(|e| tracing::warn!(error = %e, "cannot cut an object crop"))
+                        .ok()
+                        .map(Arc::new)
+                }),
+            };
+            if let Some(c) = &crop {
+                shown_crops.insert(key, c.clone());
+            }
+            objects.push(MemoryObjectView {
+                instance: *i,
+                class: o.class().to_owned(),
+                crop,
+            });
+        }
+        snapshots.push(MemorySnapshot {
+            image,
+            view_point_xz: [eye.x, eye.z],
+            objects,
+        });
+    }
+    // Cached per (frame, object) while shown; snapshots change rarely, so this stays small.
+    st.crops = shown_crops;
     Ok(Some(DriverEvent::Perceived {
         step: h.step,
         snapshots,

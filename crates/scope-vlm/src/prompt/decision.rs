@@ -101,6 +101,7 @@ fn snapshots_ctx(
                 .map(|o| ObjectGrounding {
                     category: o.category.clone(),
                     instance: o.instance,
+                    crop: o.crop.as_ref().map(|c| c.id),
                 })
                 .collect(),
         });

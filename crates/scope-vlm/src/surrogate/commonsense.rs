@@ -2,6 +2,10 @@
 //! co-occurrence, and the category/room a question mentions.
 
 use super::{Answerer, STRUCTURE, Seen};
+
+/// A crop shows its object (a model can tell what is centred in it) when the object covers at
+/// least this share of it; below, the crop shows something else.
+pub(super) const CROP_SHOWS_SHARE: f32 = 0.02;
 use crate::request::{GoalGrounding, GoalKind};
 use scope_core::priors::Priors;
 
@@ -108,6 +112,35 @@ impl Answerer<'_> {
             .iter()
             .map(|(k, n)| (*n as f64 / total) * c.p_in(k) as f64 * g.p_in(k) as f64)
             .sum()
+    }
+
+    /// What an object of a decision prompt is, as the model sees it. With a crop: the object
+    /// itself (its true category, whatever the detector called it) when the crop shows it — at
+    /// least [`CROP_SHOWS_SHARE`] of it — and otherwise the largest object the crop does show
+    /// (a crop of the wrong thing, e.g. of a false detection, misleads). Without a crop, or with one showing no object: the
+    /// detector's class name and the instance behind it.
+    pub(super) fn seen_object(
+        &self,
+        o: &crate::request::ObjectGrounding,
+    ) -> (String, Option<scope_core::InstanceId>) {
+        let Some(im) = o.crop.and_then(|c| self.g.image(c)) else {
+            return (o.category.clone(), o.instance);
+        };
+        let objects: Vec<_> = im
+            .visible
+            .iter()
+            .filter(|v| !STRUCTURE.contains(&v.category.as_str()))
+            .collect();
+        let own = o
+            .instance
+            .and_then(|i| objects.iter().position(|v| v.id == i));
+        match (own, objects.first()) {
+            (Some(k), _) if objects[k].pixel_share >= CROP_SHOWS_SHARE => {
+                (objects[k].category.clone(), Some(objects[k].id))
+            }
+            (_, Some(v)) => (v.category.clone(), Some(v.id)),
+            (_, None) => (o.category.clone(), o.instance),
+        }
     }
 
     pub(super) fn object_matches(

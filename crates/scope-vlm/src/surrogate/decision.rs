@@ -45,7 +45,8 @@ impl Answerer<'_> {
         let mut hit = None;
         'outer: for (i, s) in self.g.snapshots.iter().enumerate() {
             for (j, o) in s.objects.iter().enumerate() {
-                if self.object_matches(&goal, &o.category, o.instance)
+                let (category, instance) = self.seen_object(o);
+                if self.object_matches(&goal, &category, instance)
                     && rng.random::<f32>() >= self.p.miss_rate
                 {
                     hit = Some((i, j, o.category.clone()));

@@ -469,3 +469,53 @@ fn the_eqa_prefilter_ranks_what_the_question_names() {
     kept.sort();
     assert_eq!(kept, ["bed", "lamp"]);
 }
+
+#[test]
+fn an_object_is_judged_by_what_its_crop_shows() {
+    let s = Surrogate::new(&cfg(NoiseProfileKind::Oracle));
+    let set = set();
+    let choose = |objects: Vec<SnapshotObject>, goal: Goal| {
+        let mut p = goat(goal);
+        p.snapshots[0].objects = objects;
+        let n = p.snapshots[0].objects.len();
+        let r = set.request(&p, Sampling::default()).unwrap();
+        parse_decision_goat(&s.answer(&r).text, &[n], 2)
+            .unwrap()
+            .choice
+    };
+    let obj = |category: &str, instance: u32, crop: Option<Arc<Image>>| SnapshotObject {
+        category: category.into(),
+        crop,
+        instance: Some(InstanceId(instance)),
+    };
+    // The detector called the bed (4) a sofa; its crop shows the bed, so the model sees a bed.
+    let bed_crop = img(20, &[(4, "bed", 0.5), (9, "wall", 0.3)], None);
+    assert_eq!(
+        choose(
+            vec![obj("sofa", 4, Some(bed_crop.clone()))],
+            Goal::object("bed")
+        ),
+        GoatChoice::Object {
+            snapshot: 0,
+            object: 0
+        }
+    );
+    // Without the crop the wrong name hides it: the model explores instead.
+    assert!(matches!(
+        choose(vec![obj("sofa", 4, None)], Goal::object("bed")),
+        GoatChoice::Frontier(_)
+    ));
+    // A crop that does not show its object (a lamp, 7) but the bed misleads: the model takes
+    // the lamp for the bed.
+    let wrong = img(21, &[(4, "bed", 0.6), (7, "lamp", 0.01)], None);
+    assert_eq!(
+        choose(
+            vec![obj("lamp", 7, Some(wrong)), obj("sofa", 3, None)],
+            Goal::object("bed")
+        ),
+        GoatChoice::Object {
+            snapshot: 0,
+            object: 0
+        }
+    );
+}
