@@ -549,7 +549,7 @@ fn decision_prompts_send_every_shown_object_with_its_crop() {
         args.extend_from_slice(extra);
         let (o, _) = eval(&out, &args);
         ok(&o);
-        let store = scope_eval::store::Store::open(&db_of(&out)).unwrap();
+        let store = scope_eval::store::Store::open(db_of(&out)).unwrap();
         let run = store.list_runs().unwrap().remove(0).run_id;
         let ex = store.exchanges(&run, 0).unwrap();
         let decisions: Vec<_> = ex.iter().filter(|e| e.kind == "decision-goat").collect();
