@@ -9,7 +9,8 @@
 //! - [`evaluation`]: everything above over a run's episodes in one `async` call
 //!   ([`evaluation::evaluate`]), on the caller's runtime, as `metrics.json` holds it.
 //! - [`stats`]: mean ± sample standard deviation over seeds, Student's and Welch's unpaired
-//!   two-tailed t-tests.
+//!   two-tailed t-tests, and the paired statistics over episodes: the paired t-test, Wilcoxon's
+//!   signed-rank test and the paired bootstrap CI of the mean difference.
 //! - [`store`]: the result store (SQLite in WAL mode): runs, episodes, subtasks, decisions and
 //!   VLM exchanges; one transaction per episode, so a crash leaves whole episodes only and a run
 //!   can be resumed from [`store::Store::finished_episodes`].

@@ -1,10 +1,25 @@
-//! Statistics over seeds (METHOD.md §10: five seeds per configuration, unpaired two-tailed
-//! t-test between methods).
+//! Statistics over seeds and over paired episodes (METHOD.md §10: five seeds per
+//! configuration).
 //!
 //! [`mean_std`] gives the mean and the sample standard deviation (n − 1) of a metric over seeds,
 //! as the paper prints it (`70.1±1.9`). [`student_t_test`] is the paper's pooled-variance test;
 //! [`welch_t_test`] drops the equal-variance assumption. Both are unpaired and two-tailed; their
 //! p-values come from the Student's t distribution of `statrs`.
+//!
+//! Runs of different seeds share houses, so their numbers are not independent samples; the
+//! paired statistics compare two variants on the same episodes instead, difference by
+//! difference: [`paired_t_test`], [`wilcoxon_signed_rank`] (exact up to
+//! [`WILCOXON_EXACT_MAX`] non-zero differences) and [`bootstrap_mean_diff_ci`], the paired
+//! percentile bootstrap CI of the mean difference (deterministic for a seed;
+//! [`DEFAULT_RESAMPLES`], [`BOOTSTRAP_SEED`] and [`CI_LEVEL`] are `scope compare`'s settings).
+
+mod bootstrap;
+mod paired;
+
+pub use bootstrap::{
+    BOOTSTRAP_SEED, BootstrapCi, CI_LEVEL, DEFAULT_RESAMPLES, bootstrap_mean_diff_ci,
+};
+pub use paired::{WILCOXON_EXACT_MAX, Wilcoxon, paired_t_test, wilcoxon_signed_rank};
 
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ContinuousCDF, StudentsT};
@@ -27,8 +42,40 @@ pub enum StatsError {
     NotFinite {
         /// The statistic.
         what: &'static str,
-        /// Index of the offending value.
+        /// Index of the offending value (for a paired statistic: of the pair).
         index: usize,
+    },
+    /// A paired statistic was given too few pairs.
+    #[error("{what} needs at least {needed} pairs, got {got}")]
+    TooFewPairs {
+        /// The statistic.
+        what: &'static str,
+        /// Pairs needed.
+        needed: usize,
+        /// Pairs given.
+        got: usize,
+    },
+    /// A paired statistic was given samples of different lengths.
+    #[error("{what} needs paired samples of equal length, got {a} and {b} values")]
+    UnequalLengths {
+        /// The statistic.
+        what: &'static str,
+        /// Values of the first sample.
+        a: usize,
+        /// Values of the second sample.
+        b: usize,
+    },
+    /// A parameter of the statistic is outside its domain.
+    #[error("{what}: {name} = {value} is outside {domain}")]
+    BadParameter {
+        /// The statistic.
+        what: &'static str,
+        /// The parameter.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// Where it must lie.
+        domain: &'static str,
     },
 }
 
@@ -49,13 +96,15 @@ impl std::fmt::Display for MeanStd {
     }
 }
 
-/// The result of a two-sample t-test.
+/// The result of a two-sample t-test, unpaired or paired.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TTest {
     /// The t statistic (mean of `a` minus mean of `b`, over its standard error); ±∞ when both
     /// samples have zero variance and different means, 0 when they are identical constants.
+    /// For [`paired_t_test`]: the mean difference over its standard error, ±∞ for one non-zero
+    /// constant difference, 0 when every difference is zero.
     pub t: f64,
-    /// Degrees of freedom (fractional for Welch).
+    /// Degrees of freedom (fractional for Welch; pairs − 1 when paired).
     pub df: f64,
     /// Two-tailed p-value in [0, 1].
     pub p: f64,
@@ -115,8 +164,8 @@ fn inputs(what: &'static str, a: &[f64], b: &[f64]) -> Result<(), StatsError> {
 /// t, df → the test, with the degenerate zero-standard-error case handled as its limit.
 fn finish(diff: f64, se: f64, df: f64) -> TTest {
     if se <= 0.0 || !se.is_finite() {
-        // Both samples are constant: identical means are indistinguishable (p = 1), different
-        // ones are certainly different (p = 0).
+        // Both samples (or, paired, the differences) are constant: identical means are
+        // indistinguishable (p = 1), different ones are certainly different (p = 0).
         return if diff == 0.0 {
             TTest { t: 0.0, df, p: 1.0 }
         } else {
@@ -173,5 +222,7 @@ pub fn welch_t_test(a: &[f64], b: &[f64]) -> Result<TTest, StatsError> {
     Ok(finish(ma - mb, se2.sqrt(), df))
 }
 
+#[cfg(test)]
+mod paired_tests;
 #[cfg(test)]
 mod tests;
