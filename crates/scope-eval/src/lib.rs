@@ -11,6 +11,9 @@
 //! - [`stats`]: mean ± sample standard deviation over seeds, Student's and Welch's unpaired
 //!   two-tailed t-tests, and the paired statistics over episodes: the paired t-test, Wilcoxon's
 //!   signed-rank test and the paired bootstrap CI of the mean difference.
+//! - [`compare`]: variants compared episode by episode: per-episode scores keyed by (scene,
+//!   episode id), averaged over the runs that share an episode, and the paired statistics of a
+//!   variant against a base.
 //! - [`store`]: the result store (SQLite in WAL mode): runs, episodes, subtasks, decisions and
 //!   VLM exchanges; one transaction per episode, so a crash leaves whole episodes only and a run
 //!   can be resumed from [`store::Store::finished_episodes`].
@@ -21,6 +24,7 @@
 #![warn(missing_docs)]
 
 pub mod blind;
+pub mod compare;
 pub mod evaluation;
 pub mod judge;
 pub mod metrics;
