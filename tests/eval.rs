@@ -675,7 +675,7 @@ fn report_and_compare_read_the_store() {
         let mut args = vec![
             "eval",
             "--episodes",
-            "1",
+            "2",
             "--variant",
             variant,
             "--seed",
@@ -755,6 +755,79 @@ fn report_and_compare_read_the_store() {
         out.contains("scope") && out.contains("3dmem") && out.contains('±'),
         "{out}"
     );
+    // Paired by what an episode is: seed 0 ran houses 0 and 1, seed 1 houses 1 and 2, so each
+    // variant has 3 distinct episodes, house 1's averaged over its two runs, and the variants
+    // share all 3.
+    let store = scope_eval::store::Store::open(&db).unwrap();
+    let mut seen: std::collections::BTreeMap<
+        String,
+        std::collections::BTreeMap<(String, String), u32>,
+    > = Default::default();
+    for id in &ids {
+        let variant = store.run(id).unwrap().variant;
+        for e in store.episodes(id).unwrap() {
+            *seen
+                .entry(variant.clone())
+                .or_default()
+                .entry((e.scene, e.id))
+                .or_default() += 1;
+        }
+    }
+    drop(store);
+    let shared = seen["scope"]
+        .keys()
+        .filter(|k| seen["3dmem"].contains_key(*k))
+        .count();
+    let repeated = seen["scope"].values().filter(|n| **n > 1).count();
+    assert_eq!(
+        (shared, repeated, seen["scope"].len()),
+        (3, 1, 3),
+        "{seen:?}"
+    );
+    assert!(
+        out.contains("paired two-tailed t-test")
+            && out.contains("Wilcoxon signed-rank test")
+            && out.contains(&format!("on {shared} pairs")),
+        "the footer names the tests and the pairs:\n{out}"
+    );
+    assert!(
+        out.contains("matched by (scene, episode id)")
+            && out.contains("scope: 1 of 3 episodes, 3dmem: 1 of 3 episodes"),
+        "the footer says how episodes are paired and averaged:\n{out}"
+    );
+    assert!(
+        out.contains("ECE: not paired, per-run calibration"),
+        "{out}"
+    );
+    for metric in ["SR %", "SPL %"] {
+        let row = out
+            .lines()
+            .find(|l| l.starts_with("3dmem") && l.contains(metric))
+            .unwrap_or_else(|| panic!("no 3dmem {metric} row in\n{out}"));
+        assert!(
+            row.contains('[') && row.contains(']'),
+            "a bootstrap CI: {row}"
+        );
+        assert_eq!(
+            row.split_whitespace().last(),
+            Some(shared.to_string().as_str()),
+            "the pairs column: {row}"
+        );
+        let base = out
+            .lines()
+            .find(|l| l.starts_with("scope ") && l.contains(metric))
+            .unwrap_or_else(|| panic!("no scope {metric} row in\n{out}"));
+        assert!(base.trim_end().ends_with("base"), "{base}");
+    }
+    // --resamples 0 is refused.
+    let mut zero = args.clone();
+    zero.extend(["--resamples".to_owned(), "0".to_owned()]);
+    let o = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(&zero)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resamples"));
     // An unknown run is named.
     let o = Command::new(env!("CARGO_BIN_EXE_scope"))
         .args(["report", "nope", "--db", db.to_str().unwrap()])

@@ -157,6 +157,7 @@ pub fn run_matrix(file: Option<&Path>, sets: &[String], args: &EvalArgs) -> CmdR
         super::report::compare(super::report::CompareArgs {
             runs: ids,
             db: args.db.clone(),
+            resamples: scope_eval::stats::DEFAULT_RESAMPLES,
         })?;
     }
     if failures > 0 {

@@ -1,11 +1,14 @@
 //! `scope report RUN` and `scope compare RUN...`: a run's report (Markdown, JSON, plots, a
-//! top-down trajectory map per episode) and the comparison of runs (mean ± std over the runs of
-//! each variant, unpaired two-tailed t-tests against the first variant).
+//! top-down trajectory map per episode) and the comparison of runs: mean ± std over the runs of
+//! each variant, and against the first variant the paired differences on the episodes both ran
+//! (matched by scene and episode id) with their bootstrap CI, the paired t-test and Wilcoxon's
+//! signed-rank test.
 
 use super::{Classify as _, CmdResult, bad_input};
 use scope_core::ScopeConfig;
+use scope_eval::compare::{Metric, PairedDiff, VariantEpisodes, episode_scores, paired_diff};
 use scope_eval::metrics::goat_metrics;
-use scope_eval::stats::{mean_std, student_t_test};
+use scope_eval::stats::{BOOTSTRAP_SEED, CI_LEVEL, DEFAULT_RESAMPLES, mean_std};
 use scope_eval::store::Store;
 use scope_runtime::record::EpisodeRecord;
 use std::collections::BTreeMap;
@@ -33,6 +36,9 @@ pub struct CompareArgs {
     /// The result store.
     #[arg(long, value_name = "FILE", default_value = "results/scope.db")]
     pub db: PathBuf,
+    /// Bootstrap resamples of each paired difference's 95 % CI (at least 1).
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_RESAMPLES)]
+    pub resamples: usize,
 }
 
 fn open(db: &Path) -> CmdResult<Store> {
@@ -157,14 +163,76 @@ pub fn report(args: ReportArgs, cfg: &ScopeConfig) -> CmdResult {
     Ok(())
 }
 
+/// The per-run columns of `scope compare`: the four pairable metrics ([`Metric::ALL`], in its
+/// order) and ECE.
+const RUN_COLUMNS: usize = 5;
+
+/// The label of per-run column `c`.
+fn column_label(c: usize) -> &'static str {
+    Metric::ALL.get(c).map_or("ECE", |m| m.label())
+}
+
+/// What `scope compare` gathers of one variant: its per-run metrics (SR, SPL, LLM-Match,
+/// LLM-SPL, ECE; NaN = not applicable) and its episodes over those runs.
+#[derive(Default)]
+struct Variant {
+    runs: Vec<[f64; RUN_COLUMNS]>,
+    episodes: VariantEpisodes,
+}
+
+/// A p-value cell.
+fn p_cell(p: f64) -> String {
+    if p < 0.001 {
+        "<0.001".to_owned()
+    } else {
+        format!("{p:.3}")
+    }
+}
+
+/// The mean ± std cell of one column of a variant's runs.
+fn runs_cell(rows: &[[f64; RUN_COLUMNS]], c: usize) -> String {
+    let x: Vec<f64> = rows
+        .iter()
+        .map(|r| r[c])
+        .filter(|x| x.is_finite())
+        .collect();
+    match mean_std(&x) {
+        Ok(m) if x.len() > 1 => format!("{:.1} ± {:.1}", m.mean, m.std),
+        Ok(m) => format!("{:.1}", m.mean),
+        Err(_) => "–".to_owned(),
+    }
+}
+
+/// The paired cells of a row: diff [CI], t-test p, Wilcoxon p, pairs.
+fn paired_cells(d: &PairedDiff) -> [String; 4] {
+    let pairs = d.pairs.to_string();
+    match (&d.tests, d.mean_diff) {
+        (Ok(t), _) => [
+            format!("{:+.1} [{:.1}, {:.1}]", t.ci.mean_diff, t.ci.lo, t.ci.hi),
+            p_cell(t.t.p),
+            format!(
+                "{}{}",
+                p_cell(t.wilcoxon.p),
+                if t.wilcoxon.exact { "" } else { "~" }
+            ),
+            pairs,
+        ],
+        (Err(_), Some(m)) => [format!("{m:+.1}"), "–".into(), "–".into(), pairs],
+        (Err(_), None) => ["–".into(), "–".into(), "–".into(), pairs],
+    }
+}
+
 /// Runs `scope compare`.
 ///
 /// # Errors
-/// An unknown store or run (exit 2).
+/// An unknown store or run, `--resamples 0` (exit 2); a run whose records cannot be read or
+/// scored (exit 1).
 pub fn compare(args: CompareArgs) -> CmdResult {
+    if args.resamples == 0 {
+        return Err(bad_input(anyhow::anyhow!("--resamples must be at least 1")));
+    }
     let store = open(&args.db)?;
-    // variant -> per-run metrics: SR, SPL, ECE, LLM-Match, LLM-SPL (NaN = not applicable)
-    let mut by_variant: BTreeMap<String, Vec<[f64; 5]>> = BTreeMap::new();
+    let mut variants: BTreeMap<String, Variant> = BTreeMap::new();
     let mut order: Vec<String> = Vec::new();
     let mut excluded: Vec<String> = Vec::new();
     for id in &args.runs {
@@ -190,67 +258,159 @@ pub fn compare(args: CompareArgs) -> CmdResult {
         let subs: Vec<_> = eps.iter().flat_map(|e| e.subtasks.clone()).collect();
         let g = goat_metrics(&subs);
         let m = super::eval::evaluation_metrics(&cfg, &eps)?;
+        let scores =
+            episode_scores(&eps, &m).work_ctx(|| format!("run {id}: per-episode scores"))?;
         let has_goat = g.overall.scored + g.overall.unreachable > 0;
         let nan = f64::NAN;
         let row = [
             if has_goat { g.overall.sr } else { nan },
             if has_goat { g.overall.spl } else { nan },
-            m.calibration.as_ref().map_or(nan, |c| c.ece),
             m.llm_match.as_ref().map_or(nan, |l| l.llm_match),
             m.llm_match.as_ref().map_or(nan, |l| l.llm_spl),
+            m.calibration.as_ref().map_or(nan, |c| c.ece),
         ];
         if !order.contains(&run.variant) {
             order.push(run.variant.clone());
         }
-        by_variant.entry(run.variant.clone()).or_default().push(row);
+        let v = variants.entry(run.variant.clone()).or_default();
+        v.runs.push(row);
+        v.episodes.add_run(&scores);
     }
-    const NAMES: [&str; 5] = ["SR %", "SPL %", "ECE", "LLM-Match", "LLM-SPL"];
-    let present: Vec<usize> = (0..5)
-        .filter(|c| by_variant.values().flatten().any(|r| r[*c].is_finite()))
-        .collect();
-    let col = |rows: &[[f64; 5]], c: usize| -> Vec<f64> {
-        rows.iter()
-            .map(|r| r[c])
-            .filter(|x| x.is_finite())
-            .collect()
-    };
-    let mut head = format!("{:<16} {:>4}", "variant", "runs");
-    for c in &present {
-        head.push_str(&format!(" {:>13} {:>7}", NAMES[*c], "p"));
-    }
-    println!("{head}");
-    let base = order
-        .first()
-        .and_then(|v| by_variant.get(v))
-        .cloned()
-        .unwrap_or_default();
-    for v in &order {
-        let rows = &by_variant[v];
-        let mut line = format!("{:<16} {:>4}", v, rows.len());
-        for c in &present {
-            let x = col(rows, *c);
-            let cell = match mean_std(&x) {
-                Ok(m) if x.len() > 1 => format!("{:.1} ± {:.1}", m.mean, m.std),
-                _ if !x.is_empty() => format!("{:.1}", x.iter().sum::<f64>() / x.len() as f64),
-                _ => "–".to_owned(),
-            };
-            let p = if Some(v) == order.first() {
-                "base".to_owned()
-            } else {
-                match student_t_test(&x, &col(&base, *c)) {
-                    Ok(t) => format!("{:.3}", t.p),
-                    Err(_) => "–".to_owned(),
-                }
-            };
-            line.push_str(&format!(" {cell:>13} {p:>7}"));
-        }
-        println!("{line}");
-    }
-    println!(
-        "mean ± std over the runs (seeds) of each variant; p: unpaired two-tailed Student t-test against the first variant"
-    );
+    print_comparison(&order, &variants, args.resamples);
     for line in &excluded {
         println!("{line}");
     }
     Ok(())
+}
+
+/// Prints the comparison table and its footer: one row per variant and metric.
+fn print_comparison(order: &[String], variants: &BTreeMap<String, Variant>, resamples: usize) {
+    const ECE: usize = 4;
+    let present: Vec<usize> = (0..RUN_COLUMNS)
+        .filter(|c| {
+            variants
+                .values()
+                .flat_map(|v| &v.runs)
+                .any(|r| r[*c].is_finite())
+        })
+        .collect();
+    println!(
+        "{:<16} {:<10} {:>4} {:>13}  {:<24} {:>8} {:>10} {:>5}",
+        "variant",
+        "metric",
+        "runs",
+        "mean ± std",
+        "diff vs base [95 % CI]",
+        "t-test p",
+        "Wilcoxon p",
+        "pairs"
+    );
+    let Some((base_name, base)) = order.first().and_then(|b| variants.get(b).map(|v| (b, v)))
+    else {
+        println!("no run to compare");
+        return;
+    };
+    // Per row with tests: Wilcoxon exact or not, and the pairs; per row without: why.
+    let (mut exact, mut approx) = (0usize, 0usize);
+    let mut pair_counts: Vec<usize> = Vec::new();
+    let mut missing: Vec<String> = Vec::new();
+    for name in order {
+        let Some(v) = variants.get(name) else {
+            continue;
+        };
+        for &c in &present {
+            let runs = runs_cell(&v.runs, c);
+            let row = format!(
+                "{name:<16} {:<10} {:>4} {runs:>13}",
+                column_label(c),
+                v.runs.len()
+            );
+            if name == base_name {
+                println!("{row}  base");
+                continue;
+            }
+            if c == ECE {
+                println!("{row}  not paired (per-run calibration)");
+                continue;
+            }
+            let metric = Metric::ALL[c];
+            let d = paired_diff(
+                &v.episodes,
+                &base.episodes,
+                metric,
+                resamples,
+                CI_LEVEL,
+                BOOTSTRAP_SEED,
+            );
+            match &d.tests {
+                Ok(t) => {
+                    if t.wilcoxon.exact {
+                        exact += 1;
+                    } else {
+                        approx += 1;
+                    }
+                    pair_counts.push(d.pairs);
+                }
+                Err(e) => missing.push(format!(
+                    "– {name} {}: {e} (episodes scored by both {name} and {base_name})",
+                    metric.label()
+                )),
+            }
+            let [diff, t, w, pairs] = paired_cells(&d);
+            println!("{row}  {diff:<24} {t:>8} {w:>10} {pairs:>5}");
+        }
+    }
+    println!("mean ± std: over the runs (seeds) of each variant");
+    if order.len() < 2 {
+        println!("one variant: nothing to pair");
+        return;
+    }
+    let averaged: Vec<String> = order
+        .iter()
+        .filter_map(|n| variants.get(n).map(|v| (n, v)))
+        .map(|(n, v)| {
+            format!(
+                "{n}: {} of {} episodes",
+                v.episodes.repeated(),
+                v.episodes.episodes()
+            )
+        })
+        .collect();
+    println!(
+        "paired against {base_name} (the base) on per-episode scores, episodes matched by (scene, episode id); an episode in several runs of one variant is averaged over those runs first ({})",
+        averaged.join(", ")
+    );
+    println!(
+        "diff: mean of the per-episode differences (variant − base) with its 95 % paired percentile bootstrap CI ({resamples} resamples, seed {BOOTSTRAP_SEED})"
+    );
+    if !pair_counts.is_empty() {
+        let lo = pair_counts.iter().min().copied().unwrap_or(0);
+        let hi = pair_counts.iter().max().copied().unwrap_or(0);
+        let on = if lo == hi {
+            format!("{lo} pairs")
+        } else {
+            format!("{lo}–{hi} pairs (see the pairs column)")
+        };
+        let wilcoxon = match (exact, approx) {
+            (_, 0) => "exact p".to_owned(),
+            (0, _) => {
+                "normal approximation with tie and continuity correction, marked ~".to_owned()
+            }
+            _ => format!(
+                "exact p on {exact} row(s), normal approximation with tie and continuity correction on {approx} (marked ~)"
+            ),
+        };
+        println!(
+            "tests: paired two-tailed t-test (df = pairs − 1) and two-tailed Wilcoxon signed-rank test (zero differences dropped, Wilcoxon's method; {wilcoxon}), on {on}"
+        );
+    }
+    if pair_counts.is_empty() && !missing.is_empty() {
+        println!("tests: none, no paired row has 2 pairs (why: the – lines below)");
+    }
+    if present.contains(&ECE) {
+        println!("ECE: not paired, per-run calibration");
+    }
+    for line in &missing {
+        println!("{line}");
+    }
 }
