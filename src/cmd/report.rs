@@ -267,7 +267,11 @@ pub fn compare(args: CompareArgs) -> CmdResult {
             if has_goat { g.overall.spl } else { nan },
             m.llm_match.as_ref().map_or(nan, |l| l.llm_match),
             m.llm_match.as_ref().map_or(nan, |l| l.llm_spl),
-            m.calibration.as_ref().map_or(nan, |c| c.ece),
+            // The ECE of the final choices (GOAT) or of the final answers (A-EQA).
+            m.calibration
+                .as_ref()
+                .or(m.eqa_calibration.as_ref())
+                .map_or(nan, |c| c.ece),
         ];
         if !order.contains(&run.variant) {
             order.push(run.variant.clone());
