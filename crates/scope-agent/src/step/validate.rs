@@ -110,28 +110,15 @@ impl Agent {
         let max = self.cfg.policy.max_attempts;
         let on_exhausted = self.cfg.validator.on_exhausted;
         let st = self.step_mut();
-        if st.attempts >= max {
-            match on_exhausted {
-                OnExhausted::Execute => self.finish(
-                    now_s,
-                    choice,
-                    confidence,
-                    reason,
-                    Some(Verdict::Reject),
-                    true,
-                ),
-                OnExhausted::Stop => {
-                    st.decisions.push(DecisionRecord {
-                        attempt: st.attempts,
-                        at_s: now_s,
-                        choice,
-                        confidence,
-                        reason,
-                        verdict: Some(Verdict::Reject),
-                    });
-                    st.outcome = Some(StepOutcome::End(EndReason::RejectedAtLimit));
-                }
-            }
+        if st.attempts >= max && on_exhausted == OnExhausted::Execute {
+            self.finish(
+                now_s,
+                choice,
+                confidence,
+                reason,
+                Some(Verdict::Reject),
+                true,
+            );
             return Ok(());
         }
         st.decisions.push(DecisionRecord {
@@ -142,6 +129,11 @@ impl Agent {
             reason,
             verdict: Some(Verdict::Reject),
         });
+        if st.attempts >= max {
+            // `stop`: the reference returns no choice; the subtask ends where the agent stands.
+            st.outcome = Some(StepOutcome::End(EndReason::RejectedAtLimit));
+            return Ok(());
+        }
         st.note = note;
         st.deciding = false;
         self.maybe_decide()
