@@ -41,7 +41,10 @@ pub use vlm::{
     CassetteMode, FaultConfig, GatewayConfig, ModelPrice, NoiseProfile, NoiseProfileKind,
     OpenAiConfig, SurrogateConfig, VlmBackendKind, VlmConfig, VlmImageFormat,
 };
-pub use world::{AgentConfig, EpisodesConfig, NavigationConfig, RenderConfig, SceneConfig};
+pub use world::{
+    AgentConfig, EpisodesConfig, HabitatConfig, NavigationConfig, RenderConfig, SceneConfig,
+    WorldConfig,
+};
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -107,6 +110,8 @@ pub struct ScopeConfig {
     pub render: RenderConfig,
     /// The GOAT-style and A-EQA-style episode generators and the dataset loaders.
     pub episodes: EpisodesConfig,
+    /// Worlds other than the embedded simulator: the habitat-sim bridge (`[world.habitat]`).
+    pub world: WorldConfig,
     /// The VLM boundary: backend, prompts, images, surrogate, gateway, prices (DESIGN.md "The
     /// VLM boundary", METHOD.md §6–§10).
     pub vlm: VlmConfig,
@@ -186,6 +191,34 @@ impl ScopeConfig {
             n.obstacle_max_height_m,
             n.obstacle_max_height_m > n.obstacle_min_height_m,
             "must exceed navigation.obstacle_min_height_m",
+        )?;
+        let h = &self.world.habitat;
+        check(
+            "world.habitat.python",
+            &h.python,
+            !h.python.trim().is_empty(),
+            "must name a Python interpreter",
+        )?;
+        seconds(
+            "world.habitat.request_timeout_s",
+            f64::from(h.request_timeout_s),
+            false,
+        )?;
+        seconds(
+            "world.habitat.start_timeout_s",
+            f64::from(h.start_timeout_s),
+            false,
+        )?;
+        check(
+            "world.habitat.pool_size",
+            h.pool_size,
+            (1..=64).contains(&h.pool_size),
+            "must be in [1, 64]",
+        )?;
+        seconds(
+            "world.habitat.stop_grace_s",
+            f64::from(h.stop_grace_s),
+            true,
         )?;
         let s = &self.scene;
         positive("scene.min_area_m2", s.min_area_m2)?;

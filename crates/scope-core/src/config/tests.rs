@@ -146,6 +146,29 @@ fn bad_telemetry_values_are_named() {
 }
 
 #[test]
+fn bad_habitat_values_are_named() {
+    for set in [
+        "world.habitat.python=\"\"",
+        "world.habitat.request_timeout_s=0",
+        "world.habitat.start_timeout_s=1e20",
+        "world.habitat.pool_size=0",
+        "world.habitat.stop_grace_s=-1",
+    ] {
+        let err = ScopeConfig::load(None, &[set.into()])
+            .unwrap_err()
+            .to_string();
+        let key = set.split('=').next().unwrap();
+        assert!(err.contains(key), "{set}: {err}");
+    }
+    let cfg = ScopeConfig::load(
+        None,
+        &["world.habitat.python=\"/opt/venv/bin/python\"".into()],
+    )
+    .unwrap();
+    assert_eq!(cfg.world.habitat.python, "/opt/venv/bin/python");
+}
+
+#[test]
 fn to_toml_round_trips() {
     let cfg = ScopeConfig::default();
     let text = cfg.to_toml().unwrap();

@@ -248,3 +248,41 @@ impl Default for EpisodesConfig {
         }
     }
 }
+
+/// Which world backs an episode besides the embedded simulator (`[world]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorldConfig {
+    /// The habitat-sim bridge (`crates/scope-habitat`, `docs/bridge.md`).
+    pub habitat: HabitatConfig,
+}
+
+/// The habitat-sim bridge processes (`[world.habitat]`): one `python -m scope_habitat serve`
+/// per scene in flight, spoken to over iceoryx2 by `scope-habitat`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HabitatConfig {
+    /// The Python interpreter that has `scope_habitat` and habitat-sim 0.2.5 installed (a path or
+    /// a name looked up on `PATH`).
+    pub python: String,
+    /// Longest wait for one reply of the bridge (seconds); a hung bridge fails the call then.
+    pub request_timeout_s: f32,
+    /// Longest wait for a started bridge to create its services (seconds).
+    pub start_timeout_s: f32,
+    /// Bridge processes kept at once (one per scene in flight).
+    pub pool_size: u32,
+    /// After SIGTERM a bridge has this long to exit before it is SIGKILLed (seconds).
+    pub stop_grace_s: f32,
+}
+
+impl Default for HabitatConfig {
+    fn default() -> Self {
+        Self {
+            python: "python3".to_owned(),
+            request_timeout_s: 120.0,
+            start_timeout_s: 60.0,
+            pool_size: 1,
+            stop_grace_s: 5.0,
+        }
+    }
+}
