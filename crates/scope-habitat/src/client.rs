@@ -178,9 +178,46 @@ pub enum BridgeError {
         /// The server's message.
         message: String,
     },
-    /// The bridge process could not be started or died while starting.
-    #[error("{0}")]
-    Start(String),
+    /// The bridge process went away while the client waited for its services.
+    #[error("bridge {prefix}: {detail}")]
+    Exited {
+        /// The service prefix.
+        prefix: String,
+        /// What happened (e.g. its exit status).
+        detail: String,
+    },
+    /// The interpreter could not be run (or waited on).
+    #[error("cannot run the bridge interpreter {python:?}: {source}")]
+    Spawn {
+        /// The interpreter (`world.habitat.python`).
+        python: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The bridge exited 3: `habitat_sim` cannot be imported by the interpreter.
+    #[error(
+        "habitat_sim cannot be imported by {python:?} (the bridge exited 3): install habitat-sim \
+         0.2.5 into that interpreter or point world.habitat.python at one that has it; its \
+         stderr:\n{stderr_tail}"
+    )]
+    HabitatSimMissing {
+        /// The interpreter (`world.habitat.python`).
+        python: String,
+        /// The last lines of the bridge's stderr.
+        stderr_tail: String,
+    },
+    /// The bridge exited before serving.
+    #[error("the bridge ({python:?}) exited before serving ({status}); its stderr:\n{stderr_tail}")]
+    StartFailed {
+        /// The interpreter (`world.habitat.python`).
+        python: String,
+        /// The exit status, printed.
+        status: String,
+        /// The exit code (`None`: killed by a signal).
+        code: Option<i32>,
+        /// The last lines of the bridge's stderr.
+        stderr_tail: String,
+    },
 }
 
 /// Where the bridge lives and how long to wait for it.
@@ -237,7 +274,7 @@ impl BridgeOptions {
 }
 
 /// What the bridge reported in its `hello` reply.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
 pub struct HelloInfo {
     /// Its protocol version.
     pub protocol: u32,
@@ -326,18 +363,18 @@ impl BridgeClient {
     /// opened (e.g. other header types); [`BridgeError::Version`] on a protocol, iceoryx2,
     /// habitat-sim or header-type mismatch; any request error of the `hello`.
     pub fn connect(prefix: &str, options: &BridgeOptions) -> Result<Self, BridgeError> {
-        let mut client = Self::open(prefix, options, &|| None)?;
+        let mut client = Self::open(prefix, options, &mut || None)?;
         client.handshake()?;
         Ok(client)
     }
 
     /// As [`BridgeClient::connect`], calling `gone` while waiting for the services: when it
     /// returns a reason (e.g. the bridge process exited) the wait stops with
-    /// [`BridgeError::Start`] carrying it. No handshake is done.
+    /// [`BridgeError::Exited`] carrying it. No handshake is done.
     pub(crate) fn open(
         prefix: &str,
         options: &BridgeOptions,
-        gone: &dyn Fn() -> Option<String>,
+        gone: &mut dyn FnMut() -> Option<String>,
     ) -> Result<Self, BridgeError> {
         let config = options.iceoryx2_config()?;
         let node = NodeBuilder::new()
@@ -376,7 +413,10 @@ impl BridgeClient {
                     | RequestResponseOpenError::Interrupt),
                 ) => {
                     if let Some(reason) = gone() {
-                        return Err(BridgeError::Start(reason));
+                        return Err(BridgeError::Exited {
+                            prefix: prefix.to_owned(),
+                            detail: reason,
+                        });
                     }
                     if Instant::now() >= deadline {
                         return Err(timeout(format!("{ctl_name} cannot be opened: {e:?}")));
@@ -388,7 +428,10 @@ impl BridgeClient {
         };
         while ctl.dynamic_config().number_of_servers() < 1 {
             if let Some(reason) = gone() {
-                return Err(BridgeError::Start(reason));
+                return Err(BridgeError::Exited {
+                    prefix: prefix.to_owned(),
+                    detail: reason,
+                });
             }
             if Instant::now() >= deadline {
                 return Err(timeout(format!("{ctl_name} has no server")));

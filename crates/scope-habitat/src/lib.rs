@@ -11,6 +11,9 @@
 //!   requests with ids and timeouts, turns status codes into typed [`BridgeError`]s, does the
 //!   `hello` handshake and copies render frames into the caller's
 //!   [`FrameBuffers`](scope_core::world::FrameBuffers).
+//! - [`BridgeProcess`]: spawns the bridge with the interpreter of `world.habitat.python`,
+//!   waits for its services, reports a failed start with the child's exit code and stderr,
+//!   stops it on drop and cleans a killed bridge's shared memory up.
 //!
 //! Everything is in the habitat frame: metres, right-handed, y up; rotations are unit
 //! quaternions (`[x, y, z, w]` on the wire), angles radians.
@@ -19,6 +22,8 @@
 //! runtime and the evaluation can pick either world.
 
 pub mod client;
+pub mod process;
 pub mod protocol;
 
 pub use client::{BridgeClient, BridgeError, BridgeOptions, FrameInfo, HelloInfo, RawReply};
+pub use process::{BridgeProcess, BridgeSpawn, cleanup_dead_nodes};
