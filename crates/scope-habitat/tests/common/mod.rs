@@ -2,6 +2,7 @@
 //! iceoryx2 root and prefix per test, and the leftover check.
 
 #![allow(dead_code)]
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a test fails loudly on a broken setup
 
 use scope_habitat::{BridgeOptions, BridgeSpawn};
 use std::path::{Path, PathBuf};
