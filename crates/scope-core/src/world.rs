@@ -56,6 +56,14 @@ pub enum WorldError {
     /// An instance id the world does not know.
     #[error("unknown instance id {0}")]
     UnknownInstance(InstanceId),
+    /// A world served by another process (the habitat-sim bridge, crate `scope-habitat`)
+    /// failed in a way none of the variants above describes: the request timed out, the bridge
+    /// went away, or it answered with another error. The message names the request and cause.
+    #[error("world backend failed: {message}")]
+    Bridge {
+        /// What failed and why.
+        message: String,
+    },
 }
 
 impl WorldError {

@@ -14,6 +14,8 @@
 //! - [`BridgeProcess`]: spawns the bridge with the interpreter of `world.habitat.python`,
 //!   waits for its services, reports a failed start with the child's exit code and stderr,
 //!   stops it on drop and cleans a killed bridge's shared memory up.
+//! - [`HabitatWorld`]: the [`World`](scope_core::world::World) trait over one loaded scene of a
+//!   bridge, with the sensor and agent settings of the configuration.
 //!
 //! Everything is in the habitat frame: metres, right-handed, y up; rotations are unit
 //! quaternions (`[x, y, z, w]` on the wire), angles radians.
@@ -24,6 +26,8 @@
 pub mod client;
 pub mod process;
 pub mod protocol;
+pub mod world;
 
 pub use client::{BridgeClient, BridgeError, BridgeOptions, FrameInfo, HelloInfo, RawReply};
 pub use process::{BridgeProcess, BridgeSpawn, cleanup_dead_nodes};
+pub use world::{Connection, HabitatWorld, SceneSpec, SemanticMode};

@@ -19,6 +19,10 @@ fn hello_reports_the_versions() {
     assert!(hello.standin, "the tests run the stand-in");
     assert_eq!(hello.pid, bridge.pid());
     assert!(!hello.scene_loaded);
+    assert!(
+        !env.leftovers().is_empty(),
+        "a live bridge has files under the test's iceoryx2 root and prefix"
+    );
     // A query before any scene is a typed error with the server's message.
     let err = bridge
         .client()
