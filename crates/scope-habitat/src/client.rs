@@ -499,60 +499,7 @@ impl BridgeClient {
     /// [`BridgeError::Version`], or the request's errors.
     pub fn handshake(&mut self) -> Result<HelloInfo, BridgeError> {
         let info: HelloInfo = self.request(Kind::Hello, &serde_json::json!({}))?;
-        let mismatch = |what: &str, expected: String, found: String| BridgeError::Version {
-            what: what.to_owned(),
-            expected,
-            found,
-        };
-        if info.protocol != PROTOCOL_VERSION {
-            return Err(mismatch(
-                "protocol",
-                PROTOCOL_VERSION.to_string(),
-                info.protocol.to_string(),
-            ));
-        }
-        if info.iceoryx2 != ICEORYX2_VERSION {
-            return Err(mismatch(
-                "iceoryx2",
-                ICEORYX2_VERSION.to_owned(),
-                info.iceoryx2.clone(),
-            ));
-        }
-        if info.habitat_sim != HABITAT_SIM_VERSION {
-            return Err(mismatch(
-                "habitat_sim",
-                HABITAT_SIM_VERSION.to_owned(),
-                info.habitat_sim.clone(),
-            ));
-        }
-        let expected = [
-            (
-                "request_header",
-                "ScopeHabitatRequestHeader",
-                size_of::<HabitatRequestHeader>(),
-            ),
-            (
-                "response_header",
-                "ScopeHabitatResponseHeader",
-                size_of::<HabitatResponseHeader>(),
-            ),
-            (
-                "frame_header",
-                "ScopeHabitatFrameHeader",
-                size_of::<HabitatFrameHeader>(),
-            ),
-        ];
-        for (key, name, size) in expected {
-            if let Some((got_name, got_size)) = info.types.get(key)
-                && (got_name != name || *got_size != size)
-            {
-                return Err(mismatch(
-                    key,
-                    format!("{name} ({size} bytes)"),
-                    format!("{got_name} ({got_size} bytes)"),
-                ));
-            }
-        }
+        check_versions(&info)?;
         tracing::info!(
             prefix = %self.prefix,
             pid = info.pid,
@@ -834,6 +781,69 @@ impl BridgeClient {
     }
 }
 
+/// Refuses a `hello` of another protocol, iceoryx2 or habitat-sim version, or of other header
+/// types (name or size).
+///
+/// # Errors
+/// [`BridgeError::Version`] naming what differs.
+pub fn check_versions(info: &HelloInfo) -> Result<(), BridgeError> {
+    let mismatch = |what: &str, expected: String, found: String| BridgeError::Version {
+        what: what.to_owned(),
+        expected,
+        found,
+    };
+    if info.protocol != PROTOCOL_VERSION {
+        return Err(mismatch(
+            "protocol",
+            PROTOCOL_VERSION.to_string(),
+            info.protocol.to_string(),
+        ));
+    }
+    if info.iceoryx2 != ICEORYX2_VERSION {
+        return Err(mismatch(
+            "iceoryx2",
+            ICEORYX2_VERSION.to_owned(),
+            info.iceoryx2.clone(),
+        ));
+    }
+    if info.habitat_sim != HABITAT_SIM_VERSION {
+        return Err(mismatch(
+            "habitat_sim",
+            HABITAT_SIM_VERSION.to_owned(),
+            info.habitat_sim.clone(),
+        ));
+    }
+    let expected = [
+        (
+            "request_header",
+            "ScopeHabitatRequestHeader",
+            size_of::<HabitatRequestHeader>(),
+        ),
+        (
+            "response_header",
+            "ScopeHabitatResponseHeader",
+            size_of::<HabitatResponseHeader>(),
+        ),
+        (
+            "frame_header",
+            "ScopeHabitatFrameHeader",
+            size_of::<HabitatFrameHeader>(),
+        ),
+    ];
+    for (key, name, size) in expected {
+        if let Some((got_name, got_size)) = info.types.get(key)
+            && (got_name != name || *got_size != size)
+        {
+            return Err(mismatch(
+                key,
+                format!("{name} ({size} bytes)"),
+                format!("{got_name} ({got_size} bytes)"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The typed error of a non-OK reply.
 fn status_error(kind: Kind, code: u32, body: &serde_json::Value) -> BridgeError {
     let message = body
@@ -903,6 +913,37 @@ mod tests {
             status_error(Kind::Hello, 77, &body),
             BridgeError::Internal { code: 77, .. }
         ));
+    }
+
+    #[test]
+    fn a_version_mismatch_is_refused() {
+        let good = HelloInfo {
+            protocol: PROTOCOL_VERSION,
+            iceoryx2: ICEORYX2_VERSION.to_owned(),
+            habitat_sim: HABITAT_SIM_VERSION.to_owned(),
+            ..HelloInfo::default()
+        };
+        assert!(check_versions(&good).is_ok());
+        let mut bad = good.clone();
+        bad.protocol = 2;
+        assert!(
+            matches!(check_versions(&bad), Err(BridgeError::Version { ref what, .. }) if what == "protocol")
+        );
+        let mut bad = good.clone();
+        bad.iceoryx2 = "0.9.0".to_owned();
+        let e = check_versions(&bad).unwrap_err();
+        assert!(e.to_string().contains("iceoryx2 is \"0.9.0\""), "{e}");
+        let mut bad = good.clone();
+        bad.habitat_sim = "0.3.0".to_owned();
+        assert!(check_versions(&bad).is_err());
+        let mut bad = good;
+        bad.types.insert(
+            "frame_header".to_owned(),
+            ("ScopeHabitatFrameHeader".to_owned(), 152),
+        );
+        assert!(
+            matches!(check_versions(&bad), Err(BridgeError::Version { ref what, .. }) if what == "frame_header")
+        );
     }
 
     #[test]

@@ -28,6 +28,8 @@ pub mod process;
 pub mod protocol;
 pub mod world;
 
-pub use client::{BridgeClient, BridgeError, BridgeOptions, FrameInfo, HelloInfo, RawReply};
+pub use client::{
+    BridgeClient, BridgeError, BridgeOptions, FrameInfo, HelloInfo, RawReply, check_versions,
+};
 pub use process::{BridgeProcess, BridgeSpawn, cleanup_dead_nodes};
 pub use world::{Connection, HabitatWorld, SceneSpec, SemanticMode};
