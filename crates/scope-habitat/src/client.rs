@@ -16,6 +16,7 @@ use iceoryx2::prelude::{
     Alignment, AllocationStrategy, FileName, Path as IoxPath, PortFactory, SemanticString,
     ServiceName, SignalHandlingMode, ipc_threadsafe,
 };
+use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::request_response::RequestResponseOpenError;
 use iceoryx2::service::port_factory::request_response;
 use scope_core::world::FrameBuffers;
@@ -317,6 +318,47 @@ pub struct FrameInfo {
     pub header: HabitatFrameHeader,
     /// Whether the semantic plane holds sensor data (else the instance buffer is zeroed).
     pub semantic: bool,
+}
+
+/// A received frame: the shared-memory sample of `P/frames`, read in place. It stays valid
+/// whatever the bridge renders next, until dropped (at most `frames.borrowed` may be held).
+/// The planes were checked by [`BridgeClient::take_frame`] (length, bounds, alignment).
+#[derive(Debug)]
+pub struct HeldFrame {
+    header: HabitatFrameHeader,
+    depth: std::ops::Range<usize>,
+    semantic: std::ops::Range<usize>,
+    rgb: std::ops::Range<usize>,
+    sample: Sample<Svc, [u8], HabitatFrameHeader>,
+}
+
+impl HeldFrame {
+    /// The frame header (poses in the habitat frame, metres; intrinsics in pixels).
+    pub fn header(&self) -> &HabitatFrameHeader {
+        &self.header
+    }
+
+    /// Whether the semantic plane holds sensor data (else it is all zeros).
+    pub fn has_semantic(&self) -> bool {
+        self.header.flags & FLAG_SEMANTIC != 0
+    }
+
+    /// Planar depth (metres along the camera's −z; 0 where nothing was rendered), row-major,
+    /// top row first.
+    pub fn depth_m(&self) -> &[f32] {
+        // Length and alignment were checked when the frame was taken; empty never happens.
+        bytemuck::try_cast_slice(&self.sample.payload()[self.depth.clone()]).unwrap_or(&[])
+    }
+
+    /// Instance (semantic) ids, 0 = unknown, row-major, top row first.
+    pub fn instance(&self) -> &[u32] {
+        bytemuck::try_cast_slice(&self.sample.payload()[self.semantic.clone()]).unwrap_or(&[])
+    }
+
+    /// RGB, 3 bytes per pixel, row-major, top row first.
+    pub fn rgb(&self) -> &[u8] {
+        &self.sample.payload()[self.rgb.clone()]
+    }
 }
 
 /// A connection to a running bridge (`python -m scope_habitat serve --service PREFIX`): the
@@ -667,23 +709,22 @@ impl BridgeClient {
     }
 
     /// Takes the frame of render request `request_id` with sequence number `seq` off
-    /// `P/frames` (older frames are dropped), checks its header and copies its planes into
-    /// `out`: depth (metres, planar, 0 where nothing was rendered), instance ids (zeroed when
-    /// the frame has no semantic data) and RGB, all top row first.
+    /// `P/frames` (older frames are dropped) and checks its header: the request id, the size
+    /// `width × height`, and that each plane has its length, lies inside the payload and is
+    /// aligned for its element type. The returned frame holds the shared-memory sample and
+    /// reads the planes in place, without a copy.
     ///
     /// # Errors
     /// [`BridgeError::Timeout`] when the frame does not arrive within `timeout`;
-    /// [`BridgeError::BadReply`] when the header's size, planes or request id do not match
-    /// `out` (`width × height` pixels) or the payload.
-    pub fn receive_frame(
+    /// [`BridgeError::BadReply`] when the header does not match the request or the payload.
+    pub fn take_frame(
         &mut self,
         request_id: u64,
         seq: u64,
         width: u32,
         height: u32,
-        out: FrameBuffers<'_>,
         timeout: Duration,
-    ) -> Result<FrameInfo, BridgeError> {
+    ) -> Result<HeldFrame, BridgeError> {
         let kind = Kind::Render;
         let start = Instant::now();
         let sample = loop {
@@ -726,46 +767,77 @@ impl BridgeClient {
             )));
         }
         let n = width as usize * height as usize;
-        if out.depth_m.len() != n || out.instance.len() != n || out.rgb.len() != 3 * n {
-            return Err(bad(format!(
-                "the caller's buffers ({}, {}, {}) do not fit {width}x{height}",
-                out.depth_m.len(),
-                out.instance.len(),
-                out.rgb.len()
-            )));
-        }
         let payload: &[u8] = sample.payload();
-        let plane = |name: &str, off: u64, len: u64, want: usize| -> Result<&[u8], BridgeError> {
+        let plane = |name: &str, off: u64, len: u64, want: usize, align: usize| {
             let (off, len) = (off as usize, len as usize);
             if len != want {
                 return Err(bad(format!("{name} plane is {len} bytes, expected {want}")));
             }
-            payload.get(off..off.saturating_add(len)).ok_or_else(|| {
+            let bytes = payload.get(off..off.saturating_add(len)).ok_or_else(|| {
                 bad(format!(
                     "{name} plane {off}+{len} exceeds the payload of {} bytes",
                     payload.len()
                 ))
-            })
-        };
-        let depth = plane("depth", h.depth_offset, h.depth_len, 4 * n)?;
-        let semantic = plane("semantic", h.semantic_offset, h.semantic_len, 4 * n)?;
-        let rgb = plane("rgb", h.rgb_offset, h.rgb_len, 3 * n)?;
-        debug_assert!(payload.len() >= FRAME_BYTES_PER_PIXEL * n);
-        for (dst, src) in out.depth_m.iter_mut().zip(depth.chunks_exact(4)) {
-            *dst = f32::from_ne_bytes([src[0], src[1], src[2], src[3]]);
-        }
-        let has_semantic = h.flags & FLAG_SEMANTIC != 0;
-        if has_semantic {
-            for (dst, src) in out.instance.iter_mut().zip(semantic.chunks_exact(4)) {
-                *dst = u32::from_ne_bytes([src[0], src[1], src[2], src[3]]);
+            })?;
+            if !(bytes.as_ptr() as usize).is_multiple_of(align) {
+                return Err(bad(format!(
+                    "{name} plane at {off} is not {align}-byte aligned"
+                )));
             }
+            Ok(off..off + len)
+        };
+        let depth = plane("depth", h.depth_offset, h.depth_len, 4 * n, 4)?;
+        let semantic = plane("semantic", h.semantic_offset, h.semantic_len, 4 * n, 4)?;
+        let rgb = plane("rgb", h.rgb_offset, h.rgb_len, 3 * n, 1)?;
+        debug_assert!(payload.len() >= FRAME_BYTES_PER_PIXEL * n);
+        Ok(HeldFrame {
+            header: h,
+            depth,
+            semantic,
+            rgb,
+            sample,
+        })
+    }
+
+    /// As [`BridgeClient::take_frame`], then copies the planes into `out`: depth (metres,
+    /// planar, 0 where nothing was rendered), instance ids (zeroed when the frame has no
+    /// semantic data) and RGB, all top row first. This is the one copy `World::render` makes.
+    ///
+    /// # Errors
+    /// As [`BridgeClient::take_frame`], and [`BridgeError::BadReply`] when `out` does not hold
+    /// `width × height` pixels.
+    pub fn receive_frame(
+        &mut self,
+        request_id: u64,
+        seq: u64,
+        width: u32,
+        height: u32,
+        out: FrameBuffers<'_>,
+        timeout: Duration,
+    ) -> Result<FrameInfo, BridgeError> {
+        let n = width as usize * height as usize;
+        if out.depth_m.len() != n || out.instance.len() != n || out.rgb.len() != 3 * n {
+            return Err(BridgeError::BadReply {
+                kind: Kind::Render,
+                detail: format!(
+                    "the caller's buffers ({}, {}, {}) do not fit {width}x{height}",
+                    out.depth_m.len(),
+                    out.instance.len(),
+                    out.rgb.len()
+                ),
+            });
+        }
+        let frame = self.take_frame(request_id, seq, width, height, timeout)?;
+        out.depth_m.copy_from_slice(frame.depth_m());
+        if frame.has_semantic() {
+            out.instance.copy_from_slice(frame.instance());
         } else {
             out.instance.fill(0);
         }
-        out.rgb.copy_from_slice(rgb);
+        out.rgb.copy_from_slice(frame.rgb());
         Ok(FrameInfo {
-            header: h,
-            semantic: has_semantic,
+            header: frame.header,
+            semantic: frame.has_semantic(),
         })
     }
 

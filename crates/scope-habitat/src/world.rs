@@ -337,6 +337,16 @@ impl HabitatWorld {
         })
     }
 
+    /// Gives the connection back (e.g. to load the next scene on the same bridge).
+    ///
+    /// # Errors
+    /// [`WorldError::Bridge`] when a thread panicked while holding it.
+    pub fn into_connection(self) -> Result<Connection, WorldError> {
+        self.conn.into_inner().map_err(|_| WorldError::Bridge {
+            message: "the bridge connection was poisoned by a panic".to_owned(),
+        })
+    }
+
     /// One request whose OK reply decodes into `T`; `on` maps the typed errors a caller
     /// handles itself (None: [`WorldError::Bridge`]).
     fn call<T: serde::de::DeserializeOwned>(

@@ -7,6 +7,7 @@ mod common;
 use common::TestEnv;
 use scope_habitat::protocol::{HABITAT_SIM_VERSION, ICEORYX2_VERSION, Kind, PROTOCOL_VERSION};
 use scope_habitat::{BridgeError, BridgeProcess};
+use std::time::Duration;
 
 #[test]
 fn hello_reports_the_versions() {
@@ -40,5 +41,53 @@ fn hello_reports_the_versions() {
     );
     let status = bridge.stop().unwrap();
     assert!(status.success(), "{status}");
+    assert_eq!(env.wait_clean(), Vec::<std::path::PathBuf>::new());
+}
+
+#[derive(serde::Deserialize)]
+struct Rendered {
+    seq: u64,
+    request_id: u64,
+}
+
+#[test]
+fn a_held_frame_is_read_in_place_and_outlives_the_next_render() {
+    let env = TestEnv::new("held");
+    let mut bridge = BridgeProcess::start(&env.spawn(0)).unwrap();
+    let scene = env.scene();
+    let c = bridge.client();
+    let _: serde_json::Value = c
+        .request(
+            Kind::LoadScene,
+            &serde_json::json!({"scene": scene, "semantic": "on", "sensor": {"tilt_rad": 0.0}}),
+        )
+        .unwrap();
+    let render = |c: &mut scope_habitat::BridgeClient, x: f64, yaw: f64| {
+        let r: Rendered = c
+            .request(
+                Kind::Render,
+                &serde_json::json!({"position": [x, 0.0, 3.0], "yaw_rad": yaw}),
+            )
+            .unwrap();
+        c.take_frame(r.request_id, r.seq, 33, 25, Duration::from_secs(5))
+            .unwrap()
+    };
+    let first = render(c, 2.5, std::f64::consts::FRAC_PI_2);
+    let centre = 12 * 33 + 16;
+    assert!((first.depth_m()[centre] - 2.5).abs() < 1e-5);
+    assert_eq!(first.instance()[centre], 3, "the west wall");
+    assert_eq!(first.rgb()[3 * centre..3 * centre + 3], [180, 30, 30]);
+    assert!(first.has_semantic());
+    let kept = first.depth_m().to_vec();
+    let second = render(c, 5.0, -std::f64::consts::FRAC_PI_2);
+    assert_eq!(second.header().seq, first.header().seq + 1);
+    assert_ne!(second.depth_m(), &kept[..]);
+    assert_eq!(
+        first.depth_m(),
+        &kept[..],
+        "a held frame is not overwritten"
+    );
+    drop((first, second));
+    assert!(bridge.stop().unwrap().success());
     assert_eq!(env.wait_clean(), Vec::<std::path::PathBuf>::new());
 }
