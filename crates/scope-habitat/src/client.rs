@@ -588,29 +588,49 @@ impl BridgeClient {
         let request_id = self.next_id;
         self.next_id += 1;
         let payload: &[u8] = if body.is_empty() { b" " } else { body };
-        let mut loan = self
-            .client
-            .loan_slice_uninit(payload.len())
-            .map_err(|e| iox(&self.prefix, format!("loan a {kind} request"))(&e))?;
-        *loan.user_header_mut() = HabitatRequestHeader {
-            protocol,
-            kind: kind as u32,
-            request_id,
+        let start = Instant::now();
+        // A request can transiently reach no server (seen right after a stopped bridge is
+        // continued): while the server's process runs it is sent again, up to the timeout.
+        let mut attempt = 0u32;
+        let pending = loop {
+            attempt += 1;
+            let mut loan = self
+                .client
+                .loan_slice_uninit(payload.len())
+                .map_err(|e| iox(&self.prefix, format!("loan a {kind} request"))(&e))?;
+            *loan.user_header_mut() = HabitatRequestHeader {
+                protocol,
+                kind: kind as u32,
+                request_id,
+            };
+            let pending = loan
+                .write_from_slice(payload)
+                .send()
+                .map_err(|e| iox(&self.prefix, format!("send a {kind} request"))(&e))?;
+            if pending.number_of_server_connections() > 0 {
+                break pending;
+            }
+            drop(pending);
+            // With a known server pid its liveness decides (the service's server count can
+            // read 0 for a moment too); before the handshake the server count does.
+            let alive = match self.server_pid {
+                Some(pid) => process_alive(pid),
+                None => self.has_server(),
+            };
+            if !alive || start.elapsed() >= timeout {
+                return Err(BridgeError::Disconnected {
+                    kind,
+                    detail: format!(
+                        "request {request_id} reached no server (after {attempt} attempts)"
+                    ),
+                });
+            }
+            tracing::debug!(prefix = %self.prefix, request_id, attempt, "request reached no server; resending");
+            std::thread::sleep(Duration::from_millis(10));
         };
-        let pending = loan
-            .write_from_slice(payload)
-            .send()
-            .map_err(|e| iox(&self.prefix, format!("send a {kind} request"))(&e))?;
-        if pending.number_of_server_connections() == 0 {
-            return Err(BridgeError::Disconnected {
-                kind,
-                detail: format!("request {request_id} reached no server"),
-            });
-        }
         if let Err(e) = self.notifier.notify() {
             tracing::debug!(prefix = %self.prefix, error = ?e, "wake notification failed");
         }
-        let start = Instant::now();
         loop {
             let received = pending
                 .receive()

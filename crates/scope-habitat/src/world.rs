@@ -121,7 +121,7 @@ impl Connection {
     fn describe(&mut self, e: &BridgeError) -> WorldError {
         let mut message = e.to_string();
         if let Connection::Owned(p) = self
-            && let Some(status) = p.try_exit_status()
+            && let Some(status) = exit_status_soon(p, matches!(e, BridgeError::Disconnected { .. }))
         {
             message.push_str(&format!(
                 " (the bridge process exited: {status}; its stderr:\n{})",
@@ -129,6 +129,20 @@ impl Connection {
             ));
         }
         WorldError::Bridge { message }
+    }
+}
+
+/// The exit status of an owned bridge; when `gone` (the client saw it go), waits up to 1 s for
+/// the kernel to finish the exit (a killed process's leader can be a zombie before its other
+/// threads are gone, and only then can it be reaped).
+fn exit_status_soon(p: &mut BridgeProcess, gone: bool) -> Option<std::process::ExitStatus> {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(1);
+    loop {
+        let status = p.try_exit_status();
+        if status.is_some() || !gone || std::time::Instant::now() >= deadline {
+            return status;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
     }
 }
 

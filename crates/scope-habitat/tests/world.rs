@@ -66,6 +66,12 @@ fn pid_of(w: &HabitatWorld) -> u32 {
     }
 }
 
+/// `HabitatWorld` can be shared between the episode's actors.
+const _: fn() = || {
+    fn shared<T: World + Send + Sync + 'static>() {}
+    shared::<HabitatWorld>();
+};
+
 #[test]
 fn renders_a_known_depth_instance_and_colour_at_the_centre() {
     let env = TestEnv::new("render");
@@ -210,7 +216,7 @@ fn a_hung_bridge_times_out_within_the_timeout() {
         "{err}"
     );
     assert!(
-        waited >= Duration::from_secs(2) && waited < Duration::from_secs(4),
+        waited >= Duration::from_secs(2) && waited < Duration::from_secs(6),
         "{waited:?}"
     );
     common::signal(pid, libc::SIGCONT);
@@ -221,7 +227,7 @@ fn a_hung_bridge_times_out_within_the_timeout() {
     common::signal(pid, libc::SIGSTOP);
     let t0 = Instant::now();
     let err = w.geodesic_distance(&a(), &[b()]).unwrap_err();
-    assert!(t0.elapsed() < Duration::from_secs(4));
+    assert!(t0.elapsed() < Duration::from_secs(6));
     let WorldError::Bridge { message } = err else {
         panic!("{err:?}")
     };
