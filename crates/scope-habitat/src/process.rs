@@ -52,20 +52,25 @@ pub struct BridgeSpawn {
 
 impl BridgeSpawn {
     /// The spawn settings of `[world.habitat]` for `service_prefix` (iceoryx2 defaults, no
-    /// configuration file).
+    /// configuration file). A time that is not a valid duration (an unvalidated config) falls
+    /// back to the default's.
     pub fn from_config(cfg: &HabitatConfig, service_prefix: &str) -> Self {
+        let d = HabitatConfig::default();
+        let secs = |v: f32, default: f32| {
+            Duration::try_from_secs_f32(v).unwrap_or(Duration::from_secs_f32(default))
+        };
         Self {
             python: cfg.python.clone(),
             service_prefix: service_prefix.to_owned(),
             options: BridgeOptions {
-                connect_timeout: Duration::from_secs_f32(cfg.start_timeout_s),
-                request_timeout: Duration::from_secs_f32(cfg.request_timeout_s),
+                connect_timeout: secs(cfg.start_timeout_s, d.start_timeout_s),
+                request_timeout: secs(cfg.request_timeout_s, d.request_timeout_s),
                 ..BridgeOptions::default()
             },
             config_file: None,
             log_level: None,
             env: Vec::new(),
-            stop_grace: Duration::from_secs_f32(cfg.stop_grace_s),
+            stop_grace: secs(cfg.stop_grace_s, d.stop_grace_s),
         }
     }
 
@@ -398,5 +403,41 @@ impl Drop for BridgeProcess {
                 "habitat bridge stopped"
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spawn_settings_follow_the_config() {
+        let mut cfg = HabitatConfig {
+            python: "/opt/hab/bin/python".to_owned(),
+            request_timeout_s: 7.5,
+            ..HabitatConfig::default()
+        };
+        let s = BridgeSpawn::from_config(&cfg, "scope/run/b0");
+        assert_eq!(s.python, "/opt/hab/bin/python");
+        assert_eq!(s.options.request_timeout, Duration::from_millis(7500));
+        assert_eq!(
+            s.args(),
+            ["-m", "scope_habitat", "serve", "--service", "scope/run/b0"]
+        );
+        cfg.start_timeout_s = f32::NAN;
+        let s = BridgeSpawn::from_config(&cfg, "p");
+        assert_eq!(s.options.connect_timeout, Duration::from_secs(60));
+        let mut s = s;
+        s.options.iceoryx2_prefix = Some("scoped_1_0".to_owned());
+        s.options.iceoryx2_root = Some(PathBuf::from("/tmp/iox"));
+        let args = s.args();
+        assert!(
+            args.windows(2)
+                .any(|w| w == ["--iceoryx2-prefix", "scoped_1_0"])
+        );
+        assert!(
+            args.windows(2)
+                .any(|w| w == ["--iceoryx2-root", "/tmp/iox/"])
+        );
     }
 }
