@@ -539,6 +539,46 @@ fn an_aeqa_run_reports_llm_match_and_the_ece_of_its_answers() {
 }
 
 #[test]
+fn an_eqa_answer_from_an_older_snapshot_is_walked_to_before_answering() {
+    // House 1's question is answered from a snapshot taken earlier, away from where the agent
+    // then stands: steps without a decision follow the answer while the agent walks to within
+    // observe_distance_aeqa_m of that snapshot's observation point (METHOD.md §14). Found by
+    // scanning generated questions; a change of the agent may move it to another house.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("walk");
+    let (o, _) = eval(
+        &out,
+        &[
+            "--benchmark",
+            "aeqa",
+            "--episodes",
+            "2",
+            "--variant",
+            "3dmem",
+            "--set",
+            "map.frontier.snapshot_size_px=360",
+        ],
+    );
+    ok(&o);
+    let rows = lines(&out.join("subtasks.jsonl"));
+    let walked: Vec<(u64, u64)> = rows
+        .iter()
+        .filter(|r| r["answer"].is_string())
+        .map(|r| {
+            let decided: std::collections::BTreeSet<u64> = r["decisions"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter_map(|d| d["step"].as_u64())
+                .collect();
+            (r["steps"].as_u64().unwrap(), decided.len() as u64)
+        })
+        .filter(|(steps, decided)| steps > decided)
+        .collect();
+    assert!(!walked.is_empty(), "no answer was walked to: {rows:?}");
+}
+
+#[test]
 fn decision_prompts_send_every_shown_object_with_its_crop() {
     // The same episode with and without crops: a decision that shows snapshots sends one image
     // more per shown object (METHOD.md §8, §14), so across the run the crop run sends more.
