@@ -1,5 +1,5 @@
 //! The real Python bridge (`python -m scope_habitat serve`) on the stand-in `habitat_sim`,
-//! driven over iceoryx2. The interpreter comes from `SCOPE_BRIDGE_PYTHON` (`bash .ci/test` sets
+//! driven over iceoryx2. The interpreter comes from `SCOPE_BRIDGE_PYTHON` (`bash .ci/run` sets
 //! it); every test has its own service prefix, iceoryx2 root and file prefix.
 
 mod common;

@@ -14,7 +14,7 @@ pub fn python() -> String {
     match std::env::var("SCOPE_BRIDGE_PYTHON") {
         Ok(p) if !p.trim().is_empty() => p,
         _ => panic!(
-            "SCOPE_BRIDGE_PYTHON is not set: run `bash .ci/test` (it creates target/bridge-venv and \
+            "SCOPE_BRIDGE_PYTHON is not set: run `bash .ci/run` (it creates target/bridge-venv and \
              sets it) or set it to a Python with `pip install -e ./bridge[test]`"
         ),
     }

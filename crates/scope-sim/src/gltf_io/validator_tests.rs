@@ -1,5 +1,5 @@
 //! The Khronos glTF validator on exported houses. It needs `node` and the npm package
-//! `gltf-validator`: the test command (`bash .ci/test`) installs both and names the package's
+//! `gltf-validator`: the test command (`bash .ci/run`) installs both and names the package's
 //! directory in `SCOPE_GLTF_VALIDATOR_DIR`; without that variable the test installs the package
 //! itself with npm. It never skips: no `node` is a failure naming the package.
 
@@ -15,7 +15,7 @@ fn require_node() {
     assert!(
         ok,
         "the Khronos glTF validator test needs node (Debian package `nodejs`, with `npm`); \
-         `bash .ci/test` installs it"
+         `bash .ci/run` installs it"
     );
 }
 
