@@ -19,6 +19,7 @@ import gc
 import logging
 import math
 import os
+import signal
 import sys
 import time
 import traceback
@@ -230,10 +231,25 @@ class BridgeServer:
         timeout = iox2.Duration.from_secs_f64(self.settings.ctl.poll_interval_ms / 1000.0)
         server = self._ports["server"]
         listener = self._ports["listener"]
-        stop_results = (iox2.WaitSetRunResult.TerminationRequest, iox2.WaitSetRunResult.Interrupt)
+        # SIGINT/SIGTERM set `self.stop` through Python handlers: a wait interrupted by any other
+        # signal (SIGCONT after a SIGSTOP, SIGCHLD, ...) also returns `Interrupt`, and must not
+        # shut the bridge down.
+        def request_stop(signum: int, frame: Any) -> None:
+            self.stop = True
+
+        previous = {
+            sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)
+        }
+        try:
+            self._serve_until_stopped(server, listener, timeout)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _serve_until_stopped(self, server: Any, listener: Any, timeout: Any) -> None:
         while not self.stop:
             _, result = self._waitset.wait_and_process_with_timeout(timeout)
-            if result in stop_results:
+            if self.stop or result == iox2.WaitSetRunResult.TerminationRequest:
                 log.info("termination signal received; shutting down")
                 break
             listener.try_wait()  # consume the wake-ups; the requests are drained below
