@@ -39,6 +39,9 @@ struct State {
     /// Seed of the detector's draws; each snapshot draws from its own stream (seed, frontier),
     /// so the result does not depend on the order snapshots arrive in.
     detection_seed: u64,
+    /// Whether frontiers are described in words (`method.policy.frontier_images = false`): only
+    /// then is the detector run over their snapshots.
+    describe_frontiers: bool,
     fault: FaultPlan,
 }
 
@@ -121,6 +124,7 @@ impl FrontierActor {
                 detector: Detector::new(&cfg.map.detection),
                 // Distinct from perception's stream (which uses `detection.seed ^ seed`).
                 detection_seed: cfg.map.detection.seed ^ seed.rotate_left(17) ^ 0x5eed_f12e,
+                describe_frontiers: !cfg.method.policy.frontier_images,
                 fault,
             })),
             grids: Some(grids),
@@ -297,7 +301,7 @@ impl Actor for FrontierActor {
                         .ok()
                         .map(Arc::new);
                         let mut guard = lock(&st);
-                        let detected = if img.is_some() {
+                        let detected = if img.is_some() && guard.describe_frontiers {
                             detect_classes(&guard, &frame, world.scene())
                         } else {
                             Vec::new()
