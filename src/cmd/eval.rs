@@ -50,6 +50,27 @@ pub enum ScheduleChoice {
     Serial,
 }
 
+/// Which world the episodes run in.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum WorldChoice {
+    /// The embedded simulator: generated houses, or a dataset's scenes/ folder.
+    #[default]
+    Embedded,
+    /// habitat-sim bridges over the real HM3D scenes of `--scenes` (`[world.habitat]`).
+    Habitat,
+}
+
 /// Benchmarks.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum BenchmarkChoice {
@@ -72,9 +93,22 @@ pub struct EvalArgs {
     /// Number of generated episodes (houses `seed`, `seed+1`, ... one episode each first).
     #[arg(long, default_value_t = 2, conflicts_with = "dataset")]
     pub episodes: usize,
-    /// Run the episodes of a dataset directory instead (real files need their scenes).
+    /// Run the episodes of a dataset instead: a directory (GOAT-Bench `content/` files, the
+    /// layout `scope episodes generate` writes) or an A-EQA question file. With the embedded
+    /// world its scenes must be under `scenes/`; with `--world habitat`, under `--scenes`.
     #[arg(long, value_name = "DIR")]
     pub dataset: Option<PathBuf>,
+    /// The world: the embedded simulator, or habitat-sim bridges (needs `--dataset` and
+    /// `--scenes`).
+    #[arg(long, value_enum, default_value = "embedded")]
+    pub world: WorldChoice,
+    /// The HM3D scene root (the folder holding `train/` and `val/`), for `--world habitat`.
+    #[arg(long, value_name = "HM3D_ROOT")]
+    pub scenes: Option<PathBuf>,
+    /// With `--world habitat`: check every scene file the dataset needs and the bridge's imports,
+    /// print the plan or every missing file, and exit (2 when anything is missing).
+    #[arg(long)]
+    pub check: bool,
     /// Episodes at once (`runtime.parallel_episodes`).
     #[arg(long)]
     pub parallel: Option<u32>,
@@ -127,6 +161,9 @@ pub fn run_matrix(file: Option<&Path>, sets: &[String], args: &EvalArgs) -> CmdR
                 benchmark: args.benchmark,
                 episodes: args.episodes,
                 dataset: args.dataset.clone(),
+                world: args.world,
+                scenes: args.scenes.clone(),
+                check: false,
                 parallel: args.parallel,
                 seed: args.seed + k,
                 schedule: args.schedule,
@@ -173,6 +210,12 @@ struct Plan {
     episodes: usize,
     /// The dataset directory, if any.
     dataset: Option<PathBuf>,
+    /// The world (runs stored before it existed are embedded).
+    #[serde(default)]
+    world: WorldChoice,
+    /// The HM3D scene root of a habitat run.
+    #[serde(default)]
+    scenes: Option<PathBuf>,
     /// The results directory.
     out: PathBuf,
 }
@@ -416,6 +459,27 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult<String> {
     if args.episodes == 0 {
         return Err(bad_input(anyhow::anyhow!("--episodes must be at least 1")));
     }
+    if args.world == WorldChoice::Habitat {
+        let (Some(dataset), Some(scenes)) = (&args.dataset, &args.scenes) else {
+            return Err(bad_input(anyhow::anyhow!(
+                "--world habitat runs the episodes of a dataset in real scenes: give --dataset                  DIR (GOAT-Bench content files or the A-EQA question list) and --scenes                  HM3D_ROOT (the folder holding train/ and val/)"
+            )));
+        };
+        if !scenes.is_dir() {
+            return Err(bad_input(anyhow::anyhow!(
+                "--scenes {}: not a directory",
+                scenes.display()
+            )));
+        }
+        if args.check {
+            super::habitat::check(dataset, scenes, benchmark, &cfg)?;
+            return Ok(String::new());
+        }
+    } else if args.check || args.scenes.is_some() {
+        return Err(bad_input(anyhow::anyhow!(
+            "--check and --scenes belong to --world habitat"
+        )));
+    }
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_millis());
@@ -434,6 +498,8 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult<String> {
     let plan = Plan {
         episodes: args.episodes,
         dataset: args.dataset.clone(),
+        world: args.world,
+        scenes: args.scenes.clone(),
         out: out.clone(),
     };
     let toml = cfg
@@ -504,10 +570,27 @@ fn execute(
 ) -> CmdResult<String> {
     let bench = benchmark.as_str();
     let out = plan.out.clone();
-    let all = match &plan.dataset {
-        Some(dir) => scope_runtime::spec::from_dataset(dir, benchmark, &cfg)
-            .input_ctx(|| format!("cannot run dataset {}", dir.display()))?,
-        None => {
+    // Lives until the run's episodes are done; dropping it stops the idle bridges.
+    let mut bridges = None;
+    let all = match (&plan.dataset, plan.world, &plan.scenes) {
+        (Some(dir), WorldChoice::Habitat, Some(scenes)) => {
+            let pool = super::habitat::pool(&cfg);
+            bridges = Some(pool.clone());
+            super::habitat::episodes(dir, scenes, benchmark, seed, &cfg, pool)?
+        }
+        (_, WorldChoice::Habitat, _) => {
+            return Err(bad_input(anyhow::anyhow!(
+                "run {run_id} is a habitat run without a dataset or scenes in its plan"
+            )));
+        }
+        (Some(dir), WorldChoice::Embedded, _) => scope_runtime::spec::from_dataset(
+            dir,
+            benchmark,
+            &cfg,
+            &mut scope_runtime::spec::EmbeddedScenes::new(dir, &cfg),
+        )
+        .input_ctx(|| format!("cannot run dataset {}", dir.display()))?,
+        (None, WorldChoice::Embedded, _) => {
             eprintln!(
                 "generating {} {bench} episode(s) from houses {seed}.. (seed {seed})",
                 plan.episodes
@@ -613,6 +696,14 @@ fn execute(
         Err(e) => return Err(failed(anyhow::Error::new(e).context("the run stopped"))),
     };
     drop(sink);
+    if let Some(pool) = bridges.take() {
+        eprintln!(
+            "habitat bridges: {} started (at most {} at once; a failed one is replaced)",
+            pool.started(),
+            cfg.world.habitat.pool_size.max(1)
+        );
+        drop(pool);
+    }
     bars.episodes.finish();
     bars.subtasks.finish();
     bars.vlm.finish();

@@ -178,7 +178,10 @@ fn bad_eval_input_is_named() {
     );
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("Habitat bridge"), "{err}");
+    assert!(
+        err.contains("habitat-sim bridge") && err.contains("--world habitat --scenes"),
+        "{err}"
+    );
 }
 
 #[test]

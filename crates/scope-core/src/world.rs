@@ -141,7 +141,7 @@ pub struct MoveOutcome {
 }
 
 /// What an agent may ask of a world. Implementations are shared between threads.
-pub trait World: Send + Sync {
+pub trait World: Send + Sync + std::fmt::Debug {
     /// The scene's name.
     fn scene_id(&self) -> &SceneId;
 
@@ -203,4 +203,83 @@ pub trait World: Send + Sync {
 
     /// Every ground-truth object of the world (furniture and small objects, not structure).
     fn objects(&self) -> Vec<ObjectInfo>;
+
+    /// The category of any id the instance channel can carry: objects and structure alike
+    /// (`wall`, `floor`, `ceiling`, `door`, … — the detector skips background classes by
+    /// these names). `None` for 0 (nothing seen) and for ids the world does not know.
+    fn category_of(&self, id: InstanceId) -> Option<&str>;
+
+    /// The room type the floor point `(x, z)` (metres, habitat frame) lies in, snake case in
+    /// the priors' vocabulary (`living_room`), for the surrogate VLM's grounding. `None` when
+    /// the world does not know its rooms (HM3D names no rooms), which is the default.
+    fn room_type_at(&self, _x: f32, _z: f32) -> Option<String> {
+        None
+    }
+}
+
+/// Where an episode gets its world from when it starts, and gives it back when it ends.
+///
+/// The embedded simulator builds its worlds before a run ([`BuiltWorld`]: every episode of the
+/// scene shares one); a world served by another process (a habitat-sim bridge) is leased from
+/// a bounded pool for the length of one episode, so that only as many bridges run as episodes
+/// are in flight. `acquire` may block (starting a process, loading a scene): callers run it
+/// off the async threads.
+pub trait WorldSource: Send + Sync + std::fmt::Debug {
+    /// The scene this source gives worlds of.
+    fn scene_id(&self) -> &SceneId;
+
+    /// A world for one episode.
+    ///
+    /// # Errors
+    /// Whatever stopped the world from being made ready (for a bridge: it did not start, its
+    /// version is wrong, the scene did not load), as a [`WorldError`] naming the cause.
+    fn acquire(&self) -> Result<std::sync::Arc<dyn World>, WorldError>;
+
+    /// Gives back a world [`WorldSource::acquire`] returned. `healthy` is false when the
+    /// episode failed because of the world (e.g. its bridge died or hung): the source then
+    /// discards it instead of reusing it.
+    fn release(&self, world: std::sync::Arc<dyn World>, healthy: bool);
+}
+
+/// A [`WorldSource`] over one world built in advance and shared by every episode of its scene
+/// (the embedded simulator). `release` keeps nothing: the world lives as long as the source.
+#[derive(Clone)]
+pub struct BuiltWorld {
+    scene: SceneId,
+    world: std::sync::Arc<dyn World>,
+}
+
+impl BuiltWorld {
+    /// The source of `world`.
+    pub fn new(world: std::sync::Arc<dyn World>) -> Self {
+        Self {
+            scene: world.scene_id().clone(),
+            world,
+        }
+    }
+
+    /// The world itself.
+    pub fn world(&self) -> &std::sync::Arc<dyn World> {
+        &self.world
+    }
+}
+
+impl std::fmt::Debug for BuiltWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BuiltWorld")
+            .field("scene", &self.scene)
+            .finish_non_exhaustive()
+    }
+}
+
+impl WorldSource for BuiltWorld {
+    fn scene_id(&self) -> &SceneId {
+        &self.scene
+    }
+
+    fn acquire(&self) -> Result<std::sync::Arc<dyn World>, WorldError> {
+        Ok(self.world.clone())
+    }
+
+    fn release(&self, _world: std::sync::Arc<dyn World>, _healthy: bool) {}
 }

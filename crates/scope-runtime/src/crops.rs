@@ -11,7 +11,7 @@
 
 use crate::images::{ImageError, visible_instances};
 use scope_core::config::SnapshotConfig;
-use scope_sim::scene::SceneSpec;
+use scope_core::world::World;
 use scope_vlm::request::{Image, ImageId, VisibleInstance};
 
 /// Where a crop lies in its frame's VLM-resolution image and what it shows.
@@ -35,7 +35,7 @@ pub fn plan_crop(
     instance: &[u32],
     size: u32,
     cfg: &SnapshotConfig,
-    scene: &SceneSpec,
+    world: &dyn World,
 ) -> Option<CropPlan> {
     let [u0, v0, u1, v1] = bbox_px;
     if width == 0 || height == 0 || u0 > u1 || v0 > v1 || u1 >= width || v1 >= height {
@@ -97,7 +97,7 @@ pub fn plan_crop(
     }
     Some(CropPlan {
         rect,
-        visible: visible_instances(&inside, scene),
+        visible: visible_instances(&inside, world),
     })
 }
 
@@ -139,9 +139,16 @@ mod tests {
     use proptest::prelude::*;
     use scope_core::InstanceId;
 
-    fn scene() -> SceneSpec {
-        let cfg = scope_core::config::ScopeConfig::default();
-        scope_sim::scene::generate::generate(0, &cfg.scene, &cfg.agent).expect("a generated house")
+    /// One generated house as a world, built once for every test of this module.
+    fn scene() -> &'static scope_sim::sim_world::SimWorld {
+        static WORLD: std::sync::OnceLock<scope_sim::sim_world::SimWorld> =
+            std::sync::OnceLock::new();
+        WORLD.get_or_init(|| {
+            let cfg = scope_core::config::ScopeConfig::default();
+            let scene = scope_sim::scene::generate::generate(0, &cfg.scene, &cfg.agent)
+                .expect("a generated house");
+            scope_sim::sim_world::SimWorld::new(scene, &cfg).expect("its world")
+        })
     }
 
     /// A `w × h` instance channel with instance `id` on `[u0, u1] × [v0, v1]`.
@@ -162,7 +169,7 @@ mod tests {
     #[test]
     fn a_crop_is_the_padded_box_mapped_to_the_small_image_and_shows_its_object() {
         let scene = scene();
-        let id = scene.objects.first().expect("objects").instance.0;
+        let id = scene.scene().objects.first().expect("objects").instance.0;
         let cfg = SnapshotConfig {
             crop_padding: 0.25,
             crop_min_px: 4,
@@ -171,7 +178,7 @@ mod tests {
         // A 40 × 40 box at (100..139, 60..99) in a 400² frame, kept at 100².
         let b = [100, 60, 139, 99];
         let inst = channel(400, 400, id, b);
-        let p = plan_crop(b, 400, 400, &inst, 100, &cfg, &scene).unwrap();
+        let p = plan_crop(b, 400, 400, &inst, 100, &cfg, scene).unwrap();
         // Padded by 10 px each side: 90..150 × 50..110 → /4 → 22..38 (ceil 37.5) × 12..28.
         assert_eq!(p.rect, [22, 12, 38, 28]);
         // The object covers 40²/60² of the crop.
@@ -201,12 +208,12 @@ mod tests {
         };
         let inst = vec![0u32; 200 * 200];
         // A 2-pixel box in the corner: grows to 20 small pixels (40 full), shifted inside.
-        let p = plan_crop([0, 0, 1, 1], 200, 200, &inst, 100, &cfg, &scene).unwrap();
+        let p = plan_crop([0, 0, 1, 1], 200, 200, &inst, 100, &cfg, scene).unwrap();
         assert_eq!(p.rect, [0, 0, 20, 20]);
         assert!(p.visible.is_empty());
         // Out of the frame or mismatched buffers: no crop.
-        assert!(plan_crop([0, 0, 200, 5], 200, 200, &inst, 100, &cfg, &scene).is_none());
-        assert!(plan_crop([0, 0, 5, 5], 200, 199, &inst, 100, &cfg, &scene).is_none());
+        assert!(plan_crop([0, 0, 200, 5], 200, 200, &inst, 100, &cfg, scene).is_none());
+        assert!(plan_crop([0, 0, 5, 5], 200, 199, &inst, 100, &cfg, scene).is_none());
         let frame = Image::from_rgb(ImageId(1), 10, 10, vec![0u8; 300]).unwrap();
         let bad = CropPlan {
             rect: [5, 5, 11, 8],
@@ -237,7 +244,7 @@ mod tests {
             let (va, vb) = (pick(a.2, h), pick(a.3, h));
             let b = [ua.min(ub), va.min(vb), ua.max(ub), va.max(vb)];
             let inst = vec![0u32; (w * h) as usize];
-            let p = plan_crop(b, w, h, &inst, size, &cfg, &scene).unwrap();
+            let p = plan_crop(b, w, h, &inst, size, &cfg, scene).unwrap();
             let [x0, y0, x1, y1] = p.rect;
             prop_assert!(x0 < x1 && y0 < y1 && x1 <= size && y1 <= size, "{:?}", p.rect);
             // The box, mapped to the small image, lies inside the crop.

@@ -4,7 +4,7 @@
 //! which things happened — so runs are deterministic under any schedule.
 
 use scope_core::InstanceId;
-use scope_sim::scene::SceneSpec;
+use scope_core::world::World;
 use scope_vlm::request::{Image, ImageId, VisibleInstance};
 use std::collections::BTreeMap;
 
@@ -43,8 +43,8 @@ pub fn image_id(episode: u32, role: ImageRole) -> ImageId {
 }
 
 /// Instances visible in an instance channel with their share of the pixels, largest first
-/// (ties by id); ids without a category in `scene` (0 = nothing) are left out.
-pub fn visible_instances(instance: &[u32], scene: &SceneSpec) -> Vec<VisibleInstance> {
+/// (ties by id); ids without a category in `world` (0 = nothing) are left out.
+pub fn visible_instances(instance: &[u32], world: &dyn World) -> Vec<VisibleInstance> {
     let mut counts: BTreeMap<u32, u32> = BTreeMap::new();
     for &i in instance {
         if i != 0 {
@@ -55,7 +55,7 @@ pub fn visible_instances(instance: &[u32], scene: &SceneSpec) -> Vec<VisibleInst
     let mut out: Vec<VisibleInstance> = counts
         .into_iter()
         .filter_map(|(id, c)| {
-            let cat = scene.category_of(InstanceId(id))?;
+            let cat = world.category_of(InstanceId(id))?;
             Some(VisibleInstance {
                 id: InstanceId(id),
                 category: cat.to_owned(),
@@ -69,11 +69,6 @@ pub fn visible_instances(instance: &[u32], scene: &SceneSpec) -> Vec<VisibleInst
             .then(a.id.cmp(&b.id))
     });
     out
-}
-
-/// The room type the camera at `(x, z)` stands in (snake case, the priors' vocabulary).
-pub fn room_type_at(scene: &SceneSpec, x: f32, z: f32) -> Option<String> {
-    scene.room_at(x, z).map(|r| r.room_type.key().to_owned())
 }
 
 /// Errors making an image.
@@ -104,7 +99,7 @@ pub fn vlm_image(
     width: u32,
     height: u32,
     size: u32,
-    scene: &SceneSpec,
+    world: &dyn World,
     camera_xz: [f32; 2],
 ) -> Result<Image, ImageError> {
     let fail = |message: String| ImageError::Downscale {
@@ -121,8 +116,8 @@ pub fn vlm_image(
     };
     let img = Image::from_rgb(id, size, size, pixels).map_err(|e| fail(e.to_string()))?;
     Ok(img.with_grounding(
-        visible_instances(instance, scene),
-        room_type_at(scene, camera_xz[0], camera_xz[1]),
+        visible_instances(instance, world),
+        world.room_type_at(camera_xz[0], camera_xz[1]),
     ))
 }
 

@@ -1,13 +1,17 @@
 //! What a run executes: episodes with their subtasks, built from generated houses or from
-//! dataset files, each carrying the world it runs in.
+//! dataset files, each carrying where its world comes from.
 //!
 //! An [`EpisodeSpec`] is self-contained: the episode driver needs nothing else to run it. GOAT
 //! episodes have one to ten subtasks that share the episode's memory; an A-EQA question is an
-//! episode with one subtask.
+//! episode with one subtask. The world is a [`WorldSource`]: built ahead and shared for the
+//! embedded simulator, leased per episode from a pool for a habitat-sim bridge. What depends on
+//! the world — the GOAT step budget (from its navigable area) and the evidence points of a
+//! generated question — is worked out when the episode has its world ([`StepBudget`],
+//! [`evidence_points`]), so both kinds of world take the same path.
 
 use scope_core::config::ScopeConfig;
 use scope_core::frame::AgentState;
-use scope_core::world::World;
+use scope_core::world::{BuiltWorld, World, WorldSource};
 use scope_core::{InstanceId, Point3};
 use scope_sim::episodes::goat::GoalType;
 use scope_sim::episodes::goat_gen::instance_of_object_id;
@@ -131,10 +135,29 @@ pub struct SubtaskSpec {
     pub goal: SubtaskGoal,
     /// Floor points from which the goal counts as reached (metres, habitat frame); for A-EQA
     /// questions, the points the evidence is seen from, which give LLM-SPL its d_gt (no
-    /// success is judged against them).
+    /// success is judged against them; filled in when the episode has its world).
     pub view_points: Vec<Point3>,
     /// Step budget.
-    pub budget: u32,
+    pub budget: StepBudget,
+}
+
+/// A subtask's step budget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepBudget {
+    /// A fixed number of steps (A-EQA: `runtime.aeqa_step_budget`).
+    Steps(u32),
+    /// GOAT: from the navigable area of the episode's world ([`goat_budget`]).
+    GoatArea,
+}
+
+impl StepBudget {
+    /// The number of steps, for a world of `area_m2` square metres of navigable floor.
+    pub fn steps(self, cfg: &ScopeConfig, area_m2: f32) -> u32 {
+        match self {
+            StepBudget::Steps(n) => n,
+            StepBudget::GoatArea => goat_budget(cfg, area_m2),
+        }
+    }
 }
 
 /// One episode of a run.
@@ -148,8 +171,8 @@ pub struct EpisodeSpec {
     pub scene: String,
     /// The benchmark.
     pub benchmark: Benchmark,
-    /// The world.
-    pub world: Arc<SimWorld>,
+    /// Where the episode's world comes from.
+    pub world: Arc<dyn WorldSource>,
     /// Where the agent starts.
     pub start: AgentState,
     /// The subtasks, in order.
@@ -164,7 +187,7 @@ pub fn goat_budget(cfg: &ScopeConfig, area_m2: f32) -> u32 {
         .max(r.step_budget_min as f32) as u32
 }
 
-fn goat_subtask(index: usize, s: &Subtask, budget: u32) -> SubtaskSpec {
+fn goat_subtask(index: usize, s: &Subtask) -> SubtaskSpec {
     let kind = match s.goal_type {
         GoalType::Object => GoalKindTag::Object,
         GoalType::Description => GoalKindTag::Description,
@@ -190,17 +213,12 @@ fn goat_subtask(index: usize, s: &Subtask, budget: u32) -> SubtaskSpec {
             .iter()
             .flat_map(|g| g.view_points.iter().map(|v| v.agent.position))
             .collect(),
-        budget,
+        budget: StepBudget::GoatArea,
     }
 }
 
 /// The GOAT episodes of one house, in file order.
-pub fn goat_episodes(
-    episodes: &[GoatEpisode],
-    world: &Arc<SimWorld>,
-    cfg: &ScopeConfig,
-) -> Vec<(String, AgentState, Vec<SubtaskSpec>)> {
-    let budget = goat_budget(cfg, world.navigable_area_m2());
+pub fn goat_episodes(episodes: &[GoatEpisode]) -> Vec<(String, AgentState, Vec<SubtaskSpec>)> {
     episodes
         .iter()
         .map(|e| {
@@ -208,7 +226,7 @@ pub fn goat_episodes(
                 .subtasks
                 .iter()
                 .enumerate()
-                .map(|(i, s)| goat_subtask(i, s, budget))
+                .map(|(i, s)| goat_subtask(i, s))
                 .collect();
             (e.id.0.clone(), e.start, subtasks)
         })
@@ -219,8 +237,8 @@ pub fn goat_episodes(
 /// knows, the navigable points nearest to below its centre and just off each side of its box
 /// (metres, habitat frame, at the floor height `floor_y`). LLM-SPL's d_gt is the geodesic from
 /// the start to the nearest of them; empty when the world knows none (real A-EQA questions
-/// name no evidence object in our worlds).
-fn evidence_points(world: &dyn World, instances: &[InstanceId], floor_y: f32) -> Vec<Point3> {
+/// name no evidence object).
+pub fn evidence_points(world: &dyn World, instances: &[InstanceId], floor_y: f32) -> Vec<Point3> {
     let mut out: Vec<Point3> = Vec::new();
     for id in instances {
         let Ok(o) = world.object(*id) else {
@@ -239,7 +257,7 @@ fn evidence_points(world: &dyn World, instances: &[InstanceId], floor_y: f32) ->
     out
 }
 
-fn question_subtask(q: &EqaQuestion, world: &dyn World, cfg: &ScopeConfig) -> SubtaskSpec {
+fn question_subtask(q: &EqaQuestion, cfg: &ScopeConfig) -> SubtaskSpec {
     let answer_instances: Vec<InstanceId> = q
         .object_id
         .as_deref()
@@ -249,7 +267,7 @@ fn question_subtask(q: &EqaQuestion, world: &dyn World, cfg: &ScopeConfig) -> Su
     SubtaskSpec {
         index: 0,
         kind: GoalKindTag::Question,
-        view_points: evidence_points(world, &answer_instances, q.start.position.y),
+        view_points: Vec::new(),
         goal: SubtaskGoal::Question {
             question: q.question.clone(),
             answer: q.answer.clone(),
@@ -257,21 +275,45 @@ fn question_subtask(q: &EqaQuestion, world: &dyn World, cfg: &ScopeConfig) -> Su
             category: q.category.clone(),
             answer_instances,
         },
-        budget: cfg.runtime.aeqa_step_budget,
+        budget: StepBudget::Steps(cfg.runtime.aeqa_step_budget),
     }
 }
 
-fn world_of(house: &GeneratedHouse, cfg: &ScopeConfig) -> Result<Arc<SimWorld>, SpecError> {
-    SimWorld::new(house.scene.clone(), cfg)
-        .map(Arc::new)
-        .map_err(|e| SpecError::World {
-            scene: house.scene.scene_id.0.clone(),
-            message: e.to_string(),
-        })
+impl EpisodeSpec {
+    /// Fills in what needs the episode's world: the evidence points of questions that name
+    /// answer instances (LLM-SPL's d_gt). Each query is a world call (a bridge request for a
+    /// habitat world): run it off the async threads.
+    pub fn bind_world(&mut self, world: &dyn World) {
+        let floor_y = self.start.position.y;
+        for sub in &mut self.subtasks {
+            if let SubtaskGoal::Question {
+                answer_instances, ..
+            } = &sub.goal
+                && sub.view_points.is_empty()
+                && !answer_instances.is_empty()
+            {
+                sub.view_points = evidence_points(world, answer_instances, floor_y);
+            }
+        }
+    }
+}
+
+fn world_of(house: &GeneratedHouse, cfg: &ScopeConfig) -> Result<Arc<dyn WorldSource>, SpecError> {
+    let world = SimWorld::new(house.scene.clone(), cfg).map_err(|e| SpecError::World {
+        scene: house.scene.scene_id.0.clone(),
+        message: e.to_string(),
+    })?;
+    Ok(Arc::new(BuiltWorld::new(Arc::new(world))))
 }
 
 /// One episode before it gets its queue index: id, scene, start, subtasks, world.
-type Candidate = (String, String, AgentState, Vec<SubtaskSpec>, Arc<SimWorld>);
+type Candidate = (
+    String,
+    String,
+    AgentState,
+    Vec<SubtaskSpec>,
+    Arc<dyn WorldSource>,
+);
 
 /// Generates houses `seed, seed+1, ...` until `n` episodes of `benchmark` exist and returns
 /// the first `n` (GOAT: one episode per house first, so a small run spans several houses;
@@ -301,7 +343,7 @@ pub fn generated(
             Benchmark::Goat => {
                 let origin = format!("generated house {scene}");
                 let load = normalise_goat(&h.goat, &origin, &cfg.episodes)?;
-                goat_episodes(&load.episodes, &world, cfg)
+                goat_episodes(&load.episodes)
                     .into_iter()
                     .map(|(id, start, subs)| (id, scene.clone(), start, subs, world.clone()))
                     .collect()
@@ -315,7 +357,7 @@ pub fn generated(
                             q.id.0.clone(),
                             scene.clone(),
                             q.start,
-                            vec![question_subtask(q, world.as_ref(), cfg)],
+                            vec![question_subtask(q, cfg)],
                             world.clone(),
                         )
                     })
@@ -358,12 +400,44 @@ pub fn generated(
     Ok(out)
 }
 
-/// Errors of [`from_dataset`] beyond loading: a scene the dataset does not carry.
+/// How a dataset file names the scene of an episode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SceneLocator<'a> {
+    /// GOAT-Bench: the mesh path of `scene_id` (`hm3d/val//00800-ID/ID.basis.glb`).
+    MeshPath(&'a str),
+    /// A-EQA: the scan folder of `episode_history` (`00826-ID`).
+    Folder(&'a str),
+}
+
+/// The scene of one dataset episode, as [`SceneWorlds::source`] is asked for it.
+#[derive(Clone, Copy, Debug)]
+pub struct SceneRef<'a> {
+    /// The scene name (`TEEsavR23oF`, `gen-7`).
+    pub scene: &'a str,
+    /// How the file names it.
+    pub locator: SceneLocator<'a>,
+    /// The first episode that needs it (for error messages).
+    pub episode: &'a str,
+}
+
+/// Turns the scenes a dataset names into world sources: [`EmbeddedScenes`] for the embedded
+/// simulator, a habitat-sim bridge pool for real HM3D scenes (the binary's `--world habitat`).
+/// Called once per scene, in file order.
+pub trait SceneWorlds {
+    /// The world source of `scene`.
+    ///
+    /// # Errors
+    /// [`SpecError::World`] naming the scene and why it has no world.
+    fn source(&mut self, scene: &SceneRef<'_>) -> Result<Arc<dyn WorldSource>, SpecError>;
+}
+
+/// Errors of [`EmbeddedScenes`]: a scene the dataset does not carry.
 #[derive(Debug, thiserror::Error)]
 #[error(
-    "episode {episode} is in scene `{scene}`, but {path} does not exist: this runtime runs the \
-     embedded simulator's scenes (a dataset written by `scope episodes generate` carries them \
-     under scenes/); real HM3D scenes need the Habitat bridge, which is not part of this build"
+    "episode {episode} is in scene `{scene}`, but {path} does not exist: the embedded simulator \
+     runs the scenes a dataset written by `scope episodes generate` carries under scenes/; real \
+     HM3D scenes run through the habitat-sim bridge (`scope eval --world habitat --scenes \
+     HM3D_ROOT`)"
 )]
 pub struct MissingScene {
     /// The episode.
@@ -374,53 +448,79 @@ pub struct MissingScene {
     pub path: String,
 }
 
-/// The episodes of a dataset directory (the layout `scope episodes generate` writes, or real
-/// GOAT-Bench / A-EQA files), in file order, each with the world of its scene from
-/// `<root>/scenes/<scene>.json`.
-///
-/// # Errors
-/// [`SpecError::Episodes`] for unreadable or invalid files, and [`SpecError::World`] wrapping a
-/// [`MissingScene`] when a scene file is not there.
-pub fn from_dataset(
-    root: &std::path::Path,
-    benchmark: Benchmark,
-    cfg: &ScopeConfig,
-) -> Result<Vec<EpisodeSpec>, SpecError> {
-    use scope_sim::scene::SceneSpec;
-    use std::collections::BTreeMap;
-    let files = scope_sim::episodes::stats::discover(root)?;
-    let mut worlds: BTreeMap<String, Arc<SimWorld>> = BTreeMap::new();
-    let mut world_for = |scene: &str, episode: &str| -> Result<Arc<SimWorld>, SpecError> {
-        if let Some(w) = worlds.get(scene) {
-            return Ok(w.clone());
-        }
+/// The embedded simulator's worlds of a dataset: each scene from `<dir>/scenes/<scene>.json`
+/// (the layout `scope episodes generate` writes), built once and shared by its episodes.
+#[derive(Debug)]
+pub struct EmbeddedScenes<'a> {
+    dir: std::path::PathBuf,
+    cfg: &'a ScopeConfig,
+}
+
+impl<'a> EmbeddedScenes<'a> {
+    /// The scenes of the dataset at `root` (a directory, or a file whose directory holds
+    /// `scenes/`).
+    pub fn new(root: &std::path::Path, cfg: &'a ScopeConfig) -> Self {
         let dir = if root.is_file() {
             root.parent().unwrap_or(root)
         } else {
             root
         };
-        let path =
-            scope_sim::episodes::write::scene_file(dir, &scope_core::SceneId(scene.to_owned()));
+        Self {
+            dir: dir.to_path_buf(),
+            cfg,
+        }
+    }
+}
+
+impl SceneWorlds for EmbeddedScenes<'_> {
+    fn source(&mut self, s: &SceneRef<'_>) -> Result<Arc<dyn WorldSource>, SpecError> {
+        use scope_sim::scene::SceneSpec;
+        let world_err = |message: String| SpecError::World {
+            scene: s.scene.to_owned(),
+            message,
+        };
+        let path = scope_sim::episodes::write::scene_file(
+            &self.dir,
+            &scope_core::SceneId(s.scene.to_owned()),
+        );
         if !path.exists() {
-            return Err(SpecError::World {
-                scene: scene.to_owned(),
-                message: MissingScene {
-                    episode: episode.to_owned(),
-                    scene: scene.to_owned(),
+            return Err(world_err(
+                MissingScene {
+                    episode: s.episode.to_owned(),
+                    scene: s.scene.to_owned(),
                     path: path.display().to_string(),
                 }
                 .to_string(),
-            });
+            ));
         }
-        let spec = SceneSpec::read(&path).map_err(|e| SpecError::World {
-            scene: scene.to_owned(),
-            message: e.to_string(),
-        })?;
-        let w = Arc::new(SimWorld::new(spec, cfg).map_err(|e| SpecError::World {
-            scene: scene.to_owned(),
-            message: e.to_string(),
-        })?);
-        worlds.insert(scene.to_owned(), w.clone());
+        let spec = SceneSpec::read(&path).map_err(|e| world_err(e.to_string()))?;
+        let world = SimWorld::new(spec, self.cfg).map_err(|e| world_err(e.to_string()))?;
+        Ok(Arc::new(BuiltWorld::new(Arc::new(world))))
+    }
+}
+
+/// The episodes of a dataset directory (the layout `scope episodes generate` writes, or real
+/// GOAT-Bench / A-EQA files), in file order, each with the world source `worlds` gives its
+/// scene (asked once per scene).
+///
+/// # Errors
+/// [`SpecError::Episodes`] for unreadable or invalid files, and whatever `worlds` returns for
+/// a scene it cannot serve.
+pub fn from_dataset(
+    root: &std::path::Path,
+    benchmark: Benchmark,
+    cfg: &ScopeConfig,
+    worlds: &mut dyn SceneWorlds,
+) -> Result<Vec<EpisodeSpec>, SpecError> {
+    use std::collections::BTreeMap;
+    let files = scope_sim::episodes::stats::discover(root)?;
+    let mut sources: BTreeMap<String, Arc<dyn WorldSource>> = BTreeMap::new();
+    let mut source_of = |s: SceneRef<'_>| -> Result<Arc<dyn WorldSource>, SpecError> {
+        if let Some(w) = sources.get(s.scene) {
+            return Ok(w.clone());
+        }
+        let w = worlds.source(&s)?;
+        sources.insert(s.scene.to_owned(), w.clone());
         Ok(w)
     };
     let mut out = Vec::new();
@@ -429,8 +529,11 @@ pub fn from_dataset(
             for f in &files.goat {
                 let load = scope_sim::episodes::load::load_goat_content(f, &cfg.episodes)?;
                 for e in &load.episodes {
-                    let world = world_for(&e.scene.0, &e.id.0)?;
-                    let budget = goat_budget(cfg, world.navigable_area_m2());
+                    let world = source_of(SceneRef {
+                        scene: &e.scene.0,
+                        locator: SceneLocator::MeshPath(&e.scene_path),
+                        episode: &e.id.0,
+                    })?;
                     out.push(EpisodeSpec {
                         index: out.len() as u32,
                         id: e.id.0.clone(),
@@ -441,7 +544,7 @@ pub fn from_dataset(
                             .subtasks
                             .iter()
                             .enumerate()
-                            .map(|(i, s)| goat_subtask(i, s, budget))
+                            .map(|(i, s)| goat_subtask(i, s))
                             .collect(),
                         world,
                     });
@@ -451,14 +554,18 @@ pub fn from_dataset(
         Benchmark::Aeqa => {
             for f in &files.aeqa {
                 for q in scope_sim::episodes::load::load_aeqa(f)? {
-                    let world = world_for(&q.scene.0, &q.id.0)?;
+                    let world = source_of(SceneRef {
+                        scene: &q.scene.0,
+                        locator: SceneLocator::Folder(&q.scene_folder),
+                        episode: &q.id.0,
+                    })?;
                     out.push(EpisodeSpec {
                         index: out.len() as u32,
                         id: q.id.0.clone(),
                         scene: q.scene.0.clone(),
                         benchmark,
                         start: q.start,
-                        subtasks: vec![question_subtask(&q, world.as_ref(), cfg)],
+                        subtasks: vec![question_subtask(&q, cfg)],
                         world,
                     });
                 }

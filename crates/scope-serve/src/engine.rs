@@ -12,7 +12,7 @@ use scope_core::config::ScopeConfig;
 use scope_eval::store::{RunStatus, Store};
 use scope_runtime::record::EpisodeStatus;
 use scope_runtime::scheduler::{RunControl, RunPlan, StopLevel, run_in_system};
-use scope_runtime::spec::{EpisodeSpec, from_dataset, generated};
+use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated};
 use scope_vlm::Gateway;
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -457,7 +457,8 @@ async fn prepare(shared: &Arc<Shared>, run: &str) -> Result<Prepared, String> {
     let (benchmark, seed) = (row.benchmark, row.seed);
     let cfg2 = cfg.clone();
     let all = tokio::task::spawn_blocking(move || match &plan.dataset {
-        Some(dir) => from_dataset(dir, benchmark, &cfg2).map_err(|e| e.to_string()),
+        Some(dir) => from_dataset(dir, benchmark, &cfg2, &mut EmbeddedScenes::new(dir, &cfg2))
+            .map_err(|e| e.to_string()),
         None => generated(benchmark, plan.episodes as usize, seed, &cfg2)
             .map_err(|e| format!("cannot generate the episodes: {e}")),
     })

@@ -304,6 +304,16 @@ impl World for SimWorld {
     fn objects(&self) -> Vec<ObjectInfo> {
         self.scene.objects.iter().map(object_info).collect()
     }
+
+    fn category_of(&self, id: InstanceId) -> Option<&str> {
+        self.scene.category_of(id)
+    }
+
+    fn room_type_at(&self, x: f32, z: f32) -> Option<String> {
+        self.scene
+            .room_at(x, z)
+            .map(|r| r.room_type.key().to_owned())
+    }
 }
 
 #[cfg(test)]

@@ -11,8 +11,8 @@ use crate::supervise::{ActorError, FaultPlan};
 use crate::transport::{FrameHeader, FramePublisher};
 use actix::prelude::*;
 use scope_core::PinholeIntrinsics;
-use scope_core::world::{MoveOutcome, World};
-use scope_sim::sim_world::{Frame, SimWorld};
+use scope_core::world::{MoveOutcome, World, WorldError};
+use scope_sim::sim_world::Frame;
 use scope_vlm::Image;
 use std::sync::{Arc, Mutex};
 
@@ -22,7 +22,7 @@ const NAME: &str = "env";
 #[derive(Debug)]
 pub struct EnvActor {
     episode: u32,
-    world: Arc<SimWorld>,
+    world: Arc<dyn World>,
     frames: Arc<Mutex<FramePublisher>>,
     snapshots: Arc<Mutex<FramePublisher>>,
     snapshot_size: u32,
@@ -37,7 +37,7 @@ impl EnvActor {
     #[allow(clippy::too_many_arguments)] // the actor's whole configuration, built once
     pub fn new(
         episode: u32,
-        world: Arc<SimWorld>,
+        world: Arc<dyn World>,
         frames: FramePublisher,
         snapshots: FramePublisher,
         snapshot_size: u32,
@@ -79,7 +79,7 @@ fn world_err(e: impl std::fmt::Display) -> ActorError {
 
 /// Renders one view into a loaned sample and sends it.
 fn render_into_sample(
-    world: &SimWorld,
+    world: &dyn World,
     publisher: &Mutex<FramePublisher>,
     header: FrameHeader,
 ) -> Result<(), ActorError> {
@@ -115,7 +115,7 @@ impl Handler<Observe> for EnvActor {
                     pose,
                     &msg.intrinsics,
                 );
-                render_into_sample(&world, &frames, h)?;
+                render_into_sample(world.as_ref(), &frames, h)?;
             }
             Ok(())
         }))
@@ -138,7 +138,7 @@ impl Handler<RenderFrontier> for EnvActor {
         Box::pin(traced_blocking(NAME, span, move || {
             let k = PinholeIntrinsics::from_hfov(size, size, hfov).map_err(world_err)?;
             let h = FrameHeader::new(seq, episode, msg.step, msg.frontier.0, 1, &msg.pose, &k);
-            render_into_sample(&world, &snaps, h)
+            render_into_sample(world.as_ref(), &snaps, h)
         }))
     }
 }
@@ -171,7 +171,7 @@ impl Handler<RenderGoal> for EnvActor {
                 k.width,
                 k.height,
                 size,
-                world.scene(),
+                world.as_ref(),
                 [g.position.x, g.position.z],
             )
             .map_err(world_err)?;
@@ -206,7 +206,11 @@ impl Handler<Geodesic> for EnvActor {
             if msg.targets.is_empty() {
                 return Ok(None);
             }
-            Ok(world.nav().geodesic_distance(&msg.from, &msg.targets))
+            match world.geodesic_distance(&msg.from, &msg.targets) {
+                Ok(d) => Ok(Some(d)),
+                Err(WorldError::Unreachable | WorldError::OffMap { .. }) => Ok(None),
+                Err(e) => Err(world_err(e)),
+            }
         }))
     }
 }

@@ -5,7 +5,7 @@
 //! and each snapshot runs in an `actor.frontiers` span (kind `grid` / `snapshot`) under the
 //! driver's current step ([`StepSpan`]).
 
-use crate::actors::perception::SceneCategories;
+use crate::actors::perception::WorldCategories;
 use crate::actors::{StepSpan, traced_blocking};
 use crate::images::{ImageRole, image_id, vlm_image};
 use crate::messages::{DriverEvent, FrontierInfo, Stop};
@@ -18,8 +18,8 @@ use rand_chacha::ChaCha8Rng;
 use scope_agent::policy::DetectedClass;
 use scope_core::Point3;
 use scope_core::config::ScopeConfig;
+use scope_core::world::World;
 use scope_map::{Cell, Detector, FrontierId, FrontierTracker, GridWindow, OccupancyGrid};
-use scope_sim::sim_world::SimWorld;
 use scope_vlm::Image;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -46,11 +46,7 @@ struct State {
 }
 
 /// The classes the agent's detector finds in a frontier snapshot, largest mask first.
-fn detect_classes(
-    st: &State,
-    frame: &ReceivedFrame,
-    scene: &scope_sim::scene::SceneSpec,
-) -> Vec<DetectedClass> {
+fn detect_classes(st: &State, frame: &ReceivedFrame, world: &dyn World) -> Vec<DetectedClass> {
     let h = *frame.header();
     let k = h.intrinsics();
     let mut rng = ChaCha8Rng::seed_from_u64(st.detection_seed ^ (u64::from(h.view) << 20));
@@ -60,7 +56,7 @@ fn detect_classes(
         frame.depth_m(),
         &k,
         &h.pose(),
-        &SceneCategories(scene),
+        &WorldCategories(world),
         &mut rng,
     ) {
         Ok(dets) => {
@@ -86,7 +82,7 @@ pub struct FrontierActor {
     state: Arc<Mutex<State>>,
     grids: Option<BlobSubscriber<OccupancyHeader>>,
     snapshots: Option<FrameSubscriber>,
-    world: Arc<SimWorld>,
+    world: Arc<dyn World>,
     cfg: Arc<ScopeConfig>,
     inbox: UnboundedSender<DriverEvent>,
     step_span: StepSpan,
@@ -107,7 +103,7 @@ impl FrontierActor {
         episode: u32,
         seed: u64,
         cfg: Arc<ScopeConfig>,
-        world: Arc<SimWorld>,
+        world: Arc<dyn World>,
         grids: BlobSubscriber<OccupancyHeader>,
         snapshots: FrameSubscriber,
         inbox: UnboundedSender<DriverEvent>,
@@ -295,14 +291,14 @@ impl Actor for FrontierActor {
                             h.width,
                             h.height,
                             size,
-                            world.scene(),
+                            world.as_ref(),
                             [h.position[0], h.position[2]],
                         )
                         .ok()
                         .map(Arc::new);
                         let mut guard = lock(&st);
                         let detected = if img.is_some() && guard.describe_frontiers {
-                            detect_classes(&guard, &frame, world.scene())
+                            detect_classes(&guard, &frame, world.as_ref())
                         } else {
                             Vec::new()
                         };

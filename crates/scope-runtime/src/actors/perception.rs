@@ -9,7 +9,7 @@
 
 use crate::actors::{StepSpan, traced_blocking};
 use crate::crops::{CropPlan, cut_crop, plan_crop};
-use crate::images::{ImageRole, image_id, room_type_at, visible_instances};
+use crate::images::{ImageRole, image_id, visible_instances};
 use crate::messages::{DriverEvent, Hop, Moved, PlanHop, PlanTarget, Stop};
 use crate::supervise::{ActorError, FaultPlan};
 use crate::transport::{BlobPublisher, FrameSubscriber, ReceivedFrame};
@@ -18,14 +18,13 @@ use actix::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use scope_agent::policy::{MemoryObjectView, MemorySnapshot};
 use scope_core::config::ScopeConfig;
+use scope_core::world::World;
 use scope_core::{InstanceId, Point3};
 use scope_map::detection::CategoryLookup;
 use scope_map::objects::FrameId;
 use scope_map::{
     Detector, FreeSpaceMap, ObjectMemory, OccupancyGrid, PlanningGrid, SnapshotMemory,
 };
-use scope_sim::scene::SceneSpec;
-use scope_sim::sim_world::SimWorld;
 use scope_vlm::Image;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -40,11 +39,11 @@ fn map_err(e: impl std::fmt::Display) -> ActorError {
     }
 }
 
-/// Categories from the scene, for the detector's noise model (which confuses and misses on
+/// Categories from the world, for the detector's noise model (which confuses and misses on
 /// top of the renderer's instance channel).
-pub(crate) struct SceneCategories<'a>(pub(crate) &'a SceneSpec);
+pub(crate) struct WorldCategories<'a>(pub(crate) &'a dyn World);
 
-impl CategoryLookup for SceneCategories<'_> {
+impl CategoryLookup for WorldCategories<'_> {
     fn category(&self, id: InstanceId) -> Option<&str> {
         self.0.category_of(id)
     }
@@ -54,7 +53,7 @@ impl CategoryLookup for SceneCategories<'_> {
 struct State {
     episode: u32,
     cfg: Arc<ScopeConfig>,
-    world: Arc<SimWorld>,
+    world: Arc<dyn World>,
     map: FreeSpaceMap,
     detector: Detector,
     memory: ObjectMemory,
@@ -100,7 +99,7 @@ impl PerceptionActor {
         episode: u32,
         seed: u64,
         cfg: Arc<ScopeConfig>,
-        world: Arc<SimWorld>,
+        world: Arc<dyn World>,
         start: Point3,
         frames: FrameSubscriber,
         grids: BlobPublisher<OccupancyHeader>,
@@ -151,7 +150,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     st.map
         .integrate(frame.depth_m(), &k, &pose)
         .map_err(map_err)?;
-    let scene = st.world.scene();
+    let world: &dyn World = st.world.as_ref();
     let dets = st
         .detector
         .detect(
@@ -159,7 +158,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
             frame.depth_m(),
             &k,
             &pose,
-            &SceneCategories(scene),
+            &WorldCategories(world),
             &mut st.rng,
         )
         .map_err(map_err)?;
@@ -187,8 +186,8 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         )
         .map_err(map_err)?
         .with_grounding(
-            visible_instances(&inst, scene),
-            room_type_at(scene, pose.translation.x, pose.translation.z),
+            visible_instances(&inst, world),
+            world.room_type_at(pose.translation.x, pose.translation.z),
         );
         let img = Arc::new(img);
         if !dets.is_empty() {
@@ -202,7 +201,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
                         frame.instance(),
                         size,
                         &st.cfg.map.snapshot,
-                        scene,
+                        world,
                     ) {
                         st.crop_plans.insert((fid, d.instance), plan);
                     }

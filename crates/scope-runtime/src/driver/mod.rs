@@ -30,6 +30,7 @@ use actix::prelude::*;
 use scope_agent::step::Agent;
 use scope_core::Point3;
 use scope_core::config::ScopeConfig;
+use scope_core::world::World;
 use scope_map::FrontierId;
 use scope_vlm::prompt::PromptSet;
 use scope_vlm::{CallKind, Gateway, Sampling};
@@ -109,7 +110,13 @@ pub struct EpisodeContext {
 
 /// Runs one episode to its end and returns its record; an actor failure or panic ends the
 /// episode as [`EpisodeStatus::Failed`] with the reason, keeping the subtasks already done.
-pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecord {
+///
+/// The world is acquired from the spec's [`scope_core::world::WorldSource`] first (on the
+/// blocking pool: a bridge may have to start or load its scene) and released at the end; a
+/// world that cannot be acquired fails the episode with the reason, and a world whose failure
+/// ended the episode ([`ActorError::World`]) is released as unhealthy, so its source replaces
+/// it rather than lending it to the next episode.
+pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecord {
     let started = std::time::Instant::now();
     let fault = FaultPlan::for_episode(&ctx.cfg.runtime.fault, spec.index);
     ctx.progress
@@ -127,7 +134,17 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
         exchanges: Vec::new(),
     };
     let span = tracing::info_span!("episode", index = spec.index, id = %spec.id);
-    match start_actors(&spec, &ctx, &fault) {
+    let world = match acquire_world(&mut spec).instrument(span.clone()).await {
+        Ok(w) => w,
+        Err(e) => {
+            tracing::warn!(episode = spec.index, error = %e, "episode has no world");
+            record.status = EpisodeStatus::Failed(e.to_string());
+            record.wall_s = started.elapsed().as_secs_f64();
+            return record;
+        }
+    };
+    let mut world_healthy = true;
+    match start_actors(&spec, &world, &ctx, &fault) {
         Err(e) => record.status = EpisodeStatus::Failed(e.to_string()),
         Ok((actors, inbox)) => {
             let mut d = Driver {
@@ -143,6 +160,7 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
                 map_bytes: 0,
                 exchanges: Vec::new(),
                 usage: VlmUsage::default(),
+                area_m2: world.navigable_area_m2(),
             };
             let result = d.run(&mut record).instrument(span).await;
             record.map_bytes = d.map_bytes;
@@ -158,14 +176,46 @@ pub async fn run_episode(spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeRecor
                 .collect();
             if let Err(e) = result {
                 tracing::warn!(episode = spec.index, error = %e, "episode failed");
+                world_healthy = !matches!(e, ActorError::World { .. });
                 record.status = EpisodeStatus::Failed(e.to_string());
             }
             actors.stop();
         }
     }
+    let source = spec.world.clone();
+    if let Err(e) = tokio::task::spawn_blocking(move || source.release(world, world_healthy)).await
+    {
+        tracing::warn!(episode = spec.index, error = %e, "releasing the world panicked");
+    }
     record.steps = record.subtasks.iter().map(|s| s.steps).sum();
     record.wall_s = started.elapsed().as_secs_f64();
     record
+}
+
+/// The episode's world from its source, with what depends on it filled into `spec`; both on
+/// the blocking pool.
+async fn acquire_world(spec: &mut EpisodeSpec) -> Result<Arc<dyn World>, ActorError> {
+    let source = spec.world.clone();
+    let mut bound = spec.clone();
+    let world_err = |message: String| ActorError::World {
+        actor: "driver",
+        message,
+    };
+    let (world, bound) = tokio::task::spawn_blocking(move || {
+        let world = source.acquire()?;
+        bound.bind_world(world.as_ref());
+        Ok::<_, scope_core::world::WorldError>((world, bound))
+    })
+    .await
+    .map_err(|e| {
+        world_err(format!(
+            "acquiring the world of scene {} panicked: {e}",
+            spec.scene
+        ))
+    })?
+    .map_err(|e| world_err(format!("cannot get the world of scene {}: {e}", spec.scene)))?;
+    *spec = bound;
+    Ok(world)
 }
 
 struct Driver<'a> {
@@ -182,6 +232,8 @@ struct Driver<'a> {
     /// VLM exchanges keyed by (step, call id), numbered when the episode ends.
     exchanges: Vec<((u32, u64), ExchangeRecord)>,
     usage: VlmUsage,
+    /// Navigable floor area of the episode's world (m²), for GOAT step budgets.
+    area_m2: f32,
 }
 
 impl Driver<'_> {

@@ -11,6 +11,8 @@ use crate::messages::{DriverEvent, Stop};
 use crate::spec::EpisodeSpec;
 use crate::supervise::{ActorError, FaultPlan};
 use actix::prelude::*;
+use scope_core::world::World;
+use std::sync::Arc;
 use tokio::sync::mpsc::{UnboundedReceiver, unbounded_channel};
 
 pub(super) struct Actors {
@@ -58,6 +60,7 @@ fn id_hash(s: &str) -> u64 {
 
 pub(super) fn start_actors(
     spec: &EpisodeSpec,
+    world: &Arc<dyn World>,
     ctx: &EpisodeContext,
     fault: &FaultPlan,
 ) -> Result<(Actors, UnboundedReceiver<DriverEvent>), ActorError> {
@@ -88,7 +91,7 @@ pub(super) fn start_actors(
         i,
         seed,
         cfg.clone(),
-        spec.world.clone(),
+        world.clone(),
         spec.start.position,
         frames_sub,
         grids_pub,
@@ -98,7 +101,7 @@ pub(super) fn start_actors(
     )?;
     let env = EnvActor::new(
         i,
-        spec.world.clone(),
+        world.clone(),
         frames_pub,
         snaps_pub,
         snap,
@@ -110,7 +113,7 @@ pub(super) fn start_actors(
         i,
         seed,
         cfg.clone(),
-        spec.world.clone(),
+        world.clone(),
         grids_sub,
         snaps_sub,
         tx,

@@ -150,8 +150,9 @@ impl Driver<'_> {
         // A-EQA: the observation point of the snapshot the answer came from, while the agent
         // walks there before answering (METHOD.md §14; the walk counts in the path).
         let mut observing: Option<Point3> = None;
+        let budget = sub.budget.steps(self.cfg(), self.area_m2);
         let end = loop {
-            if steps >= sub.budget {
+            if steps >= budget {
                 // An answer already given stands; the walk to its view point was cut short.
                 break if answer.is_some() {
                     SubtaskEnd::Answered
@@ -383,7 +384,7 @@ impl Driver<'_> {
             final_distance_m: final_d,
             path_m,
             steps,
-            budget: sub.budget,
+            budget,
             end,
             chosen_instance: committed.map(|c| c.0.0),
             chosen_correct: committed.map(|c| goal_instances.contains(&c.0)),

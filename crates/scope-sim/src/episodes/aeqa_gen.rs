@@ -18,7 +18,7 @@
 //! Every question refers to its object unambiguously (checked with
 //! [`super::describe::matching_instances`] or by counting instances), so the answer is a fact of
 //! the scene. The start is a navigable cell of the house's largest component with a random
-//! heading; `episode_history` is the scene name (`gen-<seed>`), `rotation` is `[w, x, y, z]`.
+//! heading; `episode_history` is the scene's HM3D-style folder (`00900-gen-<seed>`, whose scene name is `gen-<seed>`), `rotation` is `[w, x, y, z]`.
 
 use super::aeqa::AeqaQuestionRecord;
 use super::describe::{Clause, matching_instances, neighbours};
@@ -474,7 +474,7 @@ pub fn generate_aeqa(
                 answer: q.answer,
                 category: q.kind.category().into(),
                 question_id: format!("{name}-{i:02}-{}", q.kind.tag()),
-                episode_history: name.clone(),
+                episode_history: super::hm3d::Hm3dScene::generated(name).folder(),
                 extra_answers: (!q.extra_answers.is_empty()).then_some(q.extra_answers),
                 position: [p.x, p.y, p.z],
                 rotation: QuatWxyz::from_unit(&yaw_rotation(yaw)),

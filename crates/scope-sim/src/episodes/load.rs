@@ -546,6 +546,7 @@ pub fn normalise_aeqa(
         out.push(EqaQuestion {
             id: EpisodeId(r.question_id.clone()),
             scene: SceneId(scene),
+            scene_folder: r.episode_history.clone(),
             question: r.question.clone(),
             answer: r.answer.clone(),
             extra_answers: r.extra_answers.clone().unwrap_or_default(),

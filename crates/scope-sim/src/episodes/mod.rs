@@ -29,6 +29,7 @@ pub mod describe;
 pub mod fixture;
 pub mod goat;
 pub mod goat_gen;
+pub mod hm3d;
 pub mod load;
 pub mod stats;
 pub mod write;
@@ -187,6 +188,9 @@ pub struct EqaQuestion {
     pub id: EpisodeId,
     /// The scene name.
     pub scene: SceneId,
+    /// The scene's folder as the file names it (`episode_history`, `00826-BFRyYbPCCPE`), from
+    /// which an HM3D tree resolves its files ([`hm3d::Hm3dScene::from_folder`]).
+    pub scene_folder: String,
     /// The question text.
     pub question: String,
     /// The reference answer.
@@ -212,9 +216,11 @@ pub fn scene_name_from_path(scene_path: &str) -> Option<String> {
     (!stem.is_empty()).then(|| stem.to_owned())
 }
 
-/// The GOAT `scene_id` mesh path we write for a generated scene: `gen/<scene>/<scene>.basis.glb`.
+/// The GOAT `scene_id` mesh path we write for a generated scene, as an HM3D scan filed under
+/// `val/00900-<scene>` ([`hm3d::Hm3dScene::generated`]):
+/// `hm3d/val//00900-<scene>/<scene>.basis.glb`.
 pub fn scene_path_for(scene: &str) -> String {
-    format!("gen/{scene}/{scene}.basis.glb")
+    hm3d::Hm3dScene::generated(scene).goat_scene_path()
 }
 
 /// The scene name of an A-EQA `episode_history`: `<digits>-<scan>` → `<scan>`, anything else is
