@@ -4,6 +4,7 @@ pub mod bench;
 pub mod config;
 pub mod episodes;
 pub mod eval;
+pub mod habitat;
 pub mod metrics;
 pub mod report;
 pub mod scene;

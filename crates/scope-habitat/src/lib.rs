@@ -65,6 +65,7 @@
 //! runtime and the evaluation can pick either world.
 
 pub mod client;
+pub mod pool;
 pub mod process;
 pub mod protocol;
 pub mod world;
@@ -73,5 +74,6 @@ pub use client::{
     BridgeClient, BridgeError, BridgeOptions, FrameInfo, HeldFrame, HelloInfo, RawReply,
     check_versions,
 };
+pub use pool::{BridgePool, PooledScene};
 pub use process::{BridgeProcess, BridgeSpawn, cleanup_dead_nodes};
 pub use world::{Connection, HabitatWorld, SceneSpec, SemanticMode};

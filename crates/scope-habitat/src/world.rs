@@ -23,6 +23,7 @@ use scope_core::ids::{InstanceId, SceneId};
 use scope_core::world::{FrameBuffers, MoveOutcome, ObjectInfo, World, WorldError};
 use serde::Deserialize;
 use serde_json::json;
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
 
@@ -222,6 +223,7 @@ fn point(p: [f32; 3]) -> Point3 {
 #[derive(Debug)]
 pub struct HabitatWorld {
     scene_id: SceneId,
+    scene_path: PathBuf,
     conn: Mutex<Connection>,
     intrinsics: PinholeIntrinsics,
     navigable_area_m2: f32,
@@ -230,6 +232,8 @@ pub struct HabitatWorld {
     semantic: bool,
     scene_epoch: u32,
     objects: Vec<ObjectInfo>,
+    /// The category of every semantic id, structure included.
+    categories: BTreeMap<InstanceId, String>,
 }
 
 impl HabitatWorld {
@@ -272,6 +276,11 @@ impl HabitatWorld {
             Ok(o) => o,
             Err(e) => return Err(conn.describe(&e)),
         };
+        let categories: BTreeMap<InstanceId, String> = objects
+            .objects
+            .iter()
+            .filter_map(|o| Some((InstanceId(o.semantic_id), o.category.clone()?)))
+            .collect();
         let objects = objects
             .objects
             .into_iter()
@@ -303,6 +312,7 @@ impl HabitatWorld {
         );
         Ok(Self {
             scene_id,
+            scene_path: spec.scene.clone(),
             conn: Mutex::new(conn),
             intrinsics: PinholeIntrinsics {
                 width: loaded.width,
@@ -318,6 +328,7 @@ impl HabitatWorld {
             semantic: loaded.semantic,
             scene_epoch: loaded.scene_epoch,
             objects,
+            categories,
         })
     }
 
@@ -334,6 +345,31 @@ impl HabitatWorld {
     /// Whether frames carry instance ids (the scene was loaded with semantics).
     pub fn has_semantics(&self) -> bool {
         self.semantic
+    }
+
+    /// The scene file this world was loaded from ([`SceneSpec::scene`]).
+    pub fn scene_path(&self) -> &std::path::Path {
+        &self.scene_path
+    }
+
+    /// Whether the bridge can still serve: an owned bridge process has not exited (an external
+    /// bridge is assumed alive; its requests fail when it is not).
+    pub fn bridge_alive(&self) -> bool {
+        match self.conn.lock() {
+            Ok(mut c) => match &mut *c {
+                Connection::Owned(p) => p.try_exit_status().is_none(),
+                Connection::External(_) => true,
+            },
+            Err(_) => false,
+        }
+    }
+
+    /// The process id of the bridge, when this process owns it.
+    pub fn bridge_pid(&self) -> Option<u32> {
+        match &*self.conn.lock().ok()? {
+            Connection::Owned(p) => Some(p.pid()),
+            Connection::External(_) => None,
+        }
     }
 
     /// The bridge's scene epoch of this scene.
@@ -512,6 +548,10 @@ impl World for HabitatWorld {
 
     fn objects(&self) -> Vec<ObjectInfo> {
         self.objects.clone()
+    }
+
+    fn category_of(&self, id: InstanceId) -> Option<&str> {
+        self.categories.get(&id).map(String::as_str)
     }
 }
 
