@@ -1,4 +1,6 @@
-"""The command line: `serve` runs the bridge, `check` only tests that it could.
+"""The command line: `serve` runs the bridge, `check` only tests that it could, and
+`handoff-bench` is the Python side of the frame-handoff benchmark
+(:mod:`scope_habitat.handoff_bench`, started by `crates/scope-habitat/benches/handoff.rs`).
 
 Exit codes (the Rust supervisor tells the failures apart by them):
 
@@ -93,6 +95,12 @@ def _parser() -> argparse.ArgumentParser:
         "check", help="import habitat_sim and iceoryx2, log their versions, and exit"
     )
     check.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+    sub.add_parser(
+        "handoff-bench",
+        add_help=False,
+        help="the Python side of the frame-handoff benchmark (its own options: "
+        "`handoff-bench --help`)",
+    )
     return p
 
 
@@ -172,7 +180,13 @@ def _serve(
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Runs the command line; returns the exit code."""
-    args = _parser().parse_args(argv)
+    args, rest = _parser().parse_known_args(argv)
+    if args.command == "handoff-bench":
+        from .handoff_bench import main as handoff_bench
+
+        return handoff_bench(rest)
+    if rest:
+        _parser().error(f"unrecognized arguments: {' '.join(rest)}")
     if args.command == "check":
         return _check(args.log_level)
     return _serve(
