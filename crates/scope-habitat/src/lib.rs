@@ -70,8 +70,8 @@ pub mod protocol;
 pub mod world;
 
 pub use client::{
-    BridgeClient, BridgeError, BridgeOptions, FrameInfo, HeldFrame, HelloInfo, RawReply,
-    check_versions,
+    BridgeClient, BridgeError, BridgeOptions, FrameInfo, FrameSample, HeldFrame, HelloInfo,
+    RawReply, check_versions,
 };
 pub use process::{BridgeProcess, BridgeSpawn, cleanup_dead_nodes};
 pub use world::{Connection, HabitatWorld, SceneSpec, SemanticMode};

@@ -2,6 +2,12 @@
 
 use super::*;
 
+/// A sample of `P/frames` as the client's subscriber receives it (the `ipc_threadsafe` service
+/// variant, payload `[u8]`, user header [`HabitatFrameHeader`]). A subscriber opened outside
+/// [`BridgeClient`] (the frame-handoff benchmark's) turns its samples into [`HeldFrame`]s with
+/// [`HeldFrame::from_sample`].
+pub type FrameSample = Sample<Svc, [u8], HabitatFrameHeader>;
+
 /// A reply's header fields and raw body.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RawReply {
@@ -22,17 +28,72 @@ pub struct FrameInfo {
 
 /// A received frame: the shared-memory sample of `P/frames`, read in place. It stays valid
 /// whatever the bridge renders next, until dropped (at most `frames.borrowed` may be held).
-/// The planes were checked by [`BridgeClient::take_frame`] (length, bounds, alignment).
+/// The planes were checked by [`HeldFrame::from_sample`] (length, bounds, alignment), which
+/// [`BridgeClient::take_frame`] calls.
 #[derive(Debug)]
 pub struct HeldFrame {
     pub(super) header: HabitatFrameHeader,
     pub(super) depth: std::ops::Range<usize>,
     pub(super) semantic: std::ops::Range<usize>,
     pub(super) rgb: std::ops::Range<usize>,
-    pub(super) sample: Sample<Svc, [u8], HabitatFrameHeader>,
+    pub(super) sample: FrameSample,
 }
 
 impl HeldFrame {
+    /// Checks a frame sample's header against the expected size `width × height` — each plane
+    /// has its length (`4·n`, `4·n`, `3·n` bytes), lies inside the payload and is aligned for
+    /// its element type — and keeps the sample, whose planes are then read in place. The
+    /// request id and sequence number are the caller's to match ([`BridgeClient::take_frame`]
+    /// does).
+    ///
+    /// # Errors
+    /// [`BridgeError::BadReply`] (kind `render`) when the header does not match the size or the
+    /// payload.
+    pub fn from_sample(sample: FrameSample, width: u32, height: u32) -> Result<Self, BridgeError> {
+        let h = *sample.user_header();
+        let bad = |detail: String| BridgeError::BadReply {
+            kind: Kind::Render,
+            detail,
+        };
+        if (h.width, h.height) != (width, height) {
+            return Err(bad(format!(
+                "frame is {}x{}, expected {width}x{height}",
+                h.width, h.height
+            )));
+        }
+        let n = width as usize * height as usize;
+        let payload: &[u8] = sample.payload();
+        let plane = |name: &str, off: u64, len: u64, want: usize, align: usize| {
+            let (off, len) = (off as usize, len as usize);
+            if len != want {
+                return Err(bad(format!("{name} plane is {len} bytes, expected {want}")));
+            }
+            let bytes = payload.get(off..off.saturating_add(len)).ok_or_else(|| {
+                bad(format!(
+                    "{name} plane {off}+{len} exceeds the payload of {} bytes",
+                    payload.len()
+                ))
+            })?;
+            if !(bytes.as_ptr() as usize).is_multiple_of(align) {
+                return Err(bad(format!(
+                    "{name} plane at {off} is not {align}-byte aligned"
+                )));
+            }
+            Ok(off..off + len)
+        };
+        let depth = plane("depth", h.depth_offset, h.depth_len, 4 * n, 4)?;
+        let semantic = plane("semantic", h.semantic_offset, h.semantic_len, 4 * n, 4)?;
+        let rgb = plane("rgb", h.rgb_offset, h.rgb_len, 3 * n, 1)?;
+        debug_assert!(payload.len() >= FRAME_BYTES_PER_PIXEL * n);
+        Ok(HeldFrame {
+            header: h,
+            depth,
+            semantic,
+            rgb,
+            sample,
+        })
+    }
+
     /// The frame header (poses in the habitat frame, metres; intrinsics in pixels).
     pub fn header(&self) -> &HabitatFrameHeader {
         &self.header

@@ -32,7 +32,7 @@ mod options;
 
 pub use error::BridgeError;
 use error::status_error;
-pub use frame::{FrameInfo, HeldFrame, RawReply};
+pub use frame::{FrameInfo, FrameSample, HeldFrame, RawReply};
 pub use hello::{HelloInfo, check_versions};
 pub use options::BridgeOptions;
 
@@ -458,51 +458,14 @@ impl BridgeClient {
                 }
             }
         };
-        let h = *sample.user_header();
-        let bad = |detail: String| BridgeError::BadReply { kind, detail };
-        if h.request_id != request_id {
-            return Err(bad(format!(
-                "frame {seq} belongs to request {}, not {request_id}",
-                h.request_id
-            )));
+        let found = sample.user_header().request_id;
+        if found != request_id {
+            return Err(BridgeError::BadReply {
+                kind,
+                detail: format!("frame {seq} belongs to request {found}, not {request_id}"),
+            });
         }
-        if (h.width, h.height) != (width, height) {
-            return Err(bad(format!(
-                "frame is {}x{}, expected {width}x{height}",
-                h.width, h.height
-            )));
-        }
-        let n = width as usize * height as usize;
-        let payload: &[u8] = sample.payload();
-        let plane = |name: &str, off: u64, len: u64, want: usize, align: usize| {
-            let (off, len) = (off as usize, len as usize);
-            if len != want {
-                return Err(bad(format!("{name} plane is {len} bytes, expected {want}")));
-            }
-            let bytes = payload.get(off..off.saturating_add(len)).ok_or_else(|| {
-                bad(format!(
-                    "{name} plane {off}+{len} exceeds the payload of {} bytes",
-                    payload.len()
-                ))
-            })?;
-            if !(bytes.as_ptr() as usize).is_multiple_of(align) {
-                return Err(bad(format!(
-                    "{name} plane at {off} is not {align}-byte aligned"
-                )));
-            }
-            Ok(off..off + len)
-        };
-        let depth = plane("depth", h.depth_offset, h.depth_len, 4 * n, 4)?;
-        let semantic = plane("semantic", h.semantic_offset, h.semantic_len, 4 * n, 4)?;
-        let rgb = plane("rgb", h.rgb_offset, h.rgb_len, 3 * n, 1)?;
-        debug_assert!(payload.len() >= FRAME_BYTES_PER_PIXEL * n);
-        Ok(HeldFrame {
-            header: h,
-            depth,
-            semantic,
-            rgb,
-            sample,
-        })
+        HeldFrame::from_sample(sample, width, height)
     }
 
     /// As [`BridgeClient::take_frame`], then copies the planes into `out`: depth (metres,
