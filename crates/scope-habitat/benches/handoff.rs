@@ -692,14 +692,29 @@ fn bridge_loop(scratch: &mut Scratch, side: u32, budget: Duration) -> Result<Loo
     })
 }
 
+/// The 1-minute load average (the machine is shared: a busy one widens the p95s).
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_owned))
+        .unwrap_or_else(|| "?".to_owned())
+}
+
 fn main() -> Result<()> {
     let mut scratch = Scratch::new()?;
+    let load_before = load_average();
     let rows = handoff_rows(&mut scratch)?;
     let mut loops = Vec::new();
     for side in [320u32, 1280] {
         eprintln!("bridge loop at {side}² on the stand-in ...");
         loops.push(bridge_loop(&mut scratch, side, Duration::from_secs(20))?);
     }
+    println!();
+    println!(
+        "{} cores, load average {load_before} before the run, {} after",
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        load_average()
+    );
     print_handoff(&rows);
     println!();
     println!(
