@@ -71,8 +71,8 @@ pub mod protocol;
 pub mod world;
 
 pub use client::{
-    BridgeClient, BridgeError, BridgeOptions, FrameInfo, HeldFrame, HelloInfo, RawReply,
-    check_versions,
+    BridgeClient, BridgeError, BridgeOptions, FrameInfo, FrameSample, HeldFrame, HelloInfo,
+    RawReply, check_versions,
 };
 pub use pool::{BridgePool, PooledScene};
 pub use process::{BridgeProcess, BridgeSpawn, cleanup_dead_nodes};
