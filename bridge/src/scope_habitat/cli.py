@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from types import ModuleType
 from typing import List, Optional
@@ -91,6 +92,12 @@ def _parser() -> argparse.ArgumentParser:
         "--iceoryx2-root",
         help="iceoryx2's root folder (overrides iceoryx2.root_path; default /tmp/iceoryx2/)",
     )
+    serve.add_argument(
+        "--parent-pid",
+        type=int,
+        help="the process that started the bridge: when it is gone (this process is re-parented), "
+        "the bridge shuts down as on SIGTERM, so a killed supervisor leaves no bridge behind",
+    )
     check = sub.add_parser(
         "check", help="import habitat_sim and iceoryx2, log their versions, and exit"
     )
@@ -129,6 +136,7 @@ def _serve(
     level: Optional[str],
     iox_prefix: Optional[str],
     iox_root: Optional[str],
+    parent_pid: Optional[int] = None,
 ) -> int:
     from dataclasses import replace
 
@@ -162,7 +170,10 @@ def _serve(
         )
     from .server import BridgeServer, StartupError
 
-    server = BridgeServer(service, settings, hs)
+    if parent_pid is not None and os.getppid() != parent_pid:
+        log.error("--parent-pid %d is not this bridge's parent; it is gone already", parent_pid)
+        return EXIT_OK
+    server = BridgeServer(service, settings, hs, parent_pid=parent_pid)
     try:
         try:
             server.open()
@@ -190,5 +201,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.command == "check":
         return _check(args.log_level)
     return _serve(
-        args.service, args.config, args.log_level, args.iceoryx2_prefix, args.iceoryx2_root
+        args.service,
+        args.config,
+        args.log_level,
+        args.iceoryx2_prefix,
+        args.iceoryx2_root,
+        args.parent_pid,
     )

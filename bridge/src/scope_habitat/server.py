@@ -83,8 +83,15 @@ class StartupError(Exception):
 class BridgeServer:
     """Serves one :class:`HabitatSession` under a service prefix."""
 
-    def __init__(self, prefix: str, settings: ServerSettings, habitat_sim: ModuleType) -> None:
+    def __init__(
+        self,
+        prefix: str,
+        settings: ServerSettings,
+        habitat_sim: ModuleType,
+        parent_pid: Optional[int] = None,
+    ) -> None:
         self.prefix = prefix
+        self.parent_pid = parent_pid
         self.settings = settings
         self.habitat_sim = habitat_sim
         self.session = HabitatSession(habitat_sim)
@@ -246,11 +253,22 @@ class BridgeServer:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
 
+    def parent_gone(self) -> bool:
+        """Whether the process that started the bridge (`--parent-pid`) has exited: this
+        process was re-parented (to init or a subreaper) and nobody will ever stop it."""
+        return self.parent_pid is not None and os.getppid() != self.parent_pid
+
     def _serve_until_stopped(self, server: Any, listener: Any, timeout: Any) -> None:
         while not self.stop:
             _, result = self._waitset.wait_and_process_with_timeout(timeout)
             if self.stop or result == iox2.WaitSetRunResult.TerminationRequest:
                 log.info("termination signal received; shutting down")
+                break
+            if self.parent_gone():
+                log.warning(
+                    "the process that started this bridge (pid %s) is gone; shutting down",
+                    self.parent_pid,
+                )
                 break
             listener.try_wait()  # consume the wake-ups; the requests are drained below
             while not self.stop:

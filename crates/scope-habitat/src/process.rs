@@ -74,7 +74,8 @@ impl BridgeSpawn {
         }
     }
 
-    /// The child's command line after the interpreter.
+    /// The child's command line after the interpreter; it ends with `--parent-pid` and this
+    /// process's id, so a bridge whose supervisor died stops by itself.
     pub fn args(&self) -> Vec<String> {
         let mut args = vec![
             "-m".to_owned(),
@@ -103,6 +104,9 @@ impl BridgeSpawn {
             args.push("--log-level".to_owned());
             args.push(l.clone());
         }
+        // The bridge shuts itself down when this process is gone (even after a SIGKILL).
+        args.push("--parent-pid".to_owned());
+        args.push(std::process::id().to_string());
         args
     }
 }
@@ -420,9 +424,18 @@ mod tests {
         let s = BridgeSpawn::from_config(&cfg, "scope/run/b0");
         assert_eq!(s.python, "/opt/hab/bin/python");
         assert_eq!(s.options.request_timeout, Duration::from_millis(7500));
+        let pid = std::process::id().to_string();
         assert_eq!(
             s.args(),
-            ["-m", "scope_habitat", "serve", "--service", "scope/run/b0"]
+            [
+                "-m",
+                "scope_habitat",
+                "serve",
+                "--service",
+                "scope/run/b0",
+                "--parent-pid",
+                pid.as_str()
+            ]
         );
         cfg.start_timeout_s = f32::NAN;
         let s = BridgeSpawn::from_config(&cfg, "p");
