@@ -16,13 +16,17 @@
 //!   stops it on drop and cleans a killed bridge's shared memory up.
 //! - [`HabitatWorld`]: the [`World`](scope_core::world::World) trait over one loaded scene of a
 //!   bridge, with the sensor and agent settings of the configuration.
+//! - [`BridgePool`]: the bridges of a run, one lent per episode in flight, reused per scene,
+//!   bounded by `world.habitat.pool_size`, a failed bridge replaced.
 //!
 //! Everything is in the habitat frame: metres, right-handed, y up; rotations are unit
 //! quaternions (`[x, y, z, w]` on the wire), angles radians.
 //!
 //! # How the evaluation driver uses it
 //!
-//! (`scope eval --world habitat` is wired elsewhere; this is the intended use.)
+//! `scope eval --world habitat` (`src/cmd/habitat.rs`) lends worlds per episode through a
+//! [`BridgePool`] ([`PooledScene`] is the runtime's `WorldSource` of one scene); underneath, one
+//! bridge and one world are used like this:
 //!
 //! ```no_run
 //! use scope_core::config::ScopeConfig;
