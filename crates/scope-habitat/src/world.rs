@@ -2,8 +2,9 @@
 //!
 //! One world is one loaded scene of one bridge. The scene is loaded with the settings of the
 //! configuration (`agent.image_width/height`, `agent.hfov_deg`, `agent.camera_height_m`,
-//! `agent.camera_tilt_deg`, and, as 3D-Mem configures its agent, radius `agent.radius_m` and
-//! height `agent.camera_height_m`); the navmesh is the scene's own, not recomputed. Every
+//! `agent.camera_tilt_deg`, and, as 3D-Mem configures its agent, radius
+//! `world.habitat.agent_radius_m` (0.1) and height `world.habitat.agent_height_m` (1.5)); the
+//! navmesh is the scene's own, not recomputed. Every
 //! query is one request: the geodesic distance to many targets is one `geodesic_distance`
 //! request with all end points (the minimum of per-point paths, as the SCOPE reference's
 //! success check), `move_towards` is one `find_path` walked along its points up to the hop.
@@ -260,7 +261,10 @@ impl HabitatWorld {
                 "sensor_height_m": a.camera_height_m,
                 "tilt_rad": a.camera_tilt_deg.to_radians(),
             },
-            "agent": {"radius_m": a.radius_m, "height_m": a.camera_height_m},
+            "agent": {
+                "radius_m": cfg.world.habitat.agent_radius_m,
+                "height_m": cfg.world.habitat.agent_height_m,
+            },
         });
         if let Some(n) = &spec.navmesh {
             body["navmesh"] = json!(n.to_string_lossy());

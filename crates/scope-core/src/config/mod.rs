@@ -220,6 +220,8 @@ impl ScopeConfig {
             f64::from(h.stop_grace_s),
             true,
         )?;
+        positive("world.habitat.agent_radius_m", h.agent_radius_m)?;
+        positive("world.habitat.agent_height_m", h.agent_height_m)?;
         let s = &self.scene;
         positive("scene.min_area_m2", s.min_area_m2)?;
         check(

@@ -153,6 +153,8 @@ fn bad_habitat_values_are_named() {
         "world.habitat.start_timeout_s=1e20",
         "world.habitat.pool_size=0",
         "world.habitat.stop_grace_s=-1",
+        "world.habitat.agent_radius_m=0",
+        "world.habitat.agent_height_m=-1.5",
     ] {
         let err = ScopeConfig::load(None, &[set.into()])
             .unwrap_err()

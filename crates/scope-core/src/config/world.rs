@@ -273,6 +273,12 @@ pub struct HabitatConfig {
     pub pool_size: u32,
     /// After SIGTERM a bridge has this long to exit before it is SIGKILLed (seconds).
     pub stop_grace_s: f32,
+    /// Radius of habitat-sim's agent (metres): 3D-Mem keeps `AgentConfiguration`'s default
+    /// 0.1 (the embedded map plans with `agent.radius_m`; habitat navigates on the scene's own
+    /// navmesh).
+    pub agent_radius_m: f32,
+    /// Height of habitat-sim's agent (metres): `AgentConfiguration`'s default 1.5, as 3D-Mem.
+    pub agent_height_m: f32,
 }
 
 impl Default for HabitatConfig {
@@ -283,6 +289,8 @@ impl Default for HabitatConfig {
             start_timeout_s: 60.0,
             pool_size: 1,
             stop_grace_s: 5.0,
+            agent_radius_m: 0.1,
+            agent_height_m: 1.5,
         }
     }
 }
