@@ -16,10 +16,13 @@
 //! - [`episodes`]: GOAT-Bench and A-EQA formats, loaders with the reference rules, and the
 //!   GOAT-style and A-EQA-style generators that write those formats.
 //! - [`gltf_io`]: export a scene to `.glb`, import triangle meshes with category metadata.
+//! - [`hm3d_export`]: write a house as an HM3D v0.2 scene folder (RGB and semantic glb,
+//!   `semantic.txt`, the navigable grid at the navmesh's path) for habitat-sim and its stand-in.
 #![warn(missing_docs)]
 
 pub mod episodes;
 pub mod gltf_io;
+pub mod hm3d_export;
 pub mod nav;
 pub mod raycast;
 pub mod render;

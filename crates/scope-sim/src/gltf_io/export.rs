@@ -85,7 +85,26 @@ pub fn to_glb_bytes(scene: &SceneSpec) -> Result<Vec<u8>, GltfError> {
 
 /// Encodes `parts` as a binary glTF, taking node names and metadata from `scene`.
 pub(super) fn parts_to_glb_bytes(scene: &SceneSpec, parts: &[Part]) -> Result<Vec<u8>, GltfError> {
-    let (root, bin) = build_document(scene, parts)?;
+    encode_glb(build_document(scene, parts, None)?)
+}
+
+/// Encodes `scene` as a *semantic* binary glTF: the same nodes, meshes and vertices as
+/// [`to_glb_bytes`], with no materials and a per-vertex `COLOR_0` (`UNSIGNED_BYTE`
+/// normalised `VEC4`, alpha 255) giving each vertex the colour `color_of(instance)` of its
+/// instance — how HM3D's `*.semantic.glb` meshes encode the object a surface belongs to.
+///
+/// # Errors
+/// [`GltfError::Encode`] on an (unexpected) serialisation failure.
+pub fn to_semantic_glb_bytes(
+    scene: &SceneSpec,
+    color_of: &dyn Fn(InstanceId) -> [u8; 3],
+) -> Result<Vec<u8>, GltfError> {
+    let parts = crate::shapes::scene_parts(scene);
+    encode_glb(build_document(scene, &parts, Some(color_of))?)
+}
+
+/// The GLB container around a document and its binary chunk.
+fn encode_glb((root, bin): (json::Root, Vec<u8>)) -> Result<Vec<u8>, GltfError> {
     let json_bytes = root
         .to_vec()
         .map_err(|e| GltfError::Encode(e.to_string()))?;
@@ -191,7 +210,14 @@ fn raw_extras(value: &serde_json::Value) -> Result<json::Extras, GltfError> {
 }
 
 /// Builds the glTF document and its binary buffer.
-fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<u8>), GltfError> {
+///
+/// With `semantic_color`, every vertex also gets a `COLOR_0` of its instance's colour and no
+/// primitive gets a material (see [`to_semantic_glb_bytes`]).
+fn build_document(
+    scene: &SceneSpec,
+    parts: &[Part],
+    semantic_color: Option<&dyn Fn(InstanceId) -> [u8; 3]>,
+) -> Result<(json::Root, Vec<u8>), GltfError> {
     let geometry = triangulate(parts);
     let mut root = json::Root {
         asset: json::Asset {
@@ -203,8 +229,10 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
 
     // Lay out the three regions of the buffer.
     let (mut pos_bytes, mut nrm_bytes, mut idx_bytes) = (Vec::new(), Vec::new(), Vec::new());
+    let mut col_bytes = Vec::new();
     struct Placed {
         pos_offset: usize,
+        col_offset: usize,
         idx_offset: usize,
         vertex_count: usize,
         index_count: usize,
@@ -219,6 +247,7 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
             let (min, max) = m.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
             per_node.push(Placed {
                 pos_offset: pos_bytes.len(),
+                col_offset: col_bytes.len(),
                 idx_offset: idx_bytes.len(),
                 vertex_count: m.positions.len(),
                 index_count: m.indices.len(),
@@ -227,18 +256,27 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
             });
             push_vec3s(&mut pos_bytes, &m.positions);
             push_vec3s(&mut nrm_bytes, &m.normals);
+            if let Some(color_of) = semantic_color {
+                let [r, gr, b] = color_of(g.instance);
+                for _ in 0..m.positions.len() {
+                    col_bytes.extend_from_slice(&[r, gr, b, 255]);
+                }
+            }
             for i in &m.indices {
                 idx_bytes.extend_from_slice(&i.to_le_bytes());
             }
         }
         placed.push(per_node);
     }
-    let mut bin = Vec::with_capacity(pos_bytes.len() + nrm_bytes.len() + idx_bytes.len());
+    let mut bin =
+        Vec::with_capacity(pos_bytes.len() + nrm_bytes.len() + idx_bytes.len() + col_bytes.len());
     let views = if pos_bytes.is_empty() {
         None
     } else {
         let buffer = root.push(json::Buffer {
-            byte_length: USize64::from(pos_bytes.len() + nrm_bytes.len() + idx_bytes.len()),
+            byte_length: USize64::from(
+                pos_bytes.len() + nrm_bytes.len() + idx_bytes.len() + col_bytes.len(),
+            ),
             name: None,
             uri: None,
             extensions: None,
@@ -283,7 +321,16 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
             json::buffer::Target::ElementArrayBuffer,
             None,
         );
-        Some((pos, nrm, idx))
+        let col = (!col_bytes.is_empty()).then(|| {
+            view(
+                &mut root,
+                &col_bytes,
+                "colors",
+                json::buffer::Target::ArrayBuffer,
+                Some(4),
+            )
+        });
+        Some((pos, nrm, idx, col))
     };
 
     // One material per distinct colour, named after the scene's colour name when some instance
@@ -300,7 +347,7 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
 
     let mut children = Vec::with_capacity(geometry.len());
     for (g, placed) in geometry.iter().zip(&placed) {
-        let Some((pos_view, nrm_view, idx_view)) = views else {
+        let Some((pos_view, nrm_view, idx_view, col_view)) = views else {
             break;
         };
         let meta = meta_of(scene, g.instance).unwrap_or_else(|| {
@@ -317,7 +364,8 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
         for ((surface, _), p) in g.by_surface.iter().zip(placed) {
             let rgb = &surface.rgb;
             let material = match materials.get(rgb) {
-                Some(m) => *m,
+                _ if semantic_color.is_some() => None,
+                Some(m) => Some(*m),
                 None => {
                     let name = color_names.get(rgb).map_or("shade", String::as_str);
                     let [r, gr, b] = *rgb;
@@ -337,7 +385,7 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
                         ..Default::default()
                     });
                     materials.insert(*rgb, m);
-                    m
+                    Some(m)
                 }
             };
             let accessor = |root: &mut json::Root,
@@ -346,7 +394,8 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
                             count: usize,
                             component: json::accessor::ComponentType,
                             type_: json::accessor::Type,
-                            bounds: Option<([f32; 3], [f32; 3])>| {
+                            bounds: Option<([f32; 3], [f32; 3])>,
+                            normalized: bool| {
                 root.push(json::Accessor {
                     buffer_view: Some(view),
                     byte_offset: Some(USize64::from(offset)),
@@ -358,7 +407,7 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
                     min: bounds.map(|(lo, _)| serde_json::json!(lo)),
                     max: bounds.map(|(_, hi)| serde_json::json!(hi)),
                     name: None,
-                    normalized: false,
+                    normalized,
                     sparse: None,
                 })
             };
@@ -371,6 +420,7 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
                 C::F32,
                 T::Vec3,
                 Some((p.min, p.max)),
+                false,
             );
             let normals = accessor(
                 &mut root,
@@ -380,6 +430,7 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
                 C::F32,
                 T::Vec3,
                 None,
+                false,
             );
             let indices = accessor(
                 &mut root,
@@ -389,16 +440,31 @@ fn build_document(scene: &SceneSpec, parts: &[Part]) -> Result<(json::Root, Vec<
                 C::U32,
                 T::Scalar,
                 None,
+                false,
             );
+            let mut attributes = BTreeMap::from([
+                (Valid(json::mesh::Semantic::Positions), positions),
+                (Valid(json::mesh::Semantic::Normals), normals),
+            ]);
+            if let Some(col_view) = col_view {
+                let colors = accessor(
+                    &mut root,
+                    col_view,
+                    p.col_offset,
+                    p.vertex_count,
+                    C::U8,
+                    T::Vec4,
+                    None,
+                    true,
+                );
+                attributes.insert(Valid(json::mesh::Semantic::Colors(0)), colors);
+            }
             primitives.push(json::mesh::Primitive {
-                attributes: BTreeMap::from([
-                    (Valid(json::mesh::Semantic::Positions), positions),
-                    (Valid(json::mesh::Semantic::Normals), normals),
-                ]),
+                attributes,
                 extensions: None,
                 extras: raw_extras(&serde_json::json!({ "material": surface.material }))?,
                 indices: Some(indices),
-                material: Some(material),
+                material,
                 mode: Valid(json::mesh::Mode::Triangles),
                 targets: None,
             });

@@ -24,7 +24,7 @@ mod export;
 mod import;
 pub mod mesh;
 
-pub use export::{export_glb, to_glb_bytes};
+pub use export::{export_glb, to_glb_bytes, to_semantic_glb_bytes};
 pub use import::{ImportedMesh, ImportedScene, import_glb, import_slice};
 
 #[cfg(test)]

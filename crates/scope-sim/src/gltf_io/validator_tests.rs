@@ -77,6 +77,10 @@ fn khronos_validator_accepts_an_exported_house() {
     // The hand-built room too: it has cylinders for sure.
     let small = out.path().join("small.glb");
     export_glb(&small_scene(), &small).unwrap();
+    // The semantic mesh of the HM3D export (vertex colours, no materials).
+    let semantic = out.path().join("house.semantic.glb");
+    let bytes = super::to_semantic_glb_bytes(&scene, &crate::hm3d_export::semantic_color).unwrap();
+    std::fs::write(&semantic, bytes).unwrap();
     let script = r#"
         const v = require('gltf-validator');
         const fs = require('fs');
@@ -97,6 +101,7 @@ fn khronos_validator_accepts_an_exported_house() {
         .arg(script)
         .arg(&file)
         .arg(&small)
+        .arg(&semantic)
         .env("NODE_PATH", dir.join("node_modules"))
         .output()
         .unwrap();
