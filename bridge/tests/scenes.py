@@ -6,9 +6,11 @@ z ∈ [2.5, 4]. A closed closet (x > 4.9, z < 1.1) is a navmesh island. A chair 
 stand in the room. Semantic ids: floor 1, ceiling 2, walls 3 (west), 4 (east), 5 (north),
 6 (south), chair 7, table 8, partition 9, closet walls 10.
 
-`write_scene(folder, semantic=True)` writes `00800-TEST/TEST.basis.glb` (the scene),
-`TEST.basis.navmesh` (the grid, cell 0.1 m, obstacles grown by the agent radius 0.1 m) and,
-with `semantic`, `TEST.semantic.glb` and `TEST.semantic.txt`.
+`write_scene(folder, semantic=True)` writes an HM3D-style folder: `00800-TEST/TEST.basis.glb`
+(the boxes as a binary glTF built with trimesh, vertex colours `COLORS`), `TEST.basis.navmesh`
+(the grid, cell 0.1 m, obstacles grown by the agent radius 0.1 m) and, with `semantic`,
+`TEST.semantic.glb` (the same boxes coloured `semantic_color(id)`) and `TEST.semantic.txt`
+(HM3D's annotations: every id above, plus `PICTURE`, annotated but without geometry).
 """
 
 from __future__ import annotations
@@ -92,25 +94,68 @@ def navmesh_rows() -> List[str]:
     return rows
 
 
-def scene_json() -> Dict[str, Any]:
-    """The scene file's content."""
-    return {
-        "format": "scope-standin-scene/1",
-        "boxes": [
-            {"min": lo, "max": hi, "semantic_id": sid, "color": COLORS[sid]}
-            for lo, hi, sid in boxes()
-        ],
-        "objects": [
-            {"id": "chair_7", "semantic_id": CHAIR, "category": "chair", "category_index": 3,
-             "region": "0_1"},
-            {"id": "table_8", "semantic_id": TABLE, "category": "table", "category_index": 4,
-             "region": "0_1", "empty_aabb": True},
-            {"null": True},
-            {"id": "partition_9", "semantic_id": PARTITION, "category": "wall",
-             "category_index": 1, "region": None},
-        ],
-        "regions": [{"id": "0_1", "category": "kitchen"}],
-    }
+#: Category and region (room) of each semantic id, as `ID.semantic.txt` lists them.
+CATEGORIES = {
+    FLOOR: ("floor", 1),
+    CEILING: ("ceiling", 1),
+    WEST: ("wall", 1),
+    EAST: ("wall", 1),
+    NORTH: ("wall", 1),
+    SOUTH: ("wall", 1),
+    CHAIR: ("chair", 1),
+    TABLE: ("table", 1),
+    PARTITION: ("wall", -1),
+    CLOSET: ("wall", 2),
+}
+#: An annotation without geometry: no vertex of the semantic mesh has its colour, so habitat
+#: leaves it the default (zero) box, as some HM3D annotations are.
+PICTURE = 11
+ANNOTATED_ONLY = {PICTURE: ("picture", 1)}
+
+
+def semantic_color(sid: int) -> Tuple[int, int, int]:
+    """The semantic-mesh colour of an id (scope-sim's `hm3d_export::semantic_color`)."""
+    v = (sid * 0x5BD1E9) & 0xFFFFFF
+    return (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF
+
+
+def category_index(category: str) -> int:
+    """habitat's HM3D category index: order of first appearance in `ID.semantic.txt`, after
+    "Unknown" (0)."""
+    seen = ["Unknown"]
+    for _, (cat, _) in sorted({**CATEGORIES, **ANNOTATED_ONLY}.items()):
+        if cat not in seen:
+            seen.append(cat)
+    return seen.index(category)
+
+
+def semantic_txt() -> str:
+    """The content of `TEST.semantic.txt` (HM3D's format)."""
+    lines = ["HM3D Semantic Annotations"]
+    for sid, (cat, region) in sorted({**CATEGORIES, **ANNOTATED_ONLY}.items()):
+        r, g, b = semantic_color(sid)
+        lines.append(f'{sid},{r:02X}{g:02X}{b:02X},"{cat}",{region}')
+    return "\n".join(lines) + "\n"
+
+
+def _glb(colors: Dict[int, Tuple[int, int, int]]) -> bytes:
+    """The room as a binary glTF: one node per box (`<category>_<id>`), vertex colours
+    `colors[id]`."""
+    import numpy as np
+    import trimesh
+
+    scene = trimesh.Scene()
+    for k, (lo, hi, sid) in enumerate(boxes()):
+        lo_a, hi_a = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        transform = np.eye(4)
+        transform[:3, 3] = (lo_a + hi_a) / 2
+        box = trimesh.creation.box(extents=hi_a - lo_a, transform=transform)
+        rgba = np.array([*colors[sid], 255], dtype=np.uint8)
+        box.visual = trimesh.visual.ColorVisuals(box, vertex_colors=np.tile(rgba, (len(box.vertices), 1)))
+        name = f"{CATEGORIES[sid][0]}_{sid}_{k}"
+        scene.add_geometry(box, node_name=name, geom_name=name)
+    data: bytes = scene.export(file_type="glb")  # type: ignore[no-untyped-call]  # trimesh's
+    return data
 
 
 def write_scene(folder: str, semantic: bool = True) -> Dict[str, str]:
@@ -122,8 +167,8 @@ def write_scene(folder: str, semantic: bool = True) -> Dict[str, str]:
         "scene": os.path.join(d, "TEST.basis.glb"),
         "navmesh": os.path.join(d, "TEST.basis.navmesh"),
     }
-    with open(paths["scene"], "w", encoding="utf-8") as fh:
-        json.dump(scene_json(), fh)
+    with open(paths["scene"], "wb") as fh:
+        fh.write(_glb({sid: (c[0], c[1], c[2]) for sid, c in COLORS.items()}))
     with open(paths["navmesh"], "w", encoding="utf-8") as fh:
         json.dump(
             {
@@ -138,8 +183,8 @@ def write_scene(folder: str, semantic: bool = True) -> Dict[str, str]:
     if semantic:
         paths["semantic_glb"] = os.path.join(d, "TEST.semantic.glb")
         paths["semantic_txt"] = os.path.join(d, "TEST.semantic.txt")
-        with open(paths["semantic_glb"], "w", encoding="utf-8") as fh:
-            fh.write("stand-in semantic mesh: the scene's boxes carry the ids\n")
+        with open(paths["semantic_glb"], "wb") as fh:
+            fh.write(_glb({sid: semantic_color(sid) for sid in COLORS}))
         with open(paths["semantic_txt"], "w", encoding="utf-8") as fh:
-            fh.write("HM3D Semantic Annotations\n7,00C800,\"chair\",1\n8,783C00,\"table\",1\n")
+            fh.write(semantic_txt())
     return paths

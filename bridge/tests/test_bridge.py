@@ -5,6 +5,7 @@ from __future__ import annotations
 import ctypes
 import json
 import math
+import types
 from pathlib import Path
 from typing import Any, Dict
 
@@ -15,6 +16,7 @@ import scenes
 from conftest import Bridge
 from scope_habitat import poses
 from scope_habitat.client import BridgeError
+from scope_habitat.session import HabitatSession
 from scope_habitat.protocol import (
     PROTOCOL_VERSION,
     FrameFlags,
@@ -194,18 +196,43 @@ def test_seeded_sampling_is_reproducible(bridge: Bridge, scene_files: Dict[str, 
 def test_semantic_objects(bridge: Bridge, scene_files: Dict[str, str]) -> None:
     load(bridge, scene_files)
     body = bridge.client.request(Kind.SEMANTIC_OBJECTS)
-    assert body["skipped"] == 1, "a None entry of the objects list is skipped"
+    assert body["skipped"] == 0
     objs = {o["semantic_id"]: o for o in body["objects"]}
+    assert sorted(objs) == list(range(0, 12)), "HM3D's Unknown object 0, then every line"
     chair = objs[scenes.CHAIR]
     assert chair["id"] == "chair_7" and chair["category"] == "chair"
-    assert chair["category_index"] == 3
+    assert chair["category_index"] == scenes.category_index("chair")
     assert chair["aabb_valid"] is True
     assert chair["center"] == pytest.approx([2.3, 0.45, 0.8], abs=1e-5)
     assert chair["sizes"] == pytest.approx([0.6, 0.9, 0.6], abs=1e-5)
-    assert chair["region_id"] == "0_1" and chair["region_category"] == "kitchen"
-    table = objs[scenes.TABLE]
-    assert table["aabb_valid"] is False and table["center"] is None and table["sizes"] is None
-    assert objs[scenes.PARTITION]["region_id"] is None
+    assert chair["region_id"] == "_1" and chair["region_category"] is None
+    picture = objs[scenes.PICTURE]  # annotated, but no vertex has its colour
+    assert picture["aabb_valid"] is False and picture["center"] is None and picture["sizes"] is None
+    assert objs[0]["aabb_valid"] is False and objs[0]["category"] == "Unknown"
+    assert objs[scenes.PARTITION]["region_id"] == "_-1"
+
+
+def test_semantic_objects_skip_none_and_broken_entries() -> None:
+    """Other datasets' semantic scenes may hold None entries or objects that cannot be read;
+    the listing skips them and counts them."""
+
+    class Broken:
+        @property
+        def id(self) -> str:
+            raise RuntimeError("unreadable annotation")
+
+    good = types.SimpleNamespace(
+        id="chair_3", semantic_id=3, category=None, region=None,
+        aabb=types.SimpleNamespace(center=[1.0, 2.0, 3.0], sizes=[0.5, 0.5, 0.5]), obb=None,
+    )
+    scene = types.SimpleNamespace(objects=[None, good, Broken()])
+    session = HabitatSession.__new__(HabitatSession)
+    loaded = types.SimpleNamespace(sim=types.SimpleNamespace(semantic_scene=scene), semantic=True)
+    session._require = lambda: loaded
+    body = session.semantic_objects()
+    assert body["skipped"] == 2
+    assert [o["semantic_id"] for o in body["objects"]] == [3]
+    assert body["objects"][0]["center"] == [1.0, 2.0, 3.0]
 
 
 def test_bad_requests_get_error_replies_and_the_server_keeps_serving(

@@ -1,5 +1,5 @@
-"""The stand-in itself: habitat-sim 0.2.5's names, dtypes and conventions, and the analytic
-scene's known answers (in-process, without the bridge)."""
+"""The stand-in itself: habitat-sim 0.2.5's names, dtypes and conventions, and the test room's
+known answers (in-process, without the bridge)."""
 
 from __future__ import annotations
 
@@ -154,16 +154,50 @@ def test_pathfinder_known_answers(hs: ModuleType, tmp_path: Path) -> None:
     sim.close()
 
 
-def test_semantic_scene_tolerates_empty_boxes_and_none(hs: ModuleType, tmp_path: Path) -> None:
+def test_semantic_scene_mirrors_hm3d(hs: ModuleType, tmp_path: Path) -> None:
     sim, _ = make_sim(hs, scenes.write_scene(str(tmp_path)))
     objs = sim.semantic_scene.objects
-    assert None in objs
-    table = next(o for o in objs if o is not None and o.semantic_id == scenes.TABLE)
-    assert np.any(table.aabb.sizes < 0), "an empty AABB, as HM3D sometimes has"
-    chair = next(o for o in objs if o is not None and o.semantic_id == scenes.CHAIR)
+    assert None not in objs
+    assert [o.semantic_id for o in objs] == [0] + list(range(1, 12)), "Unknown first, by id"
+    unknown = objs[0]
+    assert unknown.id == "Unknown_0" and unknown.category.name() == "Unknown"
+    assert unknown.category.index() == 0 and unknown.region.id == "_-1"
+    chair = next(o for o in objs if o.semantic_id == scenes.CHAIR)
+    assert chair.id == "chair_7"
     assert np.allclose(chair.aabb.center, [2.3, 0.45, 0.8])
-    assert chair.category.name() == "chair" and chair.region.id == "0_1"
+    assert np.allclose(chair.aabb.sizes, [0.6, 0.9, 0.6])
+    assert chair.category.name() == "chair"
+    assert chair.category.index() == scenes.category_index("chair")
+    assert chair.region.id == "_1" and chair.region.category is None
+    assert chair in chair.region.objects
+    closet = next(o for o in objs if o.semantic_id == scenes.CLOSET)
+    assert np.allclose(closet.aabb.center, [5.4, 1.25, 0.6]), "both closet walls"
+    picture = next(o for o in objs if o.semantic_id == scenes.PICTURE)
+    assert np.all(picture.aabb.sizes == 0) and np.all(picture.aabb.center == 0), (
+        "no vertex has its colour: habitat's default box"
+    )
+    assert sorted(r.id for r in sim.semantic_scene.regions) == ["_-1", "_1", "_2"]
     sim.close()
+
+
+def test_semantic_ids_come_from_vertex_colours(hs: ModuleType, tmp_path: Path) -> None:
+    files = scenes.write_scene(str(tmp_path))
+    with open(files["semantic_txt"], "w", encoding="utf-8") as fh:  # the chair's line dropped
+        fh.write("\n".join(l for l in scenes.semantic_txt().splitlines() if not l.startswith("7,")))
+    sim, agent = make_sim(hs, files, tilt=-math.pi / 6)
+    place(hs, agent, [2.3, 0.0, 3.0], 0.0)
+    sem = sim.get_sensor_observations()["semantic_sensor"]
+    assert sem[12, 16] == 12, "an unannotated colour gets the next id past the largest (11)"
+    assert sem[24, 16] == scenes.FLOOR
+    sim.close()
+
+
+def test_a_missing_embree_is_a_clear_error(hs: ModuleType, tmp_path: Path,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    files = scenes.write_scene(str(tmp_path))
+    monkeypatch.setitem(sys.modules, "trimesh.ray.ray_pyembree", None)
+    with pytest.raises(RuntimeError, match="embreex"):
+        make_sim(hs, files)
 
 
 def test_semantic_sensor_needs_the_semantic_mesh(hs: ModuleType, tmp_path: Path) -> None:

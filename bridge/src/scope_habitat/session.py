@@ -444,7 +444,9 @@ class HabitatSession:
 
 def _box(box: Any) -> Tuple[Optional[List[float]], Optional[List[float]]]:
     """Centre and sizes of a habitat `BBox`/`OBB`, or (None, None) when it is empty or absent
-    (HM3D annotations sometimes carry empty AABBs: min > max or non-finite)."""
+    (HM3D annotations sometimes carry empty AABBs: min > max or non-finite), or when it is the
+    zero box habitat-sim 0.2.5 leaves an HM3D annotation that no vertex of the semantic mesh
+    carries (its default `OBB()`: centre 0, sizes 0 — e.g. the "Unknown" object 0)."""
     if box is None:
         return None, None
     try:
@@ -457,6 +459,8 @@ def _box(box: Any) -> Tuple[Optional[List[float]], Optional[List[float]]]:
     if not (np.all(np.isfinite(center)) and np.all(np.isfinite(sizes))):
         return None, None
     if np.any(sizes < 0.0) or np.any(np.abs(sizes) > 1e6):
+        return None, None
+    if not np.any(sizes) and not np.any(center):
         return None, None
     return vec3(center), vec3(sizes)
 

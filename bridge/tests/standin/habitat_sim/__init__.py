@@ -18,9 +18,14 @@ v0.2.5 tree):
 | `geo.UP` (and the other axes), `geo.BBox`, `geo.OBB` | `src_python/habitat_sim/geo.py`, `src/esp/bindings/{Bindings,GeoBindings}.cpp` |
 | `utils.common.quat_from_coeffs`, `quat_to_coeffs`, `quat_from_angle_axis`, `quat_rotate_vector` | `src_python/habitat_sim/utils/common.py` |
 | `_quaternion.quaternion`     | numpy-quaternion's `quaternion.quaternion` (habitat's rotation type) |
+| `_world` (scene and grid readers) | `src/esp/scene/HM3DSemanticScene.cpp` (`ID.semantic.txt`), `src/esp/assets/GenericSemanticMeshData.cpp` (vertex colour → id), `src/esp/nav/PathFinder.cpp` (what the grid stands in for) |
 
-Instead of a glTF scene and a Recast navmesh it renders an analytic scene of boxes by numpy
-ray casting and plans on a navigability grid (see `_world.py` for both file formats). It sets
+It reads an HM3D v0.2 scene folder as habitat does — `ID.basis.glb` for colour and depth,
+`ID.semantic.glb` + `ID.semantic.txt` for semantic ids and `semantic_scene` — with `trimesh`,
+and renders by ray casting with Embree (`trimesh.ray.ray_pyembree`, package `embreex`; no
+fallback to a slow caster). Instead of a Recast navmesh it plans on a navigability grid stored
+at `ID.basis.navmesh` (the formats are in `_world.py`; scope-sim's `hm3d_export` writes such
+folders from generated houses, `tests/scenes.py` the test room). It sets
 `__scope_standin__ = True`, which the bridge reports in its `hello` reply.
 """
 

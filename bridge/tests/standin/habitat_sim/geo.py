@@ -29,6 +29,12 @@ class BBox:
         big = np.finfo(np.float32).max
         return cls([big] * 3, [-big] * 3)
 
+    @classmethod
+    def zero(cls) -> "BBox":
+        """The box of habitat's default `OBB()` (centre 0, zero half-extents): what an HM3D
+        annotation whose colour no vertex of the semantic mesh has keeps."""
+        return cls([0.0] * 3, [0.0] * 3)
+
     @property
     def center(self) -> "np.ndarray[Any, np.dtype[np.float32]]":
         return ((self._lo.astype(np.float64) + self._hi) / 2.0).astype(np.float32)

@@ -16,8 +16,12 @@ What the stand-in keeps of the real one:
   overwrites; the arrays index top row first;
 * pinhole cameras with the horizontal field of view `hfov`, square pixels and the principal
   point at the image centre; pixel `(row v, column u)` looks through `(u + 0.5, v + 0.5)`;
-* `pathfinder` (not loaded until `load_nav_mesh`), `semantic_scene` (objects only when
-  `ID.semantic.txt` exists beside the scene), `random`, `seed`, `close`.
+* the scene is an HM3D folder (`_world.py`): colour and depth are ray cast (Embree, through
+  trimesh) into `ID.basis.glb`, unlit (a pixel shows its surface's colour); the semantic
+  sensor casts into `ID.semantic.glb`, whose vertex colours `ID.semantic.txt` maps to ids;
+* `pathfinder` (not loaded until `load_nav_mesh`), `semantic_scene` (HM3D's, built from
+  `ID.semantic.txt` beside the scene and the semantic mesh's per-colour boxes; empty without
+  the file), `random`, `seed`, `close`.
 
 A semantic sensor needs `ID.semantic.glb` beside the scene, else construction raises
 `RuntimeError` (the real one fails to load the semantic mesh).
@@ -32,7 +36,7 @@ from typing import Any, Dict, List, Optional, Tuple, Union
 import numpy as np
 
 from ._quaternion import as_rotation_matrix
-from ._world import Scene
+from ._world import MeshScene, SemanticAnnotation, SemanticMesh, read_semantic_txt
 from .agent.agent import Agent, AgentConfiguration, AgentState
 from .geo import BBox
 from .nav import PathFinder
@@ -90,10 +94,17 @@ class Simulator:
         scene_id = sim_cfg.scene_id
         if not os.path.isfile(scene_id):
             raise RuntimeError(f"scene {scene_id} not found")
-        self._scene = Scene.load(scene_id)
+        self._scene = MeshScene.load(scene_id)
         stem = _stem(scene_id)
-        if sim_cfg.load_semantic_mesh and not os.path.isfile(stem + ".semantic.glb"):
-            raise RuntimeError(f"semantic mesh {stem}.semantic.glb not found")
+        txt = stem + ".semantic.txt"
+        annotations = read_semantic_txt(txt) if os.path.isfile(txt) else None
+        self._semantic_mesh: Optional[SemanticMesh] = None
+        if sim_cfg.load_semantic_mesh:
+            if not os.path.isfile(stem + ".semantic.glb"):
+                raise RuntimeError(f"semantic mesh {stem}.semantic.glb not found")
+            self._semantic_mesh = SemanticMesh(
+                MeshScene.load(stem + ".semantic.glb"), annotations or []
+            )
         self._semantic_scene = self._build_semantic_scene(stem + ".semantic.txt")
         self.random = _Random(sim_cfg.random_seed)
         self.pathfinder = PathFinder()
@@ -116,32 +127,38 @@ class Simulator:
             self.initialize_agent(i)
 
     def _build_semantic_scene(self, txt: str) -> SemanticScene:
+        """HM3D's semantic scene (habitat-sim 0.2.5 `SemanticScene::buildHM3DHouse`): an
+        "Unknown" object 0 in region −1, then one object per line of `ID.semantic.txt`, in
+        increasing id order; `id` is `<category>_<id>`; categories are indexed in order of
+        first appearance (Unknown is 0); regions are `_<region>` with no category; an object's
+        box is the AABB of the semantic-mesh vertices of its colour, and a zero box at the
+        origin (habitat's default OBB) when no vertex has it."""
         scene = SemanticScene()
         if not os.path.isfile(txt):
             return scene
-        regions: Dict[str, SemanticRegion] = {}
-        for r in self._scene.regions:
-            cat = SemanticCategory(str(r.get("category", "")), -1) if r.get("category") else None
-            regions[str(r["id"])] = SemanticRegion(str(r["id"]), cat)
-        scene._regions = list(regions.values())
+        annotations = read_semantic_txt(txt)
+        if annotations is None:
+            return scene  # habitat logs "Unsupported HM3D House format header" and goes on
+        by_id: Dict[int, SemanticAnnotation] = {0: SemanticAnnotation(0, 0, "Unknown", -1)}
+        for a in annotations:
+            by_id[a.instance_id] = a  # a repeated id: the last line wins, as in std::map
         cats: Dict[str, SemanticCategory] = {}
-        for o in self._scene.objects:
-            if o.get("null"):
-                scene._objects.append(None)  # habitat's lists may hold None entries
-                continue
-            sid = int(o["semantic_id"])
-            cat = None
-            if o.get("category") is not None:
-                cat = cats.setdefault(
-                    o["category"], SemanticCategory(str(o["category"]), int(o.get("category_index", -1)))
-                )
-            box = self._scene.aabb_of(sid)
-            bbox = BBox.empty() if o.get("empty_aabb") or box is None else BBox(box[0], box[1])
-            region = regions.get(str(o["region"])) if o.get("region") is not None else None
-            obj = SemanticObject(str(o.get("id", f"obj_{sid}")), sid, cat, bbox, region)
-            if region is not None:
-                region._objects.append(obj)
+        for a in [by_id[0]] + annotations:
+            if a.category not in cats:
+                cats[a.category] = SemanticCategory(a.category, len(cats))
+        regions: Dict[int, SemanticRegion] = {}
+        for rid in sorted({a.region for a in by_id.values()}):
+            regions[rid] = SemanticRegion(f"_{rid}", None)
+        boxes = self._semantic_mesh.aabbs() if self._semantic_mesh is not None else {}
+        for sid in sorted(by_id):
+            a = by_id[sid]
+            box = boxes.get(sid)
+            bbox = BBox(box[0], box[1]) if box is not None else BBox.zero()
+            region = regions[a.region]
+            obj = SemanticObject(f"{a.category}_{sid}", sid, cats[a.category], bbox, region)
+            region._objects.append(obj)
             scene._objects.append(obj)
+        scene._regions = list(regions.values())
         scene._categories = list(cats.values())
         return scene
 
@@ -172,8 +189,10 @@ class Simulator:
 
     # ---- rendering ---------------------------------------------------------------------
 
-    def _cast(self, position: "np.ndarray[Any, Any]", rotation: Any, h: int, w: int,
-              hfov_deg: float, near: float, far: float) -> Tuple["np.ndarray[Any, Any]", "np.ndarray[Any, Any]"]:
+    @staticmethod
+    def _rays(rotation: Any, h: int, w: int, hfov_deg: float) -> Tuple["np.ndarray[Any, Any]", "np.ndarray[Any, Any]"]:
+        """World-frame ray directions (h·w × 3) through the pixel centres, and the camera's
+        forward axis (its −z) in the world."""
         f = 0.5 * w / math.tan(0.5 * math.radians(hfov_deg))
         xs = (np.arange(w) + 0.5 - 0.5 * w) / f
         ys = -(np.arange(h) + 0.5 - 0.5 * h) / f
@@ -181,9 +200,22 @@ class Simulator:
         dirs[:, :, 0] = xs[None, :]
         dirs[:, :, 1] = ys[:, None]
         dirs[:, :, 2] = -1.0
-        world = dirs.reshape(-1, 3) @ as_rotation_matrix(rotation).T
-        t, idx = self._scene.cast(np.asarray(position, dtype=np.float64), world, near, far)
-        return t.reshape(h, w), idx.reshape(h, w)
+        rot = as_rotation_matrix(rotation)
+        return dirs.reshape(-1, 3) @ rot.T, rot @ np.array([0.0, 0.0, -1.0])
+
+    def _cast(self, mesh: MeshScene, position: "np.ndarray[Any, Any]", rotation: Any, h: int,
+              w: int, hfov_deg: float, near: float, far: float) -> Tuple["np.ndarray[Any, Any]", "np.ndarray[Any, Any]"]:
+        """Planar depth (h × w, metres along the camera's −z; 0 outside `(near, far]` or where
+        nothing is hit) and the face hit (−1 where none) of `mesh` from a camera pose."""
+        dirs, forward = self._rays(rotation, h, w, hfov_deg)
+        origin = np.asarray(position, dtype=np.float64)
+        points, face = mesh.cast(origin, dirs)
+        with np.errstate(invalid="ignore"):
+            depth = (points - origin[None, :]) @ forward
+            hit = (face >= 0) & (depth > near) & (depth <= far)
+        depth = np.where(hit, depth, 0.0)
+        face = np.where(hit, face, -1)
+        return depth.reshape(h, w), face.reshape(h, w)
 
     def get_sensor_observations(self, agent_ids: Union[int, List[int]] = 0) -> Any:
         if self._closed:
@@ -199,22 +231,27 @@ class Simulator:
             for spec in agent.agent_config.sensor_specifications:
                 pose = state.sensor_states[spec.uuid]
                 h, w = (int(v) for v in spec.resolution)
-                key = (tuple(np.asarray(pose.position).tolist()), tuple(pose.rotation.components.tolist()),
+                semantic = spec.sensor_type == SensorType.SEMANTIC
+                mesh = self._semantic_mesh.mesh if semantic and self._semantic_mesh else self._scene
+                key = (semantic, tuple(np.asarray(pose.position).tolist()),
+                       tuple(pose.rotation.components.tolist()),
                        h, w, float(spec.hfov), float(spec.near), float(spec.far))
                 if key not in casts:
-                    casts[key] = self._cast(pose.position, pose.rotation, h, w, float(spec.hfov),
-                                            float(spec.near), float(spec.far))
+                    casts[key] = self._cast(mesh, pose.position, pose.rotation, h, w,
+                                            float(spec.hfov), float(spec.near), float(spec.far))
                 t, idx = casts[key]
                 buf = self._buffers[aid][spec.uuid]
                 if spec.sensor_type == SensorType.DEPTH:
                     img: "np.ndarray[Any, Any]" = t.astype(np.float32)
-                elif spec.sensor_type == SensorType.SEMANTIC:
-                    img = np.where(idx >= 0, self._scene.ids[np.maximum(idx, 0)], 0).astype(np.uint32)
+                elif semantic:
+                    img = np.zeros((h, w), dtype=np.uint32)
+                    if self._semantic_mesh is not None:
+                        face_ids = self._semantic_mesh.face_ids
+                        img = np.where(idx >= 0, face_ids[np.maximum(idx, 0)], 0).astype(np.uint32)
                 else:
                     img = np.zeros((h, w, spec.channels), dtype=np.uint8)
-                    img[..., 3 % spec.channels] = 255
-                    if len(self._scene.boxes):
-                        rgb = self._scene.colors[np.maximum(idx, 0)]
+                    if mesh.faces.shape[0]:
+                        rgb = mesh.face_rgb[np.maximum(idx, 0)]
                         img[..., :3] = np.where((idx >= 0)[..., None], rgb, 0)
                     if spec.channels == 4:
                         img[..., 3] = 255

@@ -11,7 +11,7 @@ path, `load_nav_mesh` returns False for a file it cannot read, and the random sa
 from __future__ import annotations
 
 import math
-from typing import Any, List, Optional, Sequence
+from typing import Any, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -78,7 +78,7 @@ class PathFinder:
     def seed(self, new_seed: int) -> None:
         self._rng = np.random.RandomState(int(new_seed) % (2**32))
 
-    def get_bounds(self) -> tuple:
+    def get_bounds(self) -> "Tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]":
         if self._grid is None:
             z = np.zeros(3, dtype=np.float32)
             return z, z.copy()
