@@ -130,6 +130,55 @@ fn generate_render_topdown_export_round_trip() {
 }
 
 #[test]
+fn export_hm3d_writes_every_scene_of_a_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    let house = ds.join("scenes/gen-5.json");
+    ok(&["scene", "generate", "--seed", "5", "--out", s(&house)]);
+    let root = dir.path().join("hm3d");
+    ok(&[
+        "scene",
+        "export-hm3d",
+        "--dataset",
+        s(&ds),
+        "--out",
+        s(&root),
+    ]);
+    let folder = root.join("val/00900-gen-5");
+    for f in [
+        "gen-5.basis.glb",
+        "gen-5.semantic.glb",
+        "gen-5.semantic.txt",
+        "gen-5.basis.navmesh",
+    ] {
+        assert!(folder.join(f).is_file(), "{f}");
+    }
+    let txt = std::fs::read_to_string(folder.join("gen-5.semantic.txt")).unwrap();
+    assert!(txt.starts_with("HM3D Semantic Annotations\n"));
+
+    // No scenes folder, and a broken scene file: bad input naming the path.
+    let err = bad(&[
+        "scene",
+        "export-hm3d",
+        "--dataset",
+        s(dir.path()),
+        "--out",
+        s(&root),
+    ]);
+    assert!(err.contains("scenes"), "{err}");
+    std::fs::write(ds.join("scenes/gen-6.json"), "{").unwrap();
+    let err = bad(&[
+        "scene",
+        "export-hm3d",
+        "--dataset",
+        s(&ds),
+        "--out",
+        s(&root),
+    ]);
+    assert!(err.contains("gen-6.json"), "{err}");
+}
+
+#[test]
 fn bad_input_exits_2_naming_file_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let house = dir.path().join("house.json");

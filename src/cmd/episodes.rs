@@ -110,7 +110,7 @@ fn generate(a: GenerateArgs, cfg: &ScopeConfig) -> CmdResult {
 }
 
 /// A progress bar on stderr when it is a terminal; hidden (plain lines instead) otherwise.
-fn progress(len: u64) -> ProgressBar {
+pub(super) fn progress(len: u64) -> ProgressBar {
     if !std::io::stderr().is_terminal() {
         return ProgressBar::hidden();
     }

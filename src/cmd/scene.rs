@@ -23,6 +23,9 @@ pub enum SceneCmd {
     Topdown(TopdownArgs),
     /// Export a house as binary glTF (.glb).
     Export(ExportArgs),
+    /// Export every house of a dataset as an HM3D v0.2 scene folder (val/00900-<scene>/...)
+    /// for habitat-sim and the bridge's stand-in.
+    ExportHm3d(ExportHm3dArgs),
 }
 
 /// `scope scene demo`.
@@ -103,6 +106,18 @@ pub struct ExportArgs {
     pub out: PathBuf,
 }
 
+/// `scope scene export-hm3d`.
+#[derive(Args, Debug)]
+pub struct ExportHm3dArgs {
+    /// A dataset written by `scope episodes generate` (its houses are DIR/scenes/<scene>.json).
+    #[arg(long, value_name = "DIR")]
+    pub dataset: PathBuf,
+    /// The HM3D root to write: ROOT/val/00900-<scene>/<scene>.basis.glb, .semantic.glb,
+    /// .semantic.txt and .basis.navmesh (the navigable grid; see scope_sim::hm3d_export).
+    #[arg(long, value_name = "ROOT")]
+    pub out: PathBuf,
+}
+
 /// Runs a scene subcommand.
 pub fn run(cmd: SceneCmd, cfg: &ScopeConfig) -> CmdResult {
     match cmd {
@@ -138,7 +153,65 @@ pub fn run(cmd: SceneCmd, cfg: &ScopeConfig) -> CmdResult {
             println!("wrote {}", a.out.display());
             Ok(())
         }
+        SceneCmd::ExportHm3d(a) => export_hm3d(a, cfg),
     }
+}
+
+/// The scene files of a dataset, sorted by name.
+fn dataset_scenes(dataset: &Path) -> CmdResult<Vec<PathBuf>> {
+    let dir = dataset.join("scenes");
+    let entries = std::fs::read_dir(&dir).input_ctx(|| {
+        format!(
+            "cannot list {} (is {} a dataset written by `scope episodes generate`?)",
+            dir.display(),
+            dataset.display()
+        )
+    })?;
+    let mut files = Vec::new();
+    for entry in entries {
+        let entry = entry.input_ctx(|| format!("cannot list {}", dir.display()))?;
+        let path = entry.path();
+        if path.extension().is_some_and(|e| e == "json") && path.is_file() {
+            files.push(path);
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        return Err(bad_input(anyhow::anyhow!(
+            "{}: no scene files (*.json) in it",
+            dir.display()
+        )));
+    }
+    Ok(files)
+}
+
+fn export_hm3d(a: ExportHm3dArgs, cfg: &ScopeConfig) -> CmdResult {
+    let files = dataset_scenes(&a.dataset)?;
+    let bar = super::episodes::progress(files.len() as u64);
+    for (i, file) in files.iter().enumerate() {
+        let scene = read_scene(file)?; // validated
+        let paths = scope_sim::hm3d_export::export_hm3d_with_config(&scene, cfg, &a.out)
+            .work_ctx(|| format!("cannot export {} as HM3D", file.display()))?;
+        bar.inc(1);
+        if bar.is_hidden() {
+            eprintln!(
+                "exported {}/{} {} -> {}",
+                i + 1,
+                files.len(),
+                scene.scene_id,
+                paths.dir.display()
+            );
+        }
+    }
+    bar.finish_and_clear();
+    println!(
+        "wrote {} HM3D scene folders under {}",
+        files.len(),
+        a.out
+            .join(scope_sim::hm3d_export::GENERATED_SPLIT)
+            .display()
+    );
+    Ok(())
 }
 
 fn read_scene(path: &Path) -> CmdResult<SceneSpec> {
