@@ -207,9 +207,7 @@ fn export_hm3d(a: ExportHm3dArgs, cfg: &ScopeConfig) -> CmdResult {
     println!(
         "wrote {} HM3D scene folders under {}",
         files.len(),
-        a.out
-            .join(scope_sim::hm3d_export::GENERATED_SPLIT)
-            .display()
+        a.out.join("val").display()
     );
     Ok(())
 }

@@ -78,7 +78,7 @@ fn the_stand_in_and_scope_sim_render_the_same_house() {
         .request(
             Kind::LoadScene,
             &serde_json::json!({
-                "scene": paths.basis_glb,
+                "scene": paths.mesh,
                 "semantic": "on",
                 "sensor": {"width": SIDE, "height": SIDE, "hfov_deg": a.hfov_deg,
                            "sensor_height_m": a.camera_height_m,

@@ -11,9 +11,9 @@
 //! R/val/00900-S/S.basis.navmesh  our navigable grid as `scope-standin-navmesh/1` JSON (below)
 //! ```
 //!
-//! Every generated scene goes under split `val` with number `00900` ([`GENERATED_SPLIT`],
-//! [`GENERATED_NUMBER`]): the reference's rule puts numbers ≥ 800 in `val`, and the id after
-//! the dash is the scene id, so `00900-gen-7` names `gen-7`.
+//! Every generated scene goes under split `val` with number `00900`
+//! ([`Hm3dScene::generated`]): the reference's rule puts numbers ≥ 800 in `val`, and the id
+//! after the dash is the scene id, so `00900-gen-7` names `gen-7`.
 //!
 //! **`ID.semantic.txt`** is the format habitat-sim 0.2.5 reads for HM3D
 //! (`SemanticScene::loadHM3DHouse`, `src/esp/scene/HM3DSemanticScene.cpp`): a first line
@@ -50,14 +50,8 @@ use crate::scene::SceneSpec;
 use scope_core::config::ScopeConfig;
 use scope_core::ids::{InstanceId, SceneId};
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-
-/// The split every generated scene is written under.
-pub const GENERATED_SPLIT: &str = "val";
-
-/// The HM3D scene number every generated scene gets (≥ 800, so the reference's rule resolves
-/// it to [`GENERATED_SPLIT`]).
-pub const GENERATED_NUMBER: u32 = 900;
+use crate::episodes::hm3d::{Hm3dFiles, Hm3dScene};
+use std::path::Path;
 
 /// The first line of `ID.semantic.txt` (habitat-sim looks for it in the first line).
 pub const SEMANTIC_TXT_HEADER: &str = "HM3D Semantic Annotations";
@@ -94,42 +88,10 @@ pub enum Hm3dExportError {
     },
 }
 
-/// The files of one exported scene.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Hm3dScenePaths {
-    /// `<root>/val/00900-<scene>`.
-    pub dir: PathBuf,
-    /// `<scene>.basis.glb`: the scene to give habitat-sim as `scene_id`.
-    pub basis_glb: PathBuf,
-    /// `<scene>.semantic.glb`.
-    pub semantic_glb: PathBuf,
-    /// `<scene>.semantic.txt`.
-    pub semantic_txt: PathBuf,
-    /// `<scene>.basis.navmesh`.
-    pub navmesh: PathBuf,
-}
-
-/// The HM3D folder name of a generated scene: `00900-<scene>`.
-pub fn scene_folder_name(scene: &SceneId) -> String {
-    format!("{GENERATED_NUMBER:05}-{}", scene.0)
-}
-
-/// The folder of `scene` under the dataset root, relative to it: `val/00900-<scene>`.
-pub fn scene_folder(scene: &SceneId) -> PathBuf {
-    Path::new(GENERATED_SPLIT).join(scene_folder_name(scene))
-}
-
-/// Where [`export_hm3d`] writes the files of `scene` under `root`.
-pub fn scene_paths(root: &Path, scene: &SceneId) -> Hm3dScenePaths {
-    let dir = root.join(scene_folder(scene));
-    let id = &scene.0;
-    Hm3dScenePaths {
-        basis_glb: dir.join(format!("{id}.basis.glb")),
-        semantic_glb: dir.join(format!("{id}.semantic.glb")),
-        semantic_txt: dir.join(format!("{id}.semantic.txt")),
-        navmesh: dir.join(format!("{id}.basis.navmesh")),
-        dir,
-    }
+/// Where [`export_hm3d`] writes the files of `scene` under `root`: the scan folder of a
+/// generated house, `<root>/val/00900-<scene>` ([`Hm3dScene::generated`]).
+pub fn scene_paths(root: &Path, scene: &SceneId) -> Hm3dFiles {
+    Hm3dScene::generated(&scene.0).files(root)
 }
 
 /// The semantic-mesh colour of an instance, as sRGB bytes `[r, g, b]`.
@@ -206,18 +168,18 @@ pub fn export_hm3d(
     scene: &SceneSpec,
     nav: &NavGrid,
     root: &Path,
-) -> Result<Hm3dScenePaths, Hm3dExportError> {
+) -> Result<Hm3dFiles, Hm3dExportError> {
     let paths = scene_paths(root, &scene.scene_id);
     std::fs::create_dir_all(&paths.dir).map_err(io_err(&paths.dir))?;
     let gltf_err = |path: &Path| {
         let path = path.display().to_string();
         move |source| Hm3dExportError::Gltf { path, source }
     };
-    let basis = gltf_io::to_glb_bytes(scene).map_err(gltf_err(&paths.basis_glb))?;
-    write(&paths.basis_glb, &basis)?;
+    let basis = gltf_io::to_glb_bytes(scene).map_err(gltf_err(&paths.mesh))?;
+    write(&paths.mesh, &basis)?;
     let semantic = gltf_io::to_semantic_glb_bytes(scene, &semantic_color)
-        .map_err(gltf_err(&paths.semantic_glb))?;
-    write(&paths.semantic_glb, &semantic)?;
+        .map_err(gltf_err(&paths.semantic_mesh))?;
+    write(&paths.semantic_mesh, &semantic)?;
     write(&paths.semantic_txt, semantic_txt(scene).as_bytes())?;
     let navmesh = navmesh_json(&scene.scene_id, nav).to_string();
     write(&paths.navmesh, navmesh.as_bytes())?;
@@ -234,7 +196,7 @@ pub fn export_hm3d_with_config(
     scene: &SceneSpec,
     cfg: &ScopeConfig,
     root: &Path,
-) -> Result<Hm3dScenePaths, Hm3dExportError> {
+) -> Result<Hm3dFiles, Hm3dExportError> {
     let nav = NavGrid::try_build(scene, &cfg.agent, &cfg.navigation).map_err(|source| {
         Hm3dExportError::Nav {
             scene: scene.scene_id.0.clone(),

@@ -31,6 +31,8 @@ pub struct Hm3dScene {
 /// The files of one scan under an HM3D root.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Hm3dFiles {
+    /// The scan's folder, `<root>/<split>/NNNNN-ID`.
+    pub dir: PathBuf,
     /// `ID.basis.glb`.
     pub mesh: PathBuf,
     /// `ID.basis.navmesh`.
@@ -103,6 +105,7 @@ impl Hm3dScene {
             navmesh: dir.join(format!("{id}.basis.navmesh")),
             semantic_mesh: dir.join(format!("{id}.semantic.glb")),
             semantic_txt: dir.join(format!("{id}.semantic.txt")),
+            dir,
         }
     }
 

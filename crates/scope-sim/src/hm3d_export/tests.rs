@@ -10,11 +10,9 @@ use std::collections::{BTreeMap, BTreeSet};
 #[test]
 fn generated_scenes_go_to_val_00900() {
     let id = SceneId("gen-7".into());
-    assert_eq!(scene_folder_name(&id), "00900-gen-7");
-    assert_eq!(scene_folder(&id), Path::new("val/00900-gen-7"));
     let p = scene_paths(Path::new("/data/hm3d"), &id);
     assert_eq!(
-        p.basis_glb,
+        p.mesh,
         Path::new("/data/hm3d/val/00900-gen-7/gen-7.basis.glb")
     );
     assert_eq!(
@@ -75,8 +73,8 @@ fn a_generated_house_round_trips() {
     );
 
     // Both meshes: the same triangles and instances as the scene.
-    let basis = gltf_io::import_glb(&paths.basis_glb).unwrap();
-    let semantic = gltf_io::import_glb(&paths.semantic_glb).unwrap();
+    let basis = gltf_io::import_glb(&paths.mesh).unwrap();
+    let semantic = gltf_io::import_glb(&paths.semantic_mesh).unwrap();
     assert!(basis.triangle_count() > 1000);
     assert_eq!(basis.triangle_count(), semantic.triangle_count());
     let expected: BTreeSet<u32> = scene
@@ -111,7 +109,7 @@ fn a_generated_house_round_trips() {
 
     // Every vertex of the semantic mesh has its instance's colour, the one in the txt; the
     // semantic mesh has no materials, the RGB mesh does.
-    let (doc, buffers, _) = gltf::import(&paths.semantic_glb).unwrap();
+    let (doc, buffers, _) = gltf::import(&paths.semantic_mesh).unwrap();
     assert_eq!(doc.materials().count(), 0);
     let mut vertices = 0usize;
     for node in doc.nodes() {
@@ -133,7 +131,7 @@ fn a_generated_house_round_trips() {
         }
     }
     assert!(vertices > 1000);
-    let (rgb_doc, _, _) = gltf::import(&paths.basis_glb).unwrap();
+    let (rgb_doc, _, _) = gltf::import(&paths.mesh).unwrap();
     assert!(rgb_doc.materials().count() > 0);
 
     // The navmesh grid is the world's grid.
