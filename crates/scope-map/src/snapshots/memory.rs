@@ -1,0 +1,115 @@
+//! The incremental mode: [`SnapshotMemory`] keeps the snapshots of an episode from step to step.
+
+use super::Snapshot;
+use super::cluster::{best_frame, bisect, cluster_snapshots};
+use crate::objects::{FrameId, ObjectMemory};
+use scope_core::InstanceId;
+use scope_core::config::SnapshotConfig;
+use std::collections::{BTreeMap, BTreeSet};
+
+/// The memory snapshots of one episode, kept from step to step (see the module doc): make one per
+/// episode with [`SnapshotMemory::new`] and call [`SnapshotMemory::update`] whenever the object
+/// memory has grown.
+#[derive(Clone, Debug, Default)]
+pub struct SnapshotMemory {
+    /// The snapshots of the last update: distinct frames, disjoint objects.
+    snapshots: Vec<Snapshot>,
+}
+
+impl SnapshotMemory {
+    /// No snapshots yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The snapshots of the last [`SnapshotMemory::update`] (empty before the first).
+    pub fn snapshots(&self) -> &[Snapshot] {
+        &self.snapshots
+    }
+
+    /// Brings the snapshots up to date with `memory` and returns them: with
+    /// `cfg.incremental`, keeps the snapshots that still hold and clusters only the objects in
+    /// none of them (module doc); without it, clusters everything from scratch
+    /// ([`cluster_snapshots`]). Every object of `memory` ends up in exactly one snapshot (bar an
+    /// object without a frame, which cannot be made through [`ObjectMemory::add_frame`]). Never
+    /// fails: snapshots of objects or frames `memory` no longer has are dissolved.
+    pub fn update(&mut self, memory: &ObjectMemory, cfg: &SnapshotConfig) -> Vec<Snapshot> {
+        if !cfg.incremental {
+            self.snapshots = cluster_snapshots(memory, cfg);
+            return self.snapshots.clone();
+        }
+        let objects = memory.objects();
+        let mut snapshots: Vec<Snapshot> = Vec::with_capacity(self.snapshots.len());
+        let mut by_frame: BTreeMap<FrameId, usize> = BTreeMap::new();
+        let mut placed: BTreeSet<InstanceId> = BTreeSet::new();
+        let mut dissolved = 0usize;
+        for mut s in std::mem::take(&mut self.snapshots) {
+            s.objects.retain(|id| objects.contains_key(id));
+            let frame = memory
+                .frame(s.frame)
+                .filter(|f| !s.objects.is_empty() && s.objects.iter().all(|id| f.saw(*id)));
+            let Some(frame) = frame else {
+                dissolved += 1;
+                continue;
+            };
+            // Snapshots made without `incremental` may overlap or share a frame: the first
+            // keeps an object, and a frame's snapshots become one.
+            s.objects.retain(|id| placed.insert(*id));
+            if s.objects.is_empty() {
+                continue;
+            }
+            match by_frame.get(&s.frame) {
+                Some(&i) => join(&mut snapshots[i], s.objects),
+                None => {
+                    by_frame.insert(s.frame, snapshots.len());
+                    s.image = frame.image.clone();
+                    snapshots.push(s);
+                }
+            }
+        }
+        let kept = snapshots.len();
+        let pool: Vec<InstanceId> = objects
+            .keys()
+            .filter(|id| !placed.contains(id))
+            .copied()
+            .collect();
+        let clustered = pool.len();
+        let mut joined = 0usize;
+        bisect(memory, pool, cfg, |group, frames| {
+            let Some(frame) = best_frame(memory, frames, |f| by_frame.contains_key(&f)) else {
+                return;
+            };
+            match by_frame.get(&frame.id) {
+                Some(&i) => {
+                    joined += 1;
+                    join(&mut snapshots[i], group);
+                }
+                None => {
+                    by_frame.insert(frame.id, snapshots.len());
+                    snapshots.push(Snapshot {
+                        frame: frame.id,
+                        objects: group,
+                        image: frame.image.clone(),
+                    });
+                }
+            }
+        });
+        tracing::debug!(
+            kept,
+            dissolved,
+            clustered,
+            joined,
+            snapshots = snapshots.len(),
+            "snapshots updated"
+        );
+        self.snapshots = snapshots;
+        self.snapshots.clone()
+    }
+}
+
+/// Adds `objects` to the snapshot, keeping its objects sorted.
+fn join(snapshot: &mut Snapshot, objects: Vec<InstanceId>) {
+    snapshot.objects.extend(objects);
+    snapshot.objects.sort_unstable();
+    snapshot.objects.dedup();
+}

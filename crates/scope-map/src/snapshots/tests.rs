@@ -1,0 +1,326 @@
+//! Tests of both clustering modes and of downscaling.
+
+use super::cluster::best_frame;
+use super::{Snapshot, SnapshotMemory, cluster_snapshots, downscale_rgb, two_means};
+use crate::detection::Detection;
+use crate::objects::{FrameId, ObjectMemory};
+use image::RgbImage;
+use proptest::prelude::*;
+use proptest::test_runner::TestCaseError;
+use scope_core::InstanceId;
+use scope_core::config::SnapshotConfig;
+use scope_core::{Point3, Pose};
+
+fn det(id: u32, conf: f32, x: f32, z: f32) -> Detection {
+    let c = Point3::new(x, 0.5, z);
+    Detection {
+        instance: InstanceId(id),
+        category: "chair".into(),
+        confidence: conf,
+        pixels: 50,
+        bbox_px: [0, 0, 1, 1],
+        points: vec![c],
+        center: c,
+        distance_m: 1.0,
+    }
+}
+
+fn ids(v: &[u32]) -> Vec<InstanceId> {
+    v.iter().map(|i| InstanceId(*i)).collect()
+}
+
+/// (frame, objects) of each snapshot, in order.
+fn layout(snaps: &[Snapshot]) -> Vec<(FrameId, Vec<InstanceId>)> {
+    snaps.iter().map(|s| (s.frame, s.objects.clone())).collect()
+}
+
+fn from_scratch() -> SnapshotConfig {
+    SnapshotConfig {
+        incremental: false,
+        ..SnapshotConfig::default()
+    }
+}
+
+/// Every object of `m` in exactly one snapshot, no frame backing two snapshots, and every
+/// snapshot's frame saw all of its objects.
+fn check_invariants(m: &ObjectMemory, snaps: &[Snapshot]) -> Result<(), TestCaseError> {
+    let mut objects = std::collections::BTreeSet::new();
+    let mut frames = std::collections::BTreeSet::new();
+    for s in snaps {
+        prop_assert!(frames.insert(s.frame), "two snapshots on {:?}", s.frame);
+        let Some(fr) = m.frame(s.frame) else {
+            return Err(TestCaseError::fail(format!("no frame {:?}", s.frame)));
+        };
+        for o in &s.objects {
+            prop_assert!(fr.saw(*o), "{:?} did not see {}", s.frame, o);
+            prop_assert!(objects.insert(*o), "{} in two snapshots", o);
+        }
+    }
+    prop_assert_eq!(objects.len(), m.objects().len());
+    Ok(())
+}
+
+/// Regression for issue 14 item 8: objects 1 and 3 stand 10 m apart and only frame f0 saw
+/// either of them, so two groups pick f0. From scratch they made two snapshots on f0; now
+/// the second joins the first.
+#[test]
+fn groups_picking_one_frame_make_one_snapshot() {
+    let mut m = ObjectMemory::new(0.05);
+    let p = Pose::identity();
+    // Room A: 1 and 2 near x = 0; room B: 3 and 4 near x = 10. No frame saw 1 with 2, or 3
+    // with 4, so the bisection goes down to single objects.
+    let f0 = m.add_frame(
+        0,
+        p,
+        &[det(1, 0.9, 0.0, 0.0), det(3, 0.9, 10.0, 0.0)],
+        Some(RgbImage::new(4, 4)),
+    );
+    let f1 = m.add_frame(1, p, &[det(2, 0.9, 0.5, 0.0)], None);
+    let f2 = m.add_frame(2, p, &[det(4, 0.9, 10.5, 0.0)], None);
+    let snaps = SnapshotMemory::new().update(&m, &SnapshotConfig::default());
+    assert_eq!(
+        layout(&snaps),
+        vec![(f0, ids(&[1, 3])), (f1, ids(&[2])), (f2, ids(&[4]))]
+    );
+    assert!(snaps[0].image.is_some());
+    // The from-scratch clustering (incremental = false) still puts two snapshots on f0.
+    let old = SnapshotMemory::new().update(&m, &from_scratch());
+    assert_eq!(
+        layout(&old),
+        layout(&cluster_snapshots(&m, &from_scratch()))
+    );
+    assert_eq!(old.iter().filter(|s| s.frame == f0).count(), 2);
+    // Switching to incremental mid-episode merges them.
+    let mut mem = SnapshotMemory::new();
+    mem.update(&m, &from_scratch());
+    let merged = mem.update(&m, &SnapshotConfig::default());
+    check_invariants(&m, &merged).unwrap();
+    assert_eq!(merged.iter().filter(|s| s.frame == f0).count(), 1);
+}
+
+#[test]
+fn a_new_object_far_away_leaves_the_snapshots_where_they_are() {
+    let mut m = ObjectMemory::new(0.05);
+    let p = Pose::identity();
+    let cfg = SnapshotConfig::default();
+    let mut mem = SnapshotMemory::new();
+    let f0 = m.add_frame(0, p, &[det(1, 0.5, 0.0, 0.0), det(2, 0.5, 0.5, 0.0)], None);
+    assert_eq!(layout(&mem.update(&m, &cfg)), vec![(f0, ids(&[1, 2]))]);
+    // Next step: a better view of 1 and 2, and object 9 20 m away.
+    let f1 = m.add_frame(1, p, &[det(1, 0.9, 0.0, 0.0), det(2, 0.9, 0.5, 0.0)], None);
+    let f2 = m.add_frame(2, p, &[det(9, 0.9, 20.0, 0.0)], None);
+    let snaps = mem.update(&m, &cfg);
+    assert_eq!(layout(&snaps), vec![(f0, ids(&[1, 2])), (f2, ids(&[9]))]);
+    assert_eq!(layout(mem.snapshots()), layout(&snaps));
+    // From scratch, 1 and 2 would move to the better view.
+    assert_eq!(
+        layout(&cluster_snapshots(&m, &cfg)),
+        vec![(f1, ids(&[1, 2])), (f2, ids(&[9]))]
+    );
+}
+
+#[test]
+fn a_frame_backing_a_snapshot_is_preferred_then_the_usual_ranking() {
+    let mut m = ObjectMemory::new(0.05);
+    let p = Pose::identity();
+    let f0 = m.add_frame(0, p, &[det(1, 0.9, 0.0, 0.0), det(2, 0.9, 1.0, 0.0)], None);
+    let f1 = m.add_frame(
+        1,
+        p,
+        &[
+            det(1, 0.2, 0.0, 0.0),
+            det(3, 0.2, 2.0, 0.0),
+            det(4, 0.2, 3.0, 0.0),
+        ],
+        None,
+    );
+    let f2 = m.add_frame(
+        2,
+        p,
+        &[
+            det(1, 0.2, 0.0, 0.0),
+            det(3, 0.2, 2.0, 0.0),
+            det(4, 0.2, 3.0, 0.0),
+        ],
+        None,
+    );
+    let pick = |backs: &dyn Fn(FrameId) -> bool| best_frame(&m, &[f0, f1, f2], backs).map(|f| f.id);
+    // More detections win; f1 and f2 tie on count and confidence: the earliest.
+    assert_eq!(pick(&|_| false), Some(f1));
+    // A frame backing a snapshot wins over any ranking; among those, the ranking decides.
+    assert_eq!(pick(&|f| f == f0), Some(f0));
+    assert_eq!(pick(&|f| f != f1), Some(f2));
+    assert_eq!(best_frame(&m, &[FrameId(7)], |_| true).map(|f| f.id), None);
+}
+
+#[test]
+fn a_group_joins_the_snapshot_of_an_equally_good_frame() {
+    let mut m = ObjectMemory::new(0.05);
+    let p = Pose::identity();
+    // 2 stands 6 m from 1 and 3; f0 saw 2 and 3, f1 saw 1 and 2: the bisection ends in single
+    // objects, 1 first (on f1). 2 could go on f0 (the earlier of two equal frames) or f1.
+    let f0 = m.add_frame(0, p, &[det(2, 0.5, 0.0, 0.0), det(3, 0.5, 6.0, 0.0)], None);
+    let f1 = m.add_frame(1, p, &[det(1, 0.5, 6.0, 0.0), det(2, 0.5, 0.0, 0.0)], None);
+    let snaps = SnapshotMemory::new().update(&m, &SnapshotConfig::default());
+    assert_eq!(layout(&snaps), vec![(f1, ids(&[1, 2])), (f0, ids(&[3]))]);
+    assert_eq!(
+        layout(&cluster_snapshots(&m, &from_scratch())),
+        vec![(f1, ids(&[1])), (f0, ids(&[2])), (f0, ids(&[3]))]
+    );
+}
+
+#[test]
+fn snapshots_that_no_longer_hold_are_dissolved() {
+    let p = Pose::identity();
+    let cfg = SnapshotConfig::default();
+    let mut mem = SnapshotMemory::new();
+    let mut m1 = ObjectMemory::new(0.05);
+    let f0 = m1.add_frame(0, p, &[det(1, 0.9, 0.0, 0.0), det(2, 0.9, 10.0, 0.0)], None);
+    assert_eq!(layout(&mem.update(&m1, &cfg)), vec![(f0, ids(&[1, 2]))]);
+    // A memory in which f0 no longer saw 2: the snapshot goes, its objects are re-clustered.
+    let mut m2 = ObjectMemory::new(0.05);
+    m2.add_frame(0, p, &[det(1, 0.9, 0.0, 0.0)], None);
+    let f1 = m2.add_frame(
+        1,
+        p,
+        &[det(2, 0.9, 10.0, 0.0), det(3, 0.9, 10.5, 0.0)],
+        None,
+    );
+    let snaps = mem.update(&m2, &cfg);
+    assert_eq!(layout(&snaps), vec![(f1, ids(&[2, 3])), (f0, ids(&[1]))]);
+    // Objects the memory no longer has leave their snapshots.
+    let mut m3 = ObjectMemory::new(0.05);
+    m3.add_frame(0, p, &[det(5, 0.9, 0.0, 0.0)], None);
+    assert_eq!(layout(&mem.update(&m3, &cfg)), vec![(f0, ids(&[5]))]);
+    assert!(mem.update(&ObjectMemory::new(0.05), &cfg).is_empty());
+}
+
+#[test]
+fn groups_follow_frames_and_space() {
+    let mut m = ObjectMemory::new(0.05);
+    let p = Pose::identity();
+    // Room A objects 1, 2, 3 near (0, 0); room B objects 4, 5 near (10, 0).
+    m.add_frame(0, p, &[det(1, 0.9, 0.0, 0.0), det(2, 0.8, 0.5, 0.0)], None);
+    let fa = m.add_frame(
+        1,
+        p,
+        &[
+            det(1, 0.9, 0.0, 0.0),
+            det(2, 0.8, 0.5, 0.0),
+            det(3, 0.7, 0.0, 0.5),
+        ],
+        Some(RgbImage::new(8, 8)),
+    );
+    let fb = m.add_frame(
+        2,
+        p,
+        &[det(4, 0.9, 10.0, 0.0), det(5, 0.2, 10.5, 0.0)],
+        None,
+    );
+    let fb2 = m.add_frame(
+        3,
+        p,
+        &[det(4, 0.9, 10.0, 0.0), det(5, 0.9, 10.5, 0.0)],
+        None,
+    );
+    let snaps = cluster_snapshots(&m, &SnapshotConfig::default());
+    assert_eq!(snaps.len(), 2);
+    assert_eq!(
+        snaps[0].objects,
+        vec![InstanceId(1), InstanceId(2), InstanceId(3)]
+    );
+    assert_eq!(snaps[0].frame, fa);
+    assert!(snaps[0].image.is_some());
+    // Same object count in fb and fb2: the higher summed confidence wins.
+    assert_eq!(snaps[1].frame, fb2);
+    assert_ne!(snaps[1].frame, fb);
+}
+
+#[test]
+fn downscale_averages_blocks() {
+    // 4 × 4 image, left half black, right half white → 2 × 2: black, white.
+    let mut rgb = vec![0u8; 48];
+    for y in 0..4 {
+        for x in 2..4 {
+            for c in 0..3 {
+                rgb[(y * 4 + x) * 3 + c] = 255;
+            }
+        }
+    }
+    let img = downscale_rgb(&rgb, 4, 4, 2).unwrap();
+    assert_eq!(img.get_pixel(0, 0).0, [0, 0, 0]);
+    assert_eq!(img.get_pixel(1, 1).0, [255, 255, 255]);
+    assert!(downscale_rgb(&rgb, 5, 4, 2).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    /// Random memories: every object lands in exactly one snapshot, and its frame saw all of
+    /// the snapshot's objects.
+    #[test]
+    fn every_object_in_exactly_one_snapshot(frames in prop::collection::vec(
+        prop::collection::vec((1u32..30, 0.1f32..1.0), 1..8), 1..20),
+        xs in prop::collection::vec((-10f32..10.0, -10f32..10.0), 30)) {
+        let mut m = ObjectMemory::new(0.05);
+        for (step, f) in frames.iter().enumerate() {
+            let dets: Vec<Detection> = f.iter().map(|(id, c)| {
+                let (x, z) = xs[*id as usize];
+                det(*id, *c, x, z)
+            }).collect();
+            m.add_frame(step as u32, Pose::identity(), &dets, None);
+        }
+        let snaps = cluster_snapshots(&m, &SnapshotConfig::default());
+        let mut seen = std::collections::BTreeSet::new();
+        for s in &snaps {
+            let fr = m.frame(s.frame).unwrap();
+            for o in &s.objects {
+                prop_assert!(fr.saw(*o));
+                prop_assert!(seen.insert(*o));
+            }
+        }
+        prop_assert_eq!(seen.len(), m.objects().len());
+    }
+
+    /// Random frame sequences, snapshots updated after every frame (and, in a second memory,
+    /// only at random step ends): the invariants hold after every update, kept snapshots
+    /// keep their frame and objects, and a twin fed the same sequence agrees.
+    #[test]
+    fn incremental_snapshots_keep_their_invariants(frames in prop::collection::vec(
+        prop::collection::vec((1u32..30, 0.1f32..1.0), 0..8), 1..24),
+        ends in prop::collection::vec(any::<bool>(), 24),
+        xs in prop::collection::vec((-10f32..10.0, -10f32..10.0), 30)) {
+        let cfg = SnapshotConfig::default();
+        let (mut m, mut twin_m) = (ObjectMemory::new(0.05), ObjectMemory::new(0.05));
+        let (mut each, mut twin) = (SnapshotMemory::new(), SnapshotMemory::new());
+        let mut per_step = SnapshotMemory::new();
+        for (step, f) in frames.iter().enumerate() {
+            let dets: Vec<Detection> = f.iter().map(|(id, c)| {
+                let (x, z) = xs[*id as usize];
+                det(*id, *c, x, z)
+            }).collect();
+            m.add_frame(step as u32, Pose::identity(), &dets, None);
+            twin_m.add_frame(step as u32, Pose::identity(), &dets, None);
+            let before = layout(each.snapshots());
+            let snaps = each.update(&m, &cfg);
+            check_invariants(&m, &snaps)?;
+            prop_assert_eq!(layout(&snaps), layout(&twin.update(&twin_m, &cfg)));
+            let now = layout(&snaps);
+            for (frame, objs) in &before {
+                let kept = now.iter().find(|(f, _)| f == frame);
+                prop_assert!(kept.is_some_and(|(_, o)| objs.iter().all(|i| o.contains(i))),
+                    "snapshot on {:?} lost objects", frame);
+            }
+            if ends[step] || step + 1 == frames.len() {
+                check_invariants(&m, &per_step.update(&m, &cfg))?;
+            }
+        }
+    }
+
+    #[test]
+    fn two_means_splits_nonempty(pts in prop::collection::vec((-5f32..5.0, -5f32..5.0), 2..40)) {
+        let p: Vec<[f32; 2]> = pts.iter().map(|(x, z)| [*x, *z]).collect();
+        let s = two_means(&p, 10);
+        let ones = s.iter().filter(|b| **b).count();
+        prop_assert!(ones > 0 && ones < p.len());
+    }
+}
