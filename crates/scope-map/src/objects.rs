@@ -41,6 +41,19 @@ impl FrameRecord {
         self.detections.iter().map(|d| d.1).sum()
     }
 
+    /// Sum of the confidences of the frame's detections of `ids` (instances it did not detect
+    /// add nothing; list each instance once).
+    pub fn confidence_sum_of(&self, ids: &[InstanceId]) -> f32 {
+        ids.iter()
+            .filter_map(|id| {
+                self.detections
+                    .binary_search_by_key(id, |d| d.0)
+                    .ok()
+                    .map(|i| self.detections[i].1)
+            })
+            .sum()
+    }
+
     /// Whether the frame detected `id`.
     pub fn saw(&self, id: InstanceId) -> bool {
         self.detections.binary_search_by_key(&id, |d| d.0).is_ok()
@@ -264,5 +277,8 @@ mod tests {
         );
         assert!(m.frame(f1).unwrap().saw(InstanceId(4)));
         assert!((m.frame(f1).unwrap().confidence_sum() - 1.2).abs() < 1e-6);
+        let f1 = m.frame(f1).unwrap();
+        assert!((f1.confidence_sum_of(&[InstanceId(4)]) - f1.detections[1].1).abs() < 1e-6);
+        assert_eq!(f1.confidence_sum_of(&[InstanceId(99)]), 0.0);
     }
 }

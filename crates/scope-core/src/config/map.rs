@@ -197,6 +197,18 @@ impl Default for DetectionConfig {
     }
 }
 
+/// The confidence that breaks a tie between candidate frames with as many detections
+/// (`map.snapshot.frame_confidence`, METHOD.md §5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FrameConfidence {
+    /// The summed confidence of every detection of the frame (ours; default).
+    All,
+    /// The summed confidence of the group's objects in the frame only (the reference code,
+    /// `SceneHierarchicalClustering.select_frame`).
+    Group,
+}
+
 /// Memory snapshots: bisecting 2-means over object centres (METHOD.md §5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -211,6 +223,24 @@ pub struct SnapshotConfig {
     /// `false`: every step clusters all objects from scratch (two groups may then land on one
     /// frame, and snapshots may move between frames from step to step).
     pub incremental: bool,
+    /// With `incremental`: on every update, a snapshot holding an object whose top-down centre
+    /// lies within `touched_radius_m` of the agent is dissolved, and its objects are clustered
+    /// again with the objects in no snapshot (3D-Mem's `update_snapshots`: the objects new this
+    /// step and those near the agent). `false` (default): a snapshot stays while its frame saw all
+    /// of its objects. `config/reference.toml` sets the reference code's `true`.
+    pub recluster_touched: bool,
+    /// The radius of `recluster_touched` (metres, top-down; the reference's
+    /// `obj_include_dist + 0.5` = 3.5 + 0.5). Read only with `recluster_touched`.
+    pub touched_radius_m: f32,
+    /// Objects detected in fewer frames than this are in no snapshot until they are (at least 1;
+    /// 1, the default, keeps every object). The reference code's `min_detection` is 1 in its
+    /// evaluation configs (`cfg/eval_goatbench.yaml`, `cfg/eval_aeqa.yaml`), so
+    /// `config/reference.toml` states 1 as well.
+    pub min_detections: u32,
+    /// Among candidate frames with as many detections, the higher summed confidence wins: of
+    /// `"all"` of the frame's detections (default) or of the `"group"`'s objects only (the
+    /// reference code, set in `config/reference.toml`).
+    pub frame_confidence: FrameConfidence,
     /// Every object shown in a decision prompt comes with its crop (METHOD.md §8, §14): the
     /// object's mask bounding box in its snapshot's frame, padded, cut from that frame's image
     /// at the VLM resolution. `false`: class names only.
@@ -228,6 +258,10 @@ impl Default for SnapshotConfig {
             image_size: 360,
             kmeans_iterations: 10,
             incremental: true,
+            recluster_touched: false,
+            touched_radius_m: 4.0,
+            min_detections: 1,
+            frame_confidence: FrameConfidence::All,
             object_crops: true,
             crop_padding: 0.15,
             crop_min_px: 32,
@@ -399,6 +433,18 @@ impl MapConfig {
             s.kmeans_iterations,
             s.kmeans_iterations >= 1,
             "must be at least 1",
+        )?;
+        check(
+            "map.snapshot.touched_radius_m",
+            s.touched_radius_m,
+            s.touched_radius_m.is_finite() && s.touched_radius_m >= 0.0,
+            "must be a finite number >= 0",
+        )?;
+        check(
+            "map.snapshot.min_detections",
+            s.min_detections,
+            s.min_detections >= 1,
+            "must be at least 1 (1 keeps every object)",
         )?;
         check(
             "map.snapshot.crop_padding",

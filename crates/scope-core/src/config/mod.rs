@@ -29,7 +29,9 @@ mod vlm;
 mod world;
 
 pub use layers::load_layers;
-pub use map::{DetectionConfig, FrontierConfig, MapConfig, PlanningConfig, SnapshotConfig};
+pub use map::{
+    DetectionConfig, FrameConfidence, FrontierConfig, MapConfig, PlanningConfig, SnapshotConfig,
+};
 pub use method::{
     ExplorationKind, GraphConfig, MethodConfig, OnExhausted, PolicyConfig, PolicyValue,
     PotentialAggregate, PotentialConfig, PrefilterFallback, UnclearVerdict, ValidatorConfig,

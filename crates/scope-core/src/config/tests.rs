@@ -146,6 +146,35 @@ fn bad_telemetry_values_are_named() {
 }
 
 #[test]
+fn bad_snapshot_values_are_named() {
+    for set in [
+        "map.snapshot.min_detections=0",
+        "map.snapshot.touched_radius_m=-1.0",
+        "map.snapshot.touched_radius_m=nan",
+        "map.snapshot.frame_confidence=\"best\"",
+    ] {
+        let err = ScopeConfig::load(None, &[set.into()])
+            .unwrap_err()
+            .to_string();
+        let key = set.split('=').next().unwrap();
+        let field = key.rsplit('.').next().unwrap();
+        assert!(err.contains(field), "{set}: {err}");
+    }
+    let cfg = ScopeConfig::load(
+        None,
+        &[
+            "map.snapshot.frame_confidence=\"group\"".into(),
+            "map.snapshot.min_detections=2".into(),
+            "map.snapshot.recluster_touched=true".into(),
+        ],
+    )
+    .unwrap();
+    let s = &cfg.map.snapshot;
+    assert_eq!(s.frame_confidence, FrameConfidence::Group);
+    assert_eq!((s.min_detections, s.recluster_touched), (2, true));
+}
+
+#[test]
 fn bad_habitat_values_are_named() {
     for set in [
         "world.habitat.python=\"\"",

@@ -2,9 +2,9 @@
 //! centres, groups placed on a frame that saw all of their objects, and the frame ranking.
 
 use super::Snapshot;
-use crate::objects::{FrameId, FrameRecord, ObjectMemory};
+use crate::objects::{FrameId, FrameRecord, MemoryObject, ObjectMemory};
 use scope_core::InstanceId;
-use scope_core::config::SnapshotConfig;
+use scope_core::config::{FrameConfidence, SnapshotConfig};
 use std::collections::BinaryHeap;
 
 #[derive(PartialEq, Eq)]
@@ -105,30 +105,44 @@ fn frames_showing(memory: &ObjectMemory, group: &[InstanceId]) -> Vec<FrameId> {
     frames
 }
 
-/// The best of `candidates`: frames for which `backs` holds first, then the most detected
-/// objects, then the highest summed confidence, then the earliest. `None` when no candidate is a
-/// frame of `memory`.
+/// Whether `object` was detected often enough to be in a snapshot (`map.snapshot.min_detections`).
+pub(super) fn detected_enough(object: &MemoryObject, cfg: &SnapshotConfig) -> bool {
+    object.frames.len() >= cfg.min_detections as usize
+}
+
+/// The best of `candidates` for `group`: frames for which `backs` holds first, then the most
+/// detected objects, then the highest summed confidence (of all the frame's detections, or of
+/// the group's objects only: `how`), then the earliest. `None` when no candidate is a frame of
+/// `memory`.
 pub(super) fn best_frame<'m>(
     memory: &'m ObjectMemory,
     candidates: &[FrameId],
+    group: &[InstanceId],
+    how: FrameConfidence,
     backs: impl Fn(FrameId) -> bool,
 ) -> Option<&'m FrameRecord> {
+    let confidence = |f: &FrameRecord| match how {
+        FrameConfidence::All => f.confidence_sum(),
+        FrameConfidence::Group => f.confidence_sum_of(group),
+    };
     candidates
         .iter()
         .filter_map(|f| memory.frame(*f))
-        .max_by(|a, b| {
+        .map(|f| (f, confidence(f)))
+        .max_by(|(a, ca), (b, cb)| {
             backs(a.id)
                 .cmp(&backs(b.id))
                 .then(a.detections.len().cmp(&b.detections.len()))
-                .then(a.confidence_sum().total_cmp(&b.confidence_sum()))
+                .then(ca.total_cmp(cb))
                 .then(b.id.cmp(&a.id))
         })
+        .map(|(f, _)| f)
 }
 
 /// Bisecting 2-means over `pool` (see the module doc): every group that some frame shows whole is
 /// handed to `place` with those frames (sorted, non-empty), largest group first. Objects that are
-/// not remembered are skipped; an object without a frame (which `add_frame` never makes) is
-/// logged and left out.
+/// not remembered, or detected in fewer than `cfg.min_detections` frames, are skipped; an object
+/// without a frame (which `add_frame` never makes) is logged and left out.
 pub(super) fn bisect(
     memory: &ObjectMemory,
     mut pool: Vec<InstanceId>,
@@ -136,7 +150,7 @@ pub(super) fn bisect(
     mut place: impl FnMut(Vec<InstanceId>, &[FrameId]),
 ) {
     let objects = memory.objects();
-    pool.retain(|id| objects.contains_key(id));
+    pool.retain(|id| objects.get(id).is_some_and(|o| detected_enough(o, cfg)));
     pool.sort_unstable();
     pool.dedup();
     let mut heap = BinaryHeap::new();
@@ -168,15 +182,15 @@ pub(super) fn bisect(
     }
 }
 
-/// Clusters every remembered object of `memory` into snapshots from scratch (the
-/// `map.snapshot.incremental = false` mode of the module doc): one snapshot per placed group, on
-/// its best ranked frame, largest group first. Two snapshots may share a frame. Empty for an
-/// empty memory.
+/// Clusters every remembered object of `memory` (detected in at least `cfg.min_detections`
+/// frames) into snapshots from scratch (the `map.snapshot.incremental = false` mode of the module
+/// doc): one snapshot per placed group, on its best ranked frame, largest group first. Two
+/// snapshots may share a frame. Empty for an empty memory.
 pub fn cluster_snapshots(memory: &ObjectMemory, cfg: &SnapshotConfig) -> Vec<Snapshot> {
     let mut out = Vec::new();
     let all: Vec<InstanceId> = memory.objects().keys().copied().collect();
     bisect(memory, all, cfg, |group, frames| {
-        if let Some(frame) = best_frame(memory, frames, |_| false) {
+        if let Some(frame) = best_frame(memory, frames, &group, cfg.frame_confidence, |_| false) {
             out.push(Snapshot {
                 frame: frame.id,
                 objects: group,

@@ -1,10 +1,10 @@
 //! The incremental mode: [`SnapshotMemory`] keeps the snapshots of an episode from step to step.
 
 use super::Snapshot;
-use super::cluster::{best_frame, bisect, cluster_snapshots};
+use super::cluster::{best_frame, bisect, cluster_snapshots, detected_enough};
 use crate::objects::{FrameId, ObjectMemory};
-use scope_core::InstanceId;
 use scope_core::config::SnapshotConfig;
+use scope_core::{InstanceId, Point3};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// The memory snapshots of one episode, kept from step to step (see the module doc): make one per
@@ -30,21 +30,41 @@ impl SnapshotMemory {
     /// Brings the snapshots up to date with `memory` and returns them: with
     /// `cfg.incremental`, keeps the snapshots that still hold and clusters only the objects in
     /// none of them (module doc); without it, clusters everything from scratch
-    /// ([`cluster_snapshots`]). Every object of `memory` ends up in exactly one snapshot (bar an
-    /// object without a frame, which cannot be made through [`ObjectMemory::add_frame`]). Never
-    /// fails: snapshots of objects or frames `memory` no longer has are dissolved.
-    pub fn update(&mut self, memory: &ObjectMemory, cfg: &SnapshotConfig) -> Vec<Snapshot> {
+    /// ([`cluster_snapshots`]). `agent` is where the agent stands (habitat frame, metres): with
+    /// `cfg.recluster_touched`, every snapshot holding an object whose top-down centre lies
+    /// within `cfg.touched_radius_m` of it is dissolved first. Every object of `memory` detected
+    /// in at least `cfg.min_detections` frames ends up in exactly one snapshot, any other in none
+    /// (bar an object without a frame, which cannot be made through [`ObjectMemory::add_frame`]).
+    /// Never fails: snapshots of objects or frames `memory` no longer has are dissolved.
+    pub fn update(
+        &mut self,
+        memory: &ObjectMemory,
+        agent: Point3,
+        cfg: &SnapshotConfig,
+    ) -> Vec<Snapshot> {
         if !cfg.incremental {
             self.snapshots = cluster_snapshots(memory, cfg);
             return self.snapshots.clone();
         }
         let objects = memory.objects();
+        let radius2 = cfg.touched_radius_m * cfg.touched_radius_m;
+        let near_agent = |id: &InstanceId| {
+            objects.get(id).is_some_and(|o| {
+                let c = o.center();
+                (c.x - agent.x).powi(2) + (c.z - agent.z).powi(2) < radius2
+            })
+        };
         let mut snapshots: Vec<Snapshot> = Vec::with_capacity(self.snapshots.len());
         let mut by_frame: BTreeMap<FrameId, usize> = BTreeMap::new();
         let mut placed: BTreeSet<InstanceId> = BTreeSet::new();
-        let mut dissolved = 0usize;
+        let (mut dissolved, mut touched) = (0usize, 0usize);
         for mut s in std::mem::take(&mut self.snapshots) {
-            s.objects.retain(|id| objects.contains_key(id));
+            s.objects
+                .retain(|id| objects.get(id).is_some_and(|o| detected_enough(o, cfg)));
+            if cfg.recluster_touched && s.objects.iter().any(near_agent) {
+                touched += 1;
+                continue;
+            }
             let frame = memory
                 .frame(s.frame)
                 .filter(|f| !s.objects.is_empty() && s.objects.iter().all(|id| f.saw(*id)));
@@ -69,14 +89,16 @@ impl SnapshotMemory {
         }
         let kept = snapshots.len();
         let pool: Vec<InstanceId> = objects
-            .keys()
-            .filter(|id| !placed.contains(id))
-            .copied()
+            .iter()
+            .filter(|(id, o)| !placed.contains(id) && detected_enough(o, cfg))
+            .map(|(id, _)| *id)
             .collect();
         let clustered = pool.len();
         let mut joined = 0usize;
         bisect(memory, pool, cfg, |group, frames| {
-            let Some(frame) = best_frame(memory, frames, |f| by_frame.contains_key(&f)) else {
+            let Some(frame) = best_frame(memory, frames, &group, cfg.frame_confidence, |f| {
+                by_frame.contains_key(&f)
+            }) else {
                 return;
             };
             match by_frame.get(&frame.id) {
@@ -97,6 +119,7 @@ impl SnapshotMemory {
         tracing::debug!(
             kept,
             dissolved,
+            touched,
             clustered,
             joined,
             snapshots = snapshots.len(),

@@ -8,7 +8,7 @@ use image::RgbImage;
 use proptest::prelude::*;
 use proptest::test_runner::TestCaseError;
 use scope_core::InstanceId;
-use scope_core::config::SnapshotConfig;
+use scope_core::config::{FrameConfidence, SnapshotConfig};
 use scope_core::{Point3, Pose};
 
 fn det(id: u32, conf: f32, x: f32, z: f32) -> Detection {
@@ -23,6 +23,11 @@ fn det(id: u32, conf: f32, x: f32, z: f32) -> Detection {
         center: c,
         distance_m: 1.0,
     }
+}
+
+/// Where the agent stands in the tests that do not move it: the origin.
+fn here() -> Point3 {
+    Point3::origin()
 }
 
 fn ids(v: &[u32]) -> Vec<InstanceId> {
@@ -41,11 +46,17 @@ fn from_scratch() -> SnapshotConfig {
     }
 }
 
-/// Every object of `m` in exactly one snapshot, no frame backing two snapshots, and every
-/// snapshot's frame saw all of its objects.
-fn check_invariants(m: &ObjectMemory, snaps: &[Snapshot]) -> Result<(), TestCaseError> {
+/// Every object of `m` detected in at least `min_detections` frames in exactly one snapshot and
+/// any other in none, no frame backing two snapshots, and every snapshot's frame saw all of its
+/// objects.
+fn check_invariants(
+    m: &ObjectMemory,
+    snaps: &[Snapshot],
+    min_detections: u32,
+) -> Result<(), TestCaseError> {
     let mut objects = std::collections::BTreeSet::new();
     let mut frames = std::collections::BTreeSet::new();
+    let enough = |o: &InstanceId| m.objects()[o].frames.len() >= min_detections as usize;
     for s in snaps {
         prop_assert!(frames.insert(s.frame), "two snapshots on {:?}", s.frame);
         let Some(fr) = m.frame(s.frame) else {
@@ -54,10 +65,24 @@ fn check_invariants(m: &ObjectMemory, snaps: &[Snapshot]) -> Result<(), TestCase
         for o in &s.objects {
             prop_assert!(fr.saw(*o), "{:?} did not see {}", s.frame, o);
             prop_assert!(objects.insert(*o), "{} in two snapshots", o);
+            prop_assert!(enough(o), "{} is detected too rarely for a snapshot", o);
         }
     }
-    prop_assert_eq!(objects.len(), m.objects().len());
+    prop_assert_eq!(
+        objects.len(),
+        m.objects().keys().filter(|o| enough(o)).count()
+    );
     Ok(())
+}
+
+/// The reference code's settings (`config/reference.toml`), with `min_detections` free.
+fn reference(min_detections: u32) -> SnapshotConfig {
+    SnapshotConfig {
+        recluster_touched: true,
+        min_detections,
+        frame_confidence: FrameConfidence::Group,
+        ..SnapshotConfig::default()
+    }
 }
 
 /// Regression for issue 14 item 8: objects 1 and 3 stand 10 m apart and only frame f0 saw
@@ -77,14 +102,14 @@ fn groups_picking_one_frame_make_one_snapshot() {
     );
     let f1 = m.add_frame(1, p, &[det(2, 0.9, 0.5, 0.0)], None);
     let f2 = m.add_frame(2, p, &[det(4, 0.9, 10.5, 0.0)], None);
-    let snaps = SnapshotMemory::new().update(&m, &SnapshotConfig::default());
+    let snaps = SnapshotMemory::new().update(&m, here(), &SnapshotConfig::default());
     assert_eq!(
         layout(&snaps),
         vec![(f0, ids(&[1, 3])), (f1, ids(&[2])), (f2, ids(&[4]))]
     );
     assert!(snaps[0].image.is_some());
     // The from-scratch clustering (incremental = false) still puts two snapshots on f0.
-    let old = SnapshotMemory::new().update(&m, &from_scratch());
+    let old = SnapshotMemory::new().update(&m, here(), &from_scratch());
     assert_eq!(
         layout(&old),
         layout(&cluster_snapshots(&m, &from_scratch()))
@@ -92,9 +117,9 @@ fn groups_picking_one_frame_make_one_snapshot() {
     assert_eq!(old.iter().filter(|s| s.frame == f0).count(), 2);
     // Switching to incremental mid-episode merges them.
     let mut mem = SnapshotMemory::new();
-    mem.update(&m, &from_scratch());
-    let merged = mem.update(&m, &SnapshotConfig::default());
-    check_invariants(&m, &merged).unwrap();
+    mem.update(&m, here(), &from_scratch());
+    let merged = mem.update(&m, here(), &SnapshotConfig::default());
+    check_invariants(&m, &merged, 1).unwrap();
     assert_eq!(merged.iter().filter(|s| s.frame == f0).count(), 1);
 }
 
@@ -105,11 +130,14 @@ fn a_new_object_far_away_leaves_the_snapshots_where_they_are() {
     let cfg = SnapshotConfig::default();
     let mut mem = SnapshotMemory::new();
     let f0 = m.add_frame(0, p, &[det(1, 0.5, 0.0, 0.0), det(2, 0.5, 0.5, 0.0)], None);
-    assert_eq!(layout(&mem.update(&m, &cfg)), vec![(f0, ids(&[1, 2]))]);
+    assert_eq!(
+        layout(&mem.update(&m, here(), &cfg)),
+        vec![(f0, ids(&[1, 2]))]
+    );
     // Next step: a better view of 1 and 2, and object 9 20 m away.
     let f1 = m.add_frame(1, p, &[det(1, 0.9, 0.0, 0.0), det(2, 0.9, 0.5, 0.0)], None);
     let f2 = m.add_frame(2, p, &[det(9, 0.9, 20.0, 0.0)], None);
-    let snaps = mem.update(&m, &cfg);
+    let snaps = mem.update(&m, here(), &cfg);
     assert_eq!(layout(&snaps), vec![(f0, ids(&[1, 2])), (f2, ids(&[9]))]);
     assert_eq!(layout(mem.snapshots()), layout(&snaps));
     // From scratch, 1 and 2 would move to the better view.
@@ -144,13 +172,18 @@ fn a_frame_backing_a_snapshot_is_preferred_then_the_usual_ranking() {
         ],
         None,
     );
-    let pick = |backs: &dyn Fn(FrameId) -> bool| best_frame(&m, &[f0, f1, f2], backs).map(|f| f.id);
+    let pick = |backs: &dyn Fn(FrameId) -> bool| {
+        best_frame(&m, &[f0, f1, f2], &[], FrameConfidence::All, backs).map(|f| f.id)
+    };
     // More detections win; f1 and f2 tie on count and confidence: the earliest.
     assert_eq!(pick(&|_| false), Some(f1));
     // A frame backing a snapshot wins over any ranking; among those, the ranking decides.
     assert_eq!(pick(&|f| f == f0), Some(f0));
     assert_eq!(pick(&|f| f != f1), Some(f2));
-    assert_eq!(best_frame(&m, &[FrameId(7)], |_| true).map(|f| f.id), None);
+    assert_eq!(
+        best_frame(&m, &[FrameId(7)], &[], FrameConfidence::All, |_| true).map(|f| f.id),
+        None
+    );
 }
 
 #[test]
@@ -161,7 +194,7 @@ fn a_group_joins_the_snapshot_of_an_equally_good_frame() {
     // objects, 1 first (on f1). 2 could go on f0 (the earlier of two equal frames) or f1.
     let f0 = m.add_frame(0, p, &[det(2, 0.5, 0.0, 0.0), det(3, 0.5, 6.0, 0.0)], None);
     let f1 = m.add_frame(1, p, &[det(1, 0.5, 6.0, 0.0), det(2, 0.5, 0.0, 0.0)], None);
-    let snaps = SnapshotMemory::new().update(&m, &SnapshotConfig::default());
+    let snaps = SnapshotMemory::new().update(&m, here(), &SnapshotConfig::default());
     assert_eq!(layout(&snaps), vec![(f1, ids(&[1, 2])), (f0, ids(&[3]))]);
     assert_eq!(
         layout(&cluster_snapshots(&m, &from_scratch())),
@@ -176,7 +209,10 @@ fn snapshots_that_no_longer_hold_are_dissolved() {
     let mut mem = SnapshotMemory::new();
     let mut m1 = ObjectMemory::new(0.05);
     let f0 = m1.add_frame(0, p, &[det(1, 0.9, 0.0, 0.0), det(2, 0.9, 10.0, 0.0)], None);
-    assert_eq!(layout(&mem.update(&m1, &cfg)), vec![(f0, ids(&[1, 2]))]);
+    assert_eq!(
+        layout(&mem.update(&m1, here(), &cfg)),
+        vec![(f0, ids(&[1, 2]))]
+    );
     // A memory in which f0 no longer saw 2: the snapshot goes, its objects are re-clustered.
     let mut m2 = ObjectMemory::new(0.05);
     m2.add_frame(0, p, &[det(1, 0.9, 0.0, 0.0)], None);
@@ -186,13 +222,19 @@ fn snapshots_that_no_longer_hold_are_dissolved() {
         &[det(2, 0.9, 10.0, 0.0), det(3, 0.9, 10.5, 0.0)],
         None,
     );
-    let snaps = mem.update(&m2, &cfg);
+    let snaps = mem.update(&m2, here(), &cfg);
     assert_eq!(layout(&snaps), vec![(f1, ids(&[2, 3])), (f0, ids(&[1]))]);
     // Objects the memory no longer has leave their snapshots.
     let mut m3 = ObjectMemory::new(0.05);
     m3.add_frame(0, p, &[det(5, 0.9, 0.0, 0.0)], None);
-    assert_eq!(layout(&mem.update(&m3, &cfg)), vec![(f0, ids(&[5]))]);
-    assert!(mem.update(&ObjectMemory::new(0.05), &cfg).is_empty());
+    assert_eq!(
+        layout(&mem.update(&m3, here(), &cfg)),
+        vec![(f0, ids(&[5]))]
+    );
+    assert!(
+        mem.update(&ObjectMemory::new(0.05), here(), &cfg)
+            .is_empty()
+    );
 }
 
 #[test]
@@ -234,6 +276,140 @@ fn groups_follow_frames_and_space() {
     // Same object count in fb and fb2: the higher summed confidence wins.
     assert_eq!(snaps[1].frame, fb2);
     assert_ne!(snaps[1].frame, fb);
+}
+
+/// `recluster_touched` (3D-Mem's `update_snapshots`): a snapshot holding an object near the
+/// agent is dissolved and its objects clustered again with the new ones, so 1 and 2 move to the
+/// frame that shows them with the new 3; the snapshot of 9, 20 m away, stays. By default the
+/// snapshot of 1 and 2 stays, as its frame still saw both.
+#[test]
+fn snapshots_near_the_agent_are_clustered_again_when_recluster_touched() {
+    let p = Pose::identity();
+    let memory_after = |steps: usize| {
+        let mut m = ObjectMemory::new(0.05);
+        let f0 = m.add_frame(0, p, &[det(1, 0.5, 0.0, 0.0), det(2, 0.5, 0.5, 0.0)], None);
+        let f1 = m.add_frame(0, p, &[det(9, 0.5, 20.0, 0.0)], None);
+        let mut f2 = FrameId(99);
+        if steps > 1 {
+            f2 = m.add_frame(
+                1,
+                p,
+                &[
+                    det(1, 0.5, 0.0, 0.0),
+                    det(2, 0.5, 0.5, 0.0),
+                    det(3, 0.5, 0.0, 0.5),
+                ],
+                None,
+            );
+        }
+        (m, [f0, f1, f2])
+    };
+    let (m0, _) = memory_after(1);
+    let (m1, [f0, f1, f2]) = memory_after(2);
+    let run = |cfg: &SnapshotConfig, agent: Point3| {
+        let mut mem = SnapshotMemory::new();
+        let first = layout(&mem.update(&m0, agent, cfg));
+        assert_eq!(first, vec![(f0, ids(&[1, 2])), (f1, ids(&[9]))]);
+        let snaps = mem.update(&m1, agent, cfg);
+        check_invariants(&m1, &snaps, 1).unwrap();
+        layout(&snaps)
+    };
+    let touched = SnapshotConfig {
+        recluster_touched: true,
+        ..SnapshotConfig::default()
+    };
+    assert_eq!(
+        run(&touched, here()),
+        vec![(f1, ids(&[9])), (f2, ids(&[1, 2, 3]))]
+    );
+    assert_eq!(
+        run(&SnapshotConfig::default(), here()),
+        vec![(f0, ids(&[1, 2])), (f1, ids(&[9])), (f2, ids(&[3]))]
+    );
+    // Standing by 9 instead: its snapshot is dissolved and re-made, 1 and 2 stay on f0.
+    assert_eq!(
+        run(&touched, Point3::new(20.0, 0.0, 0.0)),
+        vec![(f0, ids(&[1, 2])), (f2, ids(&[3])), (f1, ids(&[9]))]
+    );
+    // Nothing lies within a radius of 0 m.
+    let none = SnapshotConfig {
+        touched_radius_m: 0.0,
+        ..touched.clone()
+    };
+    assert_eq!(run(&none, here()), run(&SnapshotConfig::default(), here()));
+    // From scratch the switch changes nothing.
+    let scratch = SnapshotConfig {
+        recluster_touched: true,
+        ..from_scratch()
+    };
+    assert_eq!(
+        layout(&SnapshotMemory::new().update(&m1, here(), &scratch)),
+        layout(&cluster_snapshots(&m1, &from_scratch()))
+    );
+}
+
+/// `min_detections` (3D-Mem's `min_detection`): an object detected in fewer frames is in no
+/// snapshot, and joins one once it has been detected often enough.
+#[test]
+fn objects_detected_too_rarely_are_in_no_snapshot() {
+    let p = Pose::identity();
+    let cfg = SnapshotConfig {
+        min_detections: 2,
+        ..SnapshotConfig::default()
+    };
+    let mut m = ObjectMemory::new(0.05);
+    let f0 = m.add_frame(0, p, &[det(1, 0.5, 0.0, 0.0), det(2, 0.5, 0.5, 0.0)], None);
+    let f1 = m.add_frame(1, p, &[det(1, 0.5, 0.0, 0.0)], None);
+    let mut mem = SnapshotMemory::new();
+    // 2 was detected once: only 1 has a snapshot, on the frame with more detections.
+    assert_eq!(layout(&mem.update(&m, here(), &cfg)), vec![(f0, ids(&[1]))]);
+    assert_eq!(layout(&cluster_snapshots(&m, &cfg)), vec![(f0, ids(&[1]))]);
+    assert_eq!(
+        layout(&SnapshotMemory::new().update(&m, here(), &SnapshotConfig::default())),
+        vec![(f0, ids(&[1, 2]))]
+    );
+    // Seen again, 2 joins the snapshot of a frame that saw it.
+    let f2 = m.add_frame(2, p, &[det(2, 0.5, 0.5, 0.0)], None);
+    let snaps = mem.update(&m, here(), &cfg);
+    check_invariants(&m, &snaps, 2).unwrap();
+    assert_eq!(layout(&snaps), vec![(f0, ids(&[1, 2]))]);
+    assert!(f1 < f2);
+}
+
+/// `frame_confidence = "group"` (3D-Mem's `select_frame`): between two frames with as many
+/// detections, the one that saw the group's objects with more confidence wins, however sure it
+/// was of the rest. By default the summed confidence of all detections decides.
+#[test]
+fn frames_are_ranked_by_the_confidence_of_the_group_when_asked() {
+    let p = Pose::identity();
+    let mut m = ObjectMemory::new(0.05);
+    let f0 = m.add_frame(0, p, &[det(5, 0.9, 10.0, 0.0)], None);
+    let f1 = m.add_frame(1, p, &[det(1, 0.9, 0.0, 0.0), det(5, 0.1, 10.0, 0.0)], None);
+    let f2 = m.add_frame(2, p, &[det(1, 0.3, 0.0, 0.0), det(5, 0.9, 10.0, 0.0)], None);
+    let group = ids(&[1]);
+    let pick = |how| best_frame(&m, &[f1, f2], &group, how, |_| false).map(|f| f.id);
+    assert_eq!(pick(FrameConfidence::All), Some(f2));
+    assert_eq!(pick(FrameConfidence::Group), Some(f1));
+    // Through an update: 5 stays on f0 (kept), 1 is clustered alone.
+    let run = |how| {
+        let cfg = SnapshotConfig {
+            frame_confidence: how,
+            ..SnapshotConfig::default()
+        };
+        let mut m0 = ObjectMemory::new(0.05);
+        m0.add_frame(0, p, &[det(5, 0.9, 10.0, 0.0)], None);
+        let mut mem = SnapshotMemory::new();
+        mem.update(&m0, here(), &cfg);
+        layout(&mem.update(&m, here(), &cfg))
+    };
+    assert_eq!(
+        run(FrameConfidence::All),
+        vec![(f0, ids(&[5])), (f2, ids(&[1]))]
+    );
+    assert_eq!(
+        run(FrameConfidence::Group),
+        vec![(f0, ids(&[5])), (f1, ids(&[1]))]
+    );
 }
 
 #[test]
@@ -281,15 +457,20 @@ proptest! {
         prop_assert_eq!(seen.len(), m.objects().len());
     }
 
-    /// Random frame sequences, snapshots updated after every frame (and, in a second memory,
-    /// only at random step ends): the invariants hold after every update, kept snapshots
-    /// keep their frame and objects, and a twin fed the same sequence agrees.
+    /// Random frame sequences and agent positions, snapshots updated after every frame (and, in
+    /// a second memory, only at random step ends), with the defaults or the reference code's
+    /// settings (any `min_detections`): the invariants hold after every update, kept snapshots
+    /// (with `recluster_touched`: those with no object near the agent) keep their frame and
+    /// objects, and a twin fed the same sequence agrees.
     #[test]
     fn incremental_snapshots_keep_their_invariants(frames in prop::collection::vec(
         prop::collection::vec((1u32..30, 0.1f32..1.0), 0..8), 1..24),
         ends in prop::collection::vec(any::<bool>(), 24),
-        xs in prop::collection::vec((-10f32..10.0, -10f32..10.0), 30)) {
-        let cfg = SnapshotConfig::default();
+        xs in prop::collection::vec((-10f32..10.0, -10f32..10.0), 30),
+        agents in prop::collection::vec((-10f32..10.0, -10f32..10.0), 24),
+        as_reference in any::<bool>(),
+        min_detections in 1u32..4) {
+        let cfg = if as_reference { reference(min_detections) } else { SnapshotConfig::default() };
         let (mut m, mut twin_m) = (ObjectMemory::new(0.05), ObjectMemory::new(0.05));
         let (mut each, mut twin) = (SnapshotMemory::new(), SnapshotMemory::new());
         let mut per_step = SnapshotMemory::new();
@@ -300,18 +481,27 @@ proptest! {
             }).collect();
             m.add_frame(step as u32, Pose::identity(), &dets, None);
             twin_m.add_frame(step as u32, Pose::identity(), &dets, None);
+            let agent = Point3::new(agents[step].0, 0.0, agents[step].1);
+            let near = |o: &InstanceId| {
+                let c = m.objects()[o].center();
+                (c.x - agent.x).powi(2) + (c.z - agent.z).powi(2)
+                    < cfg.touched_radius_m * cfg.touched_radius_m
+            };
             let before = layout(each.snapshots());
-            let snaps = each.update(&m, &cfg);
-            check_invariants(&m, &snaps)?;
-            prop_assert_eq!(layout(&snaps), layout(&twin.update(&twin_m, &cfg)));
+            let snaps = each.update(&m, agent, &cfg);
+            check_invariants(&m, &snaps, cfg.min_detections)?;
+            prop_assert_eq!(layout(&snaps), layout(&twin.update(&twin_m, agent, &cfg)));
             let now = layout(&snaps);
             for (frame, objs) in &before {
+                if cfg.recluster_touched && objs.iter().any(near) {
+                    continue;
+                }
                 let kept = now.iter().find(|(f, _)| f == frame);
                 prop_assert!(kept.is_some_and(|(_, o)| objs.iter().all(|i| o.contains(i))),
                     "snapshot on {:?} lost objects", frame);
             }
             if ends[step] || step + 1 == frames.len() {
-                check_invariants(&m, &per_step.update(&m, &cfg))?;
+                check_invariants(&m, &per_step.update(&m, agent, &cfg), cfg.min_detections)?;
             }
         }
     }

@@ -221,7 +221,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     let occ = st.map.occupancy(&agent);
     publish_grid(&st.grids, &occ, st.episode, h.step, &agent)?;
     st.planning = Some(PlanningGrid::build(&occ, &st.cfg.map.planning));
-    let clustered = st.snapshots.update(&st.memory, &st.cfg.map.snapshot);
+    let clustered = st.snapshots.update(&st.memory, agent, &st.cfg.map.snapshot);
     let mut shown_crops: BTreeMap<(FrameId, InstanceId), Arc<Image>> = BTreeMap::new();
     let mut snapshots = Vec::with_capacity(clustered.len());
     for s in clustered {
