@@ -342,6 +342,10 @@ mod tests {
             ("method.graph.policy_value", "\"potential\""),
             ("method.policy.prefilter_on_failure", "\"first-k\""),
             ("method.validator.on_exhausted", "\"stop\""),
+            ("map.snapshot.recluster_touched", "true"),
+            ("map.snapshot.frame_confidence", "\"group\""),
+            // `map.snapshot.min_detections = 1` is stated there too but is the default: 3D-Mem's
+            // evaluation configs set `min_detection: 1`, which keeps every object.
         ]
         .into_iter()
         .map(|(k, v)| (k.to_owned(), v.to_owned()))
