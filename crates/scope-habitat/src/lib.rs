@@ -72,6 +72,7 @@ pub mod client;
 pub mod pool;
 pub mod process;
 pub mod protocol;
+mod resample;
 pub mod world;
 
 pub use client::{

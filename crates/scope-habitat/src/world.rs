@@ -449,18 +449,30 @@ impl World for HabitatWorld {
         out: FrameBuffers<'_>,
     ) -> Result<(), WorldError> {
         out.check(intrinsics)?;
-        if (intrinsics.width, intrinsics.height) != (self.intrinsics.width, self.intrinsics.height)
-        {
-            return Err(WorldError::Bridge {
-                message: format!(
-                    "render of {}x{} asked, but the scene was loaded for {}x{} \
-                     (agent.image_width/height)",
-                    intrinsics.width,
-                    intrinsics.height,
-                    self.intrinsics.width,
-                    self.intrinsics.height
-                ),
-            });
+        if !same_camera(intrinsics, &self.intrinsics) {
+            // Another size or a narrower field of view (frontier snapshots, GOAT image goals):
+            // cut from the sensor's own frame at the same pose.
+            let k = self.intrinsics;
+            let n = k.pixel_count();
+            let (mut rgb, mut depth_m, mut instance) =
+                (vec![0u8; 3 * n], vec![0f32; n], vec![0u32; n]);
+            self.render(
+                world_from_camera,
+                &k,
+                FrameBuffers {
+                    rgb: &mut rgb,
+                    depth_m: &mut depth_m,
+                    instance: &mut instance,
+                },
+            )?;
+            let src = crate::resample::SourceFrame {
+                k: &k,
+                rgb: &rgb,
+                depth_m: &depth_m,
+                instance: &instance,
+            };
+            return crate::resample::resample(&src, intrinsics, out)
+                .map_err(|message| WorldError::Bridge { message });
         }
         let t = world_from_camera.translation.vector;
         let q = world_from_camera.rotation.as_ref().coords; // [x, y, z, w]
@@ -557,6 +569,17 @@ impl World for HabitatWorld {
     fn category_of(&self, id: InstanceId) -> Option<&str> {
         self.categories.get(&id).map(String::as_str)
     }
+}
+
+/// Whether two intrinsics describe the same image (sizes equal, focal lengths and principal
+/// points within 1e-3 pixels: the bridge computes them in Python, the runtime in Rust).
+fn same_camera(a: &PinholeIntrinsics, b: &PinholeIntrinsics) -> bool {
+    let close = |x: f32, y: f32| (x - y).abs() <= 1e-3;
+    (a.width, a.height) == (b.width, b.height)
+        && close(a.fx, b.fx)
+        && close(a.fy, b.fy)
+        && close(a.cx, b.cx)
+        && close(a.cy, b.cy)
 }
 
 /// Walks `points` (a non-empty polyline) from its first point for at most `max_hop_m` metres.
