@@ -250,3 +250,289 @@ fn real_data_goat_bench_and_aeqa_scenes_resolve_to_their_hm3d_paths() {
         "{err}"
     );
 }
+
+/// A generated house with 2 GOAT episodes and 2 A-EQA questions, its dataset in `dir/d` and
+/// its HM3D scene folder in `dir/hm3d`.
+fn generated_hm3d(dir: &Path) -> (PathBuf, PathBuf) {
+    let (d, hm3d) = (dir.join("d"), dir.join("hm3d"));
+    for args in [
+        vec![
+            "episodes",
+            "generate",
+            "--houses",
+            "1",
+            "--seed",
+            "5",
+            "--out",
+            s(&d),
+            "--set",
+            "episodes.goat_episodes_per_house=2",
+            "--set",
+            "episodes.aeqa_questions_per_house=2",
+        ],
+        vec![
+            "scene",
+            "export-hm3d",
+            "--dataset",
+            s(&d),
+            "--out",
+            s(&hm3d),
+        ],
+    ] {
+        let o = scope(&args);
+        assert!(o.status.success(), "{args:?}: {:?}", text(&o));
+    }
+    (d, hm3d)
+}
+
+/// The flags of a quick habitat run (small views, one bridge).
+fn quick(out: &Path, db: &Path) -> Vec<String> {
+    [
+        "--out",
+        s(out),
+        "--db",
+        s(db),
+        "--set",
+        "agent.image_width=96",
+        "--set",
+        "agent.image_height=96",
+    ]
+    .iter()
+    .map(ToString::to_string)
+    .collect()
+}
+
+fn lines(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn goat_and_aeqa_run_through_the_bridge_and_success_is_the_bridges_geodesic() {
+    use scope_core::world::World as _;
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, hm3d) = generated_hm3d(tmp.path());
+    let db = tmp.path().join("s.db");
+    let goat_out = tmp.path().join("goat");
+    let mut args: Vec<String> = [
+        "eval",
+        "--world",
+        "habitat",
+        "--dataset",
+        s(&d),
+        "--scenes",
+        s(&hm3d),
+    ]
+    .iter()
+    .map(ToString::to_string)
+    .collect();
+    args.extend(quick(&goat_out, &db));
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = scope(&refs);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{out}\n{err}");
+    assert!(out.contains("episodes 2 (finished 2, failed 0)"), "{out}");
+    assert!(err.contains("habitat bridges: 1 started"), "{err}");
+    let subs = lines(&goat_out.join("subtasks.jsonl"));
+    assert!(subs.len() >= 2, "{subs:?}");
+
+    // Success was judged by the bridge's path finder: the recorded distance from where each
+    // subtask ended to its goal's view points is the bridge's geodesic, asked again here.
+    let cfg = scope_core::ScopeConfig::default();
+    let specs = scope_runtime::spec::from_dataset(
+        &d,
+        scope_runtime::spec::Benchmark::Goat,
+        &cfg,
+        &mut scope_runtime::spec::EmbeddedScenes::new(&d, &cfg),
+    )
+    .unwrap();
+    let mut spawn = scope_habitat::BridgeSpawn::from_config(
+        &cfg.world.habitat,
+        &format!("scope-test/{}/habitat-e2e", std::process::id()),
+    );
+    spawn.python = python();
+    spawn.env = vec![(
+        "PYTHONPATH".into(),
+        standin().to_string_lossy().into_owned(),
+    )];
+    let bridge = scope_habitat::BridgeProcess::start(&spawn).unwrap();
+    let scan = scope_sim::episodes::hm3d::Hm3dScene::generated(&specs[0].scene);
+    let mut scene = scope_habitat::SceneSpec::new(scan.files(&hm3d).mesh);
+    scene.semantic = scope_habitat::SemanticMode::On;
+    let mut small = cfg.clone();
+    small.agent.image_width = 96;
+    small.agent.image_height = 96;
+    let world = scope_habitat::HabitatWorld::load(
+        scope_habitat::Connection::Owned(Box::new(bridge)),
+        &small,
+        &scene,
+    )
+    .unwrap();
+    for sub in &subs {
+        let e = sub["episode_index"].as_u64().unwrap() as usize;
+        let k = sub["subtask"].as_u64().unwrap() as usize;
+        let end = sub["trajectory"]
+            .as_array()
+            .unwrap()
+            .last()
+            .unwrap()
+            .clone();
+        let p: Vec<f32> = serde_json::from_value(end).unwrap();
+        let d_bridge = world
+            .geodesic_distance(
+                &scope_core::Point3::new(p[0], p[1], p[2]),
+                &specs[e].subtasks[k].view_points,
+            )
+            .unwrap();
+        let recorded = sub["final_distance_m"].as_f64().unwrap() as f32;
+        assert!(
+            (d_bridge - recorded).abs() < 1e-3,
+            "episode {e} subtask {k}: recorded {recorded}, bridge {d_bridge}"
+        );
+        assert_eq!(
+            sub["success"].as_bool(),
+            Some(recorded < cfg.runtime.success_distance_m),
+            "{sub}"
+        );
+    }
+    drop(world);
+
+    // A-EQA: both questions answered, LLM-SPL from the bridge's geodesic to the evidence.
+    let aeqa_out = tmp.path().join("aeqa");
+    let file = d.join("aeqa/aeqa_questions.json");
+    let mut args: Vec<String> = [
+        "eval",
+        "--world",
+        "habitat",
+        "--benchmark",
+        "aeqa",
+        "--dataset",
+        s(&file),
+        "--scenes",
+        s(&hm3d),
+    ]
+    .iter()
+    .map(ToString::to_string)
+    .collect();
+    args.extend(quick(&aeqa_out, &db));
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = scope(&refs);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{out}\n{err}");
+    assert!(out.contains("episodes 2 (finished 2, failed 0)"), "{out}");
+    assert!(out.contains("questions answered: 2 of 2"), "{out}");
+    let qs = lines(&aeqa_out.join("subtasks.jsonl"));
+    assert_eq!(qs.len(), 2);
+    assert!(
+        qs.iter()
+            .any(|q| q["d_gt_m"].as_f64().is_some_and(|d| d > 0.0)),
+        "the evidence of a generated question has a geodesic d_gt: {qs:?}"
+    );
+}
+
+#[test]
+fn a_bridge_killed_mid_episode_fails_only_that_episode_and_is_replaced() {
+    use std::io::BufRead as _;
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, hm3d) = generated_hm3d(tmp.path());
+    let db = tmp.path().join("s.db");
+    let out = tmp.path().join("out");
+    let set = format!("world.habitat.python=\"{}\"", python());
+    let mut args: Vec<String> = [
+        "eval",
+        "--world",
+        "habitat",
+        "--dataset",
+        s(&d),
+        "--scenes",
+        s(&hm3d),
+        "--parallel",
+        "1",
+        "--set",
+        &set,
+    ]
+    .iter()
+    .map(ToString::to_string)
+    .collect();
+    args.extend(quick(&out, &db));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_scope"))
+        .args(&args)
+        .env("PYTHONPATH", standin())
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let scope_pid = child.id();
+    let stderr = child.stderr.take().unwrap();
+    let mut seen = Vec::new();
+    let mut killed = None;
+    for line in std::io::BufReader::new(stderr).lines() {
+        let line = line.unwrap();
+        // The first subtask of episode 0 is done and the episode goes on: kill its bridge.
+        if killed.is_none() && line.starts_with("subtask done: episode 0 subtask 0") {
+            let pid = bridge_of(scope_pid).expect("the bridge process of the run");
+            // SAFETY: kill(2) on the bridge process this test's child started.
+            assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
+            killed = Some(pid);
+        }
+        seen.push(line);
+    }
+    let status = child.wait().unwrap();
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut stdout).unwrap();
+    let err = seen.join("\n");
+    assert!(killed.is_some(), "{err}");
+    assert_eq!(status.code(), Some(1), "{stdout}\n{err}");
+    assert!(
+        stdout.contains("episodes 2 (finished 1, failed 1)"),
+        "{stdout}\n{err}"
+    );
+    let eps = lines(&out.join("episodes.jsonl"));
+    let failed: Vec<String> = eps
+        .iter()
+        .filter(|e| e["status"]["status"] == "failed")
+        .filter_map(|e| e["status"]["reason"].as_str().map(str::to_owned))
+        .collect();
+    assert_eq!(failed.len(), 1, "{eps:?}");
+    assert!(
+        failed[0].contains("bridge") && failed[0].contains("exited"),
+        "the reason names the dead bridge: {}",
+        failed[0]
+    );
+    assert!(
+        err.contains("habitat bridges: 2 started"),
+        "a replacement ran episode 1:\n{err}"
+    );
+    // No bridge outlives the run.
+    assert_eq!(bridge_of(scope_pid), None);
+}
+
+/// The pid of a running bridge started by process `parent` (`--parent-pid parent`), if any.
+fn bridge_of(parent: u32) -> Option<u32> {
+    let needle = format!("--parent-pid\0{parent}\0");
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd);
+        if cmd.contains("scope_habitat") && cmd.contains(&needle) {
+            let zombie = std::fs::read_to_string(e.path().join("status"))
+                .map(|s| {
+                    s.lines()
+                        .any(|l| l.starts_with("State:") && l.contains('Z'))
+                })
+                .unwrap_or(true);
+            if !zombie {
+                return Some(pid);
+            }
+        }
+    }
+    None
+}
