@@ -475,6 +475,15 @@ pub fn run_eval(args: EvalArgs, cfg: ScopeConfig) -> CmdResult<String> {
             super::habitat::check(dataset, scenes, benchmark, &cfg)?;
             return Ok(String::new());
         }
+        // A bridge that cannot start (no habitat_sim, other versions) stops the run before it
+        // is created, not once per episode.
+        let line = super::habitat::preflight(&cfg).map_err(|e| {
+            bad_input(anyhow::anyhow!(
+                "{e}\n(world.habitat.python names the interpreter; `scope eval --world habitat \
+                 --check` checks the dataset's scene files as well)"
+            ))
+        })?;
+        eprintln!("{line}");
     } else if args.check || args.scenes.is_some() {
         return Err(bad_input(anyhow::anyhow!(
             "--check and --scenes belong to --world habitat"

@@ -181,6 +181,40 @@ pub fn episodes(
     })
 }
 
+/// Starts one bridge with `[world.habitat]`'s interpreter, does the `hello` handshake (protocol,
+/// iceoryx2 and habitat-sim versions, header types) and stops it: what every episode's bridge
+/// will meet, found before the run rather than once per episode. Returns a line naming the
+/// versions.
+///
+/// # Errors
+/// Why the bridge cannot serve (a missing `habitat_sim` naming the interpreter, a version
+/// mismatch, a failed start with its exit code and stderr).
+pub fn preflight(cfg: &ScopeConfig) -> Result<String, String> {
+    let spawn = BridgeSpawn::from_config(
+        &cfg.world.habitat,
+        &format!("scope/preflight-{}", std::process::id()),
+    );
+    let p = BridgeProcess::start(&spawn)
+        .map_err(|e| format!("the bridge ({}) cannot start: {e}", spawn.python))?;
+    let h = p.hello();
+    let line = format!(
+        "bridge: {} runs scope_habitat with habitat_sim {}{}, iceoryx2 {}, protocol {}",
+        spawn.python,
+        h.habitat_sim,
+        if h.standin {
+            " (the tests' stand-in)"
+        } else {
+            ""
+        },
+        h.iceoryx2,
+        h.protocol
+    );
+    if let Err(e) = p.stop() {
+        tracing::warn!(error = %e, "stopping the preflight bridge");
+    }
+    Ok(line)
+}
+
 /// `scope eval --world habitat --check`: resolves every scene of `dataset` under `scenes`,
 /// names each missing file, starts one bridge for its imports and versions, and prints the
 /// plan.
@@ -245,32 +279,11 @@ pub fn check(dataset: &Path, scenes: &Path, benchmark: Benchmark, cfg: &ScopeCon
             missing.len()
         ));
     }
-    let spawn = BridgeSpawn::from_config(
-        &cfg.world.habitat,
-        &format!("scope/check-{}", std::process::id()),
-    );
-    match BridgeProcess::start(&spawn) {
-        Ok(p) => {
-            let h = p.hello();
-            println!(
-                "bridge: {} runs scope_habitat with habitat_sim {}{}, iceoryx2 {}, protocol {}",
-                spawn.python,
-                h.habitat_sim,
-                if h.standin {
-                    " (the tests' stand-in)"
-                } else {
-                    ""
-                },
-                h.iceoryx2,
-                h.protocol
-            );
-            if let Err(e) = p.stop() {
-                tracing::warn!(error = %e, "stopping the check bridge");
-            }
-        }
+    match preflight(cfg) {
+        Ok(line) => println!("{line}"),
         Err(e) => {
-            println!("bridge: {} cannot serve: {e}", spawn.python);
-            problems.push(format!("the bridge ({}) cannot start: {e}", spawn.python));
+            println!("bridge: cannot serve: {e}");
+            problems.push(e);
         }
     }
     if problems.is_empty() {
