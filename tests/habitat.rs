@@ -542,13 +542,29 @@ fn a_missing_habitat_sim_stops_the_run_before_it_starts() {
     let tmp = tempfile::tempdir().unwrap();
     let data = write_fixture(&tmp.path().join("data")).unwrap();
     let scenes = tmp.path().join("hm3d");
-    touch(&scenes, &format!("00802-{FIXTURE_SCENE_A}"), FIXTURE_SCENE_A, &ALL);
-    touch(&scenes, &format!("00843-{FIXTURE_SCENE_B}"), FIXTURE_SCENE_B, &ALL);
+    touch(
+        &scenes,
+        &format!("00802-{FIXTURE_SCENE_A}"),
+        FIXTURE_SCENE_A,
+        &ALL,
+    );
+    touch(
+        &scenes,
+        &format!("00843-{FIXTURE_SCENE_B}"),
+        FIXTURE_SCENE_B,
+        &ALL,
+    );
     let db = tmp.path().join("s.db");
     let set = format!("world.habitat.python=\"{}\"", python());
     // No stand-in on the path: this interpreter has scope_habitat but no habitat_sim.
     let o = Command::new(env!("CARGO_BIN_EXE_scope"))
-        .args(["eval", "--world", "habitat", "--dataset", s(&data.goat_split())])
+        .args([
+            "eval",
+            "--world",
+            "habitat",
+            "--dataset",
+            s(&data.goat_split()),
+        ])
         .args(["--scenes", s(&scenes), "--db", s(&db), "--set", &set])
         .args(["--out", s(&tmp.path().join("out"))])
         .env("PYTHONPATH", "")
