@@ -285,6 +285,28 @@ fn generated_hm3d(dir: &Path) -> (PathBuf, PathBuf) {
     (d, hm3d)
 }
 
+/// Runs `scope eval --world habitat <args> <quick flags>` and expects it to record `episodes`
+/// episodes, all finished; returns stdout and stderr.
+fn habitat_eval(args: &[&str], out: &Path, db: &Path, episodes: usize) -> (String, String) {
+    let mut all: Vec<String> = ["eval", "--world", "habitat"]
+        .iter()
+        .chain(args)
+        .map(ToString::to_string)
+        .collect();
+    all.extend(quick(out, db));
+    let refs: Vec<&str> = all.iter().map(String::as_str).collect();
+    let o = scope(&refs);
+    let (stdout, stderr) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains(&format!(
+            "episodes {episodes} (finished {episodes}, failed 0)"
+        )),
+        "{stdout}"
+    );
+    (stdout, stderr)
+}
+
 /// The flags of a quick habitat run (small views, one bridge).
 fn quick(out: &Path, db: &Path) -> Vec<String> {
     [
@@ -317,24 +339,12 @@ fn goat_and_aeqa_run_through_the_bridge_and_success_is_the_bridges_geodesic() {
     let (d, hm3d) = generated_hm3d(tmp.path());
     let db = tmp.path().join("s.db");
     let goat_out = tmp.path().join("goat");
-    let mut args: Vec<String> = [
-        "eval",
-        "--world",
-        "habitat",
-        "--dataset",
-        s(&d),
-        "--scenes",
-        s(&hm3d),
-    ]
-    .iter()
-    .map(ToString::to_string)
-    .collect();
-    args.extend(quick(&goat_out, &db));
-    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let o = scope(&refs);
-    let (out, err) = text(&o);
-    assert_eq!(o.status.code(), Some(0), "{out}\n{err}");
-    assert!(out.contains("episodes 2 (finished 2, failed 0)"), "{out}");
+    let (_, err) = habitat_eval(
+        &["--dataset", s(&d), "--scenes", s(&hm3d)],
+        &goat_out,
+        &db,
+        2,
+    );
     assert!(err.contains("habitat bridges: 1 started"), "{err}");
     let subs = lines(&goat_out.join("subtasks.jsonl"));
     assert!(subs.len() >= 2, "{subs:?}");
@@ -403,26 +413,19 @@ fn goat_and_aeqa_run_through_the_bridge_and_success_is_the_bridges_geodesic() {
     // A-EQA: both questions answered, LLM-SPL from the bridge's geodesic to the evidence.
     let aeqa_out = tmp.path().join("aeqa");
     let file = d.join("aeqa/aeqa_questions.json");
-    let mut args: Vec<String> = [
-        "eval",
-        "--world",
-        "habitat",
-        "--benchmark",
-        "aeqa",
-        "--dataset",
-        s(&file),
-        "--scenes",
-        s(&hm3d),
-    ]
-    .iter()
-    .map(ToString::to_string)
-    .collect();
-    args.extend(quick(&aeqa_out, &db));
-    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let o = scope(&refs);
-    let (out, err) = text(&o);
-    assert_eq!(o.status.code(), Some(0), "{out}\n{err}");
-    assert!(out.contains("episodes 2 (finished 2, failed 0)"), "{out}");
+    let (out, _) = habitat_eval(
+        &[
+            "--benchmark",
+            "aeqa",
+            "--dataset",
+            s(&file),
+            "--scenes",
+            s(&hm3d),
+        ],
+        &aeqa_out,
+        &db,
+        2,
+    );
     assert!(out.contains("questions answered: 2 of 2"), "{out}");
     let qs = lines(&aeqa_out.join("subtasks.jsonl"));
     assert_eq!(qs.len(), 2);

@@ -133,19 +133,7 @@ impl BridgePool {
                 }
                 Plan::Start(n) => {
                     drop(st);
-                    let loaded = self.start(n, spec);
-                    st = self.lock();
-                    return match loaded {
-                        Ok(w) => {
-                            st.leased.push(Arc::clone(&w));
-                            Ok(w)
-                        }
-                        Err(e) => {
-                            st.live -= 1;
-                            self.freed.notify_all();
-                            Err(e)
-                        }
-                    };
+                    return self.lend(self.start(n, spec));
                 }
                 Plan::Reload(w) => {
                     drop(st);
@@ -154,21 +142,9 @@ impl BridgePool {
                             message: "an idle bridge was still in use".to_owned(),
                         })
                         .and_then(HabitatWorld::into_connection)
-                        .and_then(|conn| HabitatWorld::load(conn, &self.cfg, spec));
-                    st = self.lock();
-                    return match loaded {
-                        Ok(w) => {
-                            let w = Arc::new(w);
-                            st.leased.push(Arc::clone(&w));
-                            Ok(w)
-                        }
-                        Err(e) => {
-                            // The bridge went with its connection; a new one may start.
-                            st.live -= 1;
-                            self.freed.notify_all();
-                            Err(e)
-                        }
-                    };
+                        .and_then(|conn| HabitatWorld::load(conn, &self.cfg, spec))
+                        .map(Arc::new);
+                    return self.lend(loaded);
                 }
                 Plan::Wait => {
                     st = self
@@ -177,6 +153,26 @@ impl BridgePool {
                         .map(|(g, _)| g)
                         .unwrap_or_else(|e| e.into_inner().0);
                 }
+            }
+        }
+    }
+
+    /// Records a world started or reloaded outside the lock as lent; a failure gives its place
+    /// in the pool back (the bridge went with its connection; a new one may start).
+    fn lend(
+        &self,
+        loaded: Result<Arc<HabitatWorld>, WorldError>,
+    ) -> Result<Arc<HabitatWorld>, WorldError> {
+        let mut st = self.lock();
+        match loaded {
+            Ok(w) => {
+                st.leased.push(Arc::clone(&w));
+                Ok(w)
+            }
+            Err(e) => {
+                st.live -= 1;
+                self.freed.notify_all();
+                Err(e)
             }
         }
     }
