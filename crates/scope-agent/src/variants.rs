@@ -344,6 +344,9 @@ mod tests {
             ("method.validator.on_exhausted", "\"stop\""),
             ("map.snapshot.recluster_touched", "true"),
             ("map.snapshot.frame_confidence", "\"group\""),
+            ("map.snapshot.prefer_kept_frames", "false"),
+            ("map.detection.distance_from", "\"agent-xz\""),
+            ("map.detection.cleanup_every_frames", "12"),
             // `map.snapshot.min_detections = 1` is stated there too but is the default: 3D-Mem's
             // evaluation configs set `min_detection: 1`, which keeps every object.
         ]

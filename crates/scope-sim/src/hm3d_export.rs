@@ -44,13 +44,13 @@
 //! without a scene dataset config, habitat-sim treats a `.glb` stage as y-up, which is what
 //! this is.
 
+use crate::episodes::hm3d::{Hm3dFiles, Hm3dScene};
 use crate::gltf_io::{self, GltfError};
 use crate::nav::{NavError, NavGrid};
 use crate::scene::SceneSpec;
 use scope_core::config::ScopeConfig;
 use scope_core::ids::{InstanceId, SceneId};
 use std::fmt::Write as _;
-use crate::episodes::hm3d::{Hm3dFiles, Hm3dScene};
 use std::path::Path;
 
 /// The first line of `ID.semantic.txt` (habitat-sim looks for it in the first line).

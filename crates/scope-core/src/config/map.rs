@@ -153,13 +153,46 @@ pub struct DetectionConfig {
     pub similar_categories: Vec<Vec<String>>,
     /// Categories never detected (structure and floor coverings).
     pub background_classes: Vec<String>,
-    /// Detections whose back-projected centre is farther than this from the camera are dropped
-    /// (metres; 3.5).
+    /// Detections whose back-projected centre is farther than this are dropped (metres; 3.5),
+    /// measured as `distance_from` says.
     pub max_distance_m: f32,
+    /// How `max_distance_m` is measured: from the `"camera"` in 3D (default) or top-down from
+    /// the agent, `"agent-xz"` (the reference code, `filter_gobs_with_distance`; set in
+    /// `config/reference.toml`).
+    pub distance_from: DistanceFrom,
     /// Most mask pixels back-projected per detection (pixels; an even pixel stride is used).
     pub max_points_per_detection: u32,
     /// Merged object points are kept on a grid of this side (metres).
     pub point_grid_m: f32,
+    /// Object pruning (the reference code's `periodic_cleanup_objects` → `filter_objects`):
+    /// after every frame whose running index `i` (0-based, in the episode) has
+    /// `(i + 1) % cleanup_every_frames == 0`, objects whose top-down centre lies farther than
+    /// `cleanup_distance_m` from the agent and that were detected in fewer than
+    /// `cleanup_min_detections` frames or hold fewer than `cleanup_min_points` merged points are
+    /// forgotten (frames, snapshots). 0 (default) never prunes; `config/reference.toml` sets
+    /// the reference's 12 (`filter_interval`).
+    pub cleanup_every_frames: u32,
+    /// Only objects whose top-down centre lies farther than this from the agent are pruned
+    /// (metres, habitat x–z; the reference's `obj_include_dist`, 3.5).
+    pub cleanup_distance_m: f32,
+    /// Far objects detected in fewer frames than this are pruned (frames; the reference's
+    /// `obj_min_detections`, 2).
+    pub cleanup_min_detections: u32,
+    /// Far objects with fewer merged points (cells of `point_grid_m`) than this are pruned
+    /// (points; the reference's `obj_min_points`, 0 = no point criterion).
+    pub cleanup_min_points: u32,
+}
+
+/// How a detection's distance is measured for `map.detection.max_distance_m` (METHOD.md §5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DistanceFrom {
+    /// The 3D distance from the camera to the detection's centre (ours; default).
+    Camera,
+    /// The top-down (x–z) distance from the agent, whose x–z are the camera's (the reference
+    /// code, `filter_gobs_with_distance` in `src/scene_goatbench.py` / `scene_aeqa.py`).
+    #[serde(alias = "agent_xz")]
+    AgentXz,
 }
 
 impl Default for DetectionConfig {
@@ -191,8 +224,13 @@ impl Default for DetectionConfig {
                 .map(|s| (*s).to_owned())
                 .collect(),
             max_distance_m: 3.5,
+            distance_from: DistanceFrom::Camera,
             max_points_per_detection: 512,
             point_grid_m: 0.05,
+            cleanup_every_frames: 0,
+            cleanup_distance_m: 3.5,
+            cleanup_min_detections: 2,
+            cleanup_min_points: 0,
         }
     }
 }
@@ -237,6 +275,12 @@ pub struct SnapshotConfig {
     /// evaluation configs (`cfg/eval_goatbench.yaml`, `cfg/eval_aeqa.yaml`), so
     /// `config/reference.toml` states 1 as well.
     pub min_detections: u32,
+    /// With `incremental`: a group prefers a frame that backs a snapshot kept from an earlier
+    /// update as well as one made earlier in this update (default `true`). `false` (the
+    /// reference code's `SceneHierarchicalClustering.select_frame`, set in
+    /// `config/reference.toml`): only frames picked earlier in this update are preferred. Either
+    /// way a group placed on a kept snapshot's frame joins that snapshot.
+    pub prefer_kept_frames: bool,
     /// Among candidate frames with as many detections, the higher summed confidence wins: of
     /// `"all"` of the frame's detections (default) or of the `"group"`'s objects only (the
     /// reference code, set in `config/reference.toml`).
@@ -261,6 +305,7 @@ impl Default for SnapshotConfig {
             recluster_touched: false,
             touched_radius_m: 4.0,
             min_detections: 1,
+            prefer_kept_frames: true,
             frame_confidence: FrameConfidence::All,
             object_crops: true,
             crop_padding: 0.15,
@@ -421,6 +466,18 @@ impl MapConfig {
             "must be at least 1",
         )?;
         positive("map.detection.point_grid_m", d.point_grid_m)?;
+        check(
+            "map.detection.cleanup_distance_m",
+            d.cleanup_distance_m,
+            d.cleanup_distance_m.is_finite() && d.cleanup_distance_m >= 0.0,
+            "must be a finite number >= 0",
+        )?;
+        check(
+            "map.detection.cleanup_min_detections",
+            d.cleanup_min_detections,
+            d.cleanup_min_detections >= 1,
+            "must be at least 1 (1 prunes no object by detections)",
+        )?;
         let s = &self.snapshot;
         check(
             "map.snapshot.image_size",

@@ -30,7 +30,8 @@ mod world;
 
 pub use layers::load_layers;
 pub use map::{
-    DetectionConfig, FrameConfidence, FrontierConfig, MapConfig, PlanningConfig, SnapshotConfig,
+    DetectionConfig, DistanceFrom, FrameConfidence, FrontierConfig, MapConfig, PlanningConfig,
+    SnapshotConfig,
 };
 pub use method::{
     ExplorationKind, GraphConfig, MethodConfig, OnExhausted, PolicyConfig, PolicyValue,

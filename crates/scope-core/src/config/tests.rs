@@ -174,6 +174,53 @@ fn bad_snapshot_values_are_named() {
     assert_eq!((s.min_detections, s.recluster_touched), (2, true));
 }
 
+/// Issue 14: the pruning, frame-preference and distance switches are checked and named.
+#[test]
+fn bad_cleanup_and_distance_values_are_named() {
+    for set in [
+        "map.detection.cleanup_distance_m=-0.5",
+        "map.detection.cleanup_distance_m=inf",
+        "map.detection.cleanup_min_detections=0",
+        "map.detection.cleanup_every_frames=-1",
+        "map.detection.cleanup_min_points=\"many\"",
+        "map.detection.distance_from=\"floor\"",
+        "map.snapshot.prefer_kept_frames=2",
+    ] {
+        let err = ScopeConfig::load(None, &[set.into()])
+            .unwrap_err()
+            .to_string();
+        let key = set.split('=').next().unwrap();
+        let field = key.rsplit('.').next().unwrap();
+        assert!(err.contains(field), "{set}: {err}");
+    }
+    let cfg = ScopeConfig::load(
+        None,
+        &[
+            "map.detection.cleanup_every_frames=12".into(),
+            "map.detection.distance_from=\"agent-xz\"".into(),
+            "map.snapshot.prefer_kept_frames=false".into(),
+        ],
+    )
+    .unwrap();
+    let d = &cfg.map.detection;
+    assert_eq!(d.cleanup_every_frames, 12);
+    assert_eq!(d.distance_from, DistanceFrom::AgentXz);
+    assert!(!cfg.map.snapshot.prefer_kept_frames);
+    let alias =
+        ScopeConfig::load(None, &["map.detection.distance_from=\"agent_xz\"".into()]).unwrap();
+    assert_eq!(alias.map.detection.distance_from, DistanceFrom::AgentXz);
+    let d = DetectionConfig::default();
+    assert_eq!(
+        (
+            d.cleanup_every_frames,
+            d.distance_from,
+            SnapshotConfig::default().prefer_kept_frames
+        ),
+        (0, DistanceFrom::Camera, true),
+        "the defaults keep the earlier behaviour"
+    );
+}
+
 #[test]
 fn bad_habitat_values_are_named() {
     for set in [
