@@ -13,15 +13,19 @@
 //!   `confusion_prob`;
 //! - the detection's confidence is `1 − p_miss(a)` (larger masks are surer);
 //! - masks are back-projected to 3D (at most `max_points_per_detection` pixels, on an even pixel
-//!   stride), and a detection whose centre is farther than `max_distance_m` (3.5 m) from the
-//!   camera is dropped.
+//!   stride), and a detection whose centre is farther than `max_distance_m` (3.5 m) is
+//!   dropped: 3D from the camera (`distance_from = "camera"`, the default) or top-down (x–z)
+//!   from the agent, whose x–z are the camera's (`"agent-xz"`, the reference code's
+//!   `filter_gobs_with_distance`). The top-down distance is never the larger, so `"agent-xz"`
+//!   keeps every detection `"camera"` keeps, and also those within reach horizontally that lie
+//!   far above or below the camera.
 //!
 //! Random draws come from the caller's seeded RNG, in increasing instance-id order, so a run is
 //! reproducible.
 
 use crate::error::MapError;
 use rand::Rng;
-use scope_core::config::DetectionConfig;
+use scope_core::config::{DetectionConfig, DistanceFrom};
 use scope_core::{InstanceId, PinholeIntrinsics, Point3, Pose};
 use std::collections::{BTreeMap, HashMap, HashSet};
 
@@ -209,8 +213,13 @@ impl Detector {
             let center = Point3::from(
                 points.iter().map(|p| p.coords).sum::<scope_core::Vec3>() / points.len() as f32,
             );
-            let distance_m = (center.coords - world_from_camera.translation.vector).norm();
-            if distance_m > self.cfg.max_distance_m {
+            let eye = world_from_camera.translation.vector;
+            let distance_m = (center.coords - eye).norm();
+            let measured_m = match self.cfg.distance_from {
+                DistanceFrom::Camera => distance_m,
+                DistanceFrom::AgentXz => (center.x - eye.x).hypot(center.z - eye.z),
+            };
+            if measured_m > self.cfg.max_distance_m {
                 continue;
             }
             let category = self.maybe_confuse(cat, rng);
@@ -379,6 +388,47 @@ mod tests {
                 .iter()
                 .all(|l| ["chair", "armchair", "office_chair"].contains(&l.as_str()))
         );
+    }
+
+    /// Issue 14: `distance_from = "agent-xz"` (3D-Mem's `filter_gobs_with_distance`) measures
+    /// top-down from the agent. A chair low in the image, 2 m ahead and ~1.6 m below the camera,
+    /// lies ~2.55 m from the camera but 2 m from the agent top-down: with a 2.3 m limit the
+    /// camera distance drops it, the top-down one keeps it.
+    #[test]
+    fn the_distance_limit_is_measured_from_the_camera_or_top_down_from_the_agent() {
+        let k = PinholeIntrinsics::from_hfov(100, 100, 90.0).unwrap();
+        let mut inst = vec![0u32; 10_000];
+        let mut depth = vec![0.0f32; 10_000];
+        for v in 80..100u32 {
+            for u in 40..60u32 {
+                let i = (v * 100 + u) as usize;
+                inst[i] = 5;
+                depth[i] = 2.0;
+            }
+        }
+        let pose = camera_pose(&Point3::origin(), 0.0, 1.5, 0.0);
+        let run = |from| {
+            let cfg = DetectionConfig {
+                miss_prob_at_min: 0.0,
+                confusion_prob: 0.0,
+                max_distance_m: 2.3,
+                distance_from: from,
+                ..DetectionConfig::default()
+            };
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            Detector::new(&cfg)
+                .detect(&inst, &depth, &k, &pose, &lookup(), &mut rng)
+                .unwrap()
+        };
+        assert!(run(DistanceFrom::Camera).is_empty());
+        let kept = run(DistanceFrom::AgentXz);
+        assert_eq!(kept.len(), 1, "{kept:?}");
+        let chair = &kept[0];
+        let eye = pose.translation.vector;
+        let top_down = (chair.center.x - eye.x).hypot(chair.center.z - eye.z);
+        assert!((top_down - 2.0).abs() < 0.05, "{top_down}");
+        // `distance_m` stays the distance from the camera.
+        assert!(chair.distance_m > 2.4, "{}", chair.distance_m);
     }
 
     #[test]
