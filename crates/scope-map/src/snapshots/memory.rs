@@ -95,9 +95,17 @@ impl SnapshotMemory {
             .collect();
         let clustered = pool.len();
         let mut joined = 0usize;
+        // A frame backs a kept snapshot when its index is below `kept`; without
+        // `prefer_kept_frames` (the reference code) only frames of snapshots made in this call
+        // are preferred, but a group landing on a kept snapshot's frame still joins it.
+        let preferred = |by_frame: &BTreeMap<FrameId, usize>, f: FrameId| {
+            by_frame
+                .get(&f)
+                .is_some_and(|&i| cfg.prefer_kept_frames || i >= kept)
+        };
         bisect(memory, pool, cfg, |group, frames| {
             let Some(frame) = best_frame(memory, frames, &group, cfg.frame_confidence, |f| {
-                by_frame.contains_key(&f)
+                preferred(&by_frame, f)
             }) else {
                 return;
             };

@@ -19,8 +19,9 @@
 //!   the neighbourhood of the agent is clustered afresh on every update. Only the objects in no
 //!   kept snapshot — new ones and those of dissolved snapshots — are clustered, starting from
 //!   one group of them all. A group is placed on a frame that already backs a snapshot (kept, or made
-//!   earlier in this call) when one of its candidate frames does, the best ranked of those;
-//!   otherwise on the best ranked candidate. A group placed on a frame that backs a snapshot
+//!   earlier in this call; with `map.snapshot.prefer_kept_frames = false`, the reference code's
+//!   `select_frame`, only made earlier in this call) when one of its candidate frames does, the
+//!   best ranked of those; otherwise on the best ranked candidate. A group placed on a frame that backs a snapshot
 //!   joins that snapshot (union of objects), so no two snapshots ever share a frame. Kept
 //!   snapshots come first, in their previous order, then new ones in the order they were made.
 //! - [`cluster_snapshots`] (`incremental = false`) clusters every object from scratch on every

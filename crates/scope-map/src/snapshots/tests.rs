@@ -80,6 +80,7 @@ fn reference(min_detections: u32) -> SnapshotConfig {
     SnapshotConfig {
         recluster_touched: true,
         min_detections,
+        prefer_kept_frames: false,
         frame_confidence: FrameConfidence::Group,
         ..SnapshotConfig::default()
     }
@@ -410,6 +411,52 @@ fn frames_are_ranked_by_the_confidence_of_the_group_when_asked() {
         run(FrameConfidence::Group),
         vec![(f0, ids(&[5])), (f1, ids(&[1]))]
     );
+}
+
+/// Issue 14: `prefer_kept_frames = false` (3D-Mem's `select_frame`, which prefers only the
+/// frames picked earlier in the same `fit`). Object 3, new in the second update, was seen by f0
+/// (which backs the kept snapshot of 1) and by f1 (more detections). By default it joins the
+/// kept snapshot on f0; with the reference's preference it goes to the better ranked f1. When
+/// the best ranked frame is the kept one, it joins that snapshot either way (no two snapshots
+/// on one frame).
+#[test]
+fn a_group_prefers_kept_frames_only_when_asked() {
+    let p = Pose::identity();
+    let run = |prefer_kept_frames: bool, f1_dets: &[u32]| {
+        let cfg = SnapshotConfig {
+            min_detections: 2,
+            prefer_kept_frames,
+            ..SnapshotConfig::default()
+        };
+        let mut m = ObjectMemory::new(0.05);
+        let f0 = m.add_frame(0, p, &[det(1, 0.5, 0.0, 0.0), det(3, 0.5, 0.5, 0.0)], None);
+        let fa = m.add_frame(0, p, &[det(1, 0.5, 0.0, 0.0)], None);
+        let mut mem = SnapshotMemory::new();
+        // 3 was detected once: only 1 has a snapshot, on f0 (more detections than fa).
+        assert_eq!(layout(&mem.update(&m, here(), &cfg)), vec![(f0, ids(&[1]))]);
+        let dets: Vec<Detection> = f1_dets
+            .iter()
+            .map(|i| det(*i, 0.5, *i as f32 * 0.5, 0.0))
+            .collect();
+        let f1 = m.add_frame(1, p, &dets, None);
+        let snaps = mem.update(&m, here(), &cfg);
+        check_invariants(&m, &snaps, 2).unwrap();
+        assert!(fa < f1);
+        (layout(&snaps), f0, f1)
+    };
+    let (default, f0, _) = run(true, &[3, 4, 5]);
+    assert_eq!(default, vec![(f0, ids(&[1, 3]))]);
+    let (reference, f0, f1) = run(false, &[3, 4, 5]);
+    assert_eq!(reference, vec![(f0, ids(&[1])), (f1, ids(&[3]))]);
+    // f1 saw 3 alone: f0 ranks first and 3 joins the kept snapshot in both settings.
+    for prefer in [true, false] {
+        let (joined, f0, _) = run(prefer, &[3]);
+        assert_eq!(
+            joined,
+            vec![(f0, ids(&[1, 3]))],
+            "prefer_kept_frames = {prefer}"
+        );
+    }
 }
 
 #[test]
