@@ -1,6 +1,13 @@
 //! The object memory: one memory object per instance, with merged points, class votes and the
 //! frames that saw it (METHOD.md §5).
 //!
+//! With `map.detection.cleanup_every_frames` (the reference code's `periodic_cleanup_objects`
+//! → `filter_objects`), [`ObjectMemory::periodic_cleanup`] prunes, after every N-th frame, the
+//! objects far from the agent that were detected too rarely or hold too few points: they leave
+//! the memory and the detection lists of their frames (a frame left with no detection drops its
+//! image), so no frame refers to them; the caller drops them from its snapshots
+//! ([`crate::SnapshotMemory::forget`]). An instance detected again later is a new object.
+//!
 //! Each observed frame becomes a [`FrameRecord`]: its pose, its detections (instance and
 //! confidence) and, when it detected anything, its image downscaled to the VLM resolution (360²)
 //! — never the full-resolution frame. Detections merge into [`MemoryObject`]s keyed by instance:
@@ -10,6 +17,7 @@
 
 use crate::detection::Detection;
 use image::RgbImage;
+use scope_core::config::DetectionConfig;
 use scope_core::{InstanceId, Point3, Pose};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
@@ -216,6 +224,72 @@ impl ObjectMemory {
         self.frames.get(id.0 as usize)
     }
 
+    /// Whether the pruning runs after `frame` (`map.detection.cleanup_every_frames` = N > 0 and
+    /// `(frame + 1) % N == 0`: after the N-th, 2N-th, ... frame of the episode). The reference
+    /// code's `processing_needed(filter_interval, ...)` counts `cnt_step · total_views + view`
+    /// instead (`docs/fidelity.md`, §5 object pruning).
+    pub fn cleanup_due(frame: FrameId, cfg: &DetectionConfig) -> bool {
+        cfg.cleanup_every_frames > 0 && (frame.0 + 1) % cfg.cleanup_every_frames == 0
+    }
+
+    /// Runs [`ObjectMemory::prune`] when [`ObjectMemory::cleanup_due`] says so after `frame`;
+    /// returns the pruned instances (sorted; empty when it did not run).
+    pub fn periodic_cleanup(
+        &mut self,
+        frame: FrameId,
+        agent: Point3,
+        cfg: &DetectionConfig,
+    ) -> Vec<InstanceId> {
+        if Self::cleanup_due(frame, cfg) {
+            self.prune(agent, cfg)
+        } else {
+            Vec::new()
+        }
+    }
+
+    /// Forgets every object whose top-down centre lies farther than `cfg.cleanup_distance_m`
+    /// from `agent` (habitat frame, metres; x–z only) and that was detected in fewer than
+    /// `cfg.cleanup_min_detections` frames or holds fewer than `cfg.cleanup_min_points` merged
+    /// points (3D-Mem's `filter_objects`); objects at or within that distance stay whatever
+    /// their counts. A pruned object leaves the detection lists of its frames; a frame left
+    /// without detections drops its image. Returns the pruned instances, sorted.
+    pub fn prune(&mut self, agent: Point3, cfg: &DetectionConfig) -> Vec<InstanceId> {
+        let far2 = cfg.cleanup_distance_m * cfg.cleanup_distance_m;
+        let pruned: Vec<InstanceId> = self
+            .objects
+            .values()
+            .filter(|o| {
+                let c = o.center();
+                let d2 = (c.x - agent.x).powi(2) + (c.z - agent.z).powi(2);
+                d2 > far2
+                    && (o.frames.len() < cfg.cleanup_min_detections as usize
+                        || o.point_count() < cfg.cleanup_min_points as usize)
+            })
+            .map(|o| o.instance)
+            .collect();
+        for id in &pruned {
+            let Some(obj) = self.objects.remove(id) else {
+                continue;
+            };
+            for f in obj.frames {
+                if let Some(rec) = self.frames.get_mut(f.0 as usize) {
+                    rec.detections.retain(|d| d.0 != *id);
+                    if rec.detections.is_empty() {
+                        rec.image = None;
+                    }
+                }
+            }
+        }
+        if !pruned.is_empty() {
+            tracing::debug!(
+                pruned = pruned.len(),
+                objects = self.objects.len(),
+                "objects pruned"
+            );
+        }
+        pruned
+    }
+
     /// Bytes held by frame images (for memory reports).
     pub fn image_bytes(&self) -> usize {
         self.frames
@@ -246,6 +320,94 @@ mod tests {
             center: c,
             distance_m: 1.0,
         }
+    }
+
+    /// Issue 14: `cleanup_every_frames` (3D-Mem's `periodic_cleanup_objects` → `filter_objects`,
+    /// every 12 frames). After the 12th frame, far objects detected once (1) or with too few
+    /// points (4: one point, fewer than 2) are pruned and leave their frames; far objects seen twice (2) and near ones (3)
+    /// stay. By default (0) nothing is ever pruned.
+    #[test]
+    fn far_objects_seen_too_rarely_are_pruned_every_nth_frame() {
+        let pose = Pose::identity();
+        let reference = DetectionConfig {
+            cleanup_every_frames: 12,
+            cleanup_min_points: 2,
+            ..DetectionConfig::default()
+        };
+        let mut m = ObjectMemory::new(0.05);
+        let far = [10.0, 0.5, 0.0];
+        let mut tiny = det(4, "cup", 0.9, [0.0, 0.5, 10.0]);
+        tiny.points.truncate(1);
+        let f0 = m.add_frame(
+            0,
+            pose,
+            &[
+                det(1, "lamp", 0.9, far),
+                det(2, "sofa", 0.9, [0.0, 0.5, -10.0]),
+            ],
+            Some(RgbImage::new(4, 4)),
+        );
+        m.add_frame(
+            0,
+            pose,
+            &[det(1, "lamp", 0.9, far)],
+            Some(RgbImage::new(4, 4)),
+        );
+        let mut m1 = ObjectMemory::new(0.05);
+        let g0 = m1.add_frame(
+            0,
+            pose,
+            &[det(1, "lamp", 0.9, far)],
+            Some(RgbImage::new(4, 4)),
+        );
+        let g1 = m1.add_frame(
+            0,
+            pose,
+            &[det(2, "sofa", 0.9, [0.0, 0.5, -10.0]), tiny],
+            Some(RgbImage::new(4, 4)),
+        );
+        m1.add_frame(1, pose, &[det(2, "sofa", 0.9, [0.0, 0.5, -10.0])], None);
+        m1.add_frame(1, pose, &[det(3, "bed", 0.9, [1.0, 0.5, 1.0])], None);
+        let agent = Point3::new(0.0, 0.0, 0.0);
+        let mut due = Vec::new();
+        for i in 4..12u32 {
+            let f = m1.add_frame(2, pose, &[], None);
+            assert_eq!(f, FrameId(i));
+            let pruned = m1.periodic_cleanup(f, agent, &DetectionConfig::default());
+            assert!(pruned.is_empty(), "off by default");
+            let pruned = m1.periodic_cleanup(f, agent, &reference);
+            if !pruned.is_empty() {
+                due.push((f, pruned));
+            }
+        }
+        assert_eq!(due, vec![(FrameId(11), vec![InstanceId(1), InstanceId(4)])]);
+        assert_eq!(
+            m1.objects().keys().copied().collect::<Vec<_>>(),
+            vec![InstanceId(2), InstanceId(3)]
+        );
+        let g0 = m1.frame(g0).unwrap();
+        assert!(g0.detections.is_empty() && g0.image.is_none(), "{g0:?}");
+        let g1 = m1.frame(g1).unwrap();
+        assert!(!g1.saw(InstanceId(4)) && g1.saw(InstanceId(2)) && g1.image.is_some());
+        assert!(
+            m1.frames()
+                .iter()
+                .all(|f| f.detections.iter().all(|d| m1.objects().contains_key(&d.0)))
+        );
+        // Seen again, 1 is a new object of its new frames only.
+        let f = m1.add_frame(3, pose, &[det(1, "lamp", 0.9, far)], None);
+        assert_eq!(m1.objects()[&InstanceId(1)].frames, vec![f]);
+        // The schedule: after the 12th, 24th, ... frame only; never with 0.
+        assert!(!ObjectMemory::cleanup_due(FrameId(10), &reference));
+        assert!(ObjectMemory::cleanup_due(FrameId(23), &reference));
+        assert!(!ObjectMemory::cleanup_due(
+            FrameId(11),
+            &DetectionConfig::default()
+        ));
+        // Standing by 1 (seen twice anyway), the far 2 (seen once) goes and leaves f0.
+        let here = Point3::new(10.0, 0.0, 0.0);
+        assert_eq!(m.prune(here, &reference), vec![InstanceId(2)]);
+        assert_eq!(m.frame(f0).unwrap().detections.len(), 1);
     }
 
     #[test]

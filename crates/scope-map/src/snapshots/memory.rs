@@ -27,6 +27,22 @@ impl SnapshotMemory {
         &self.snapshots
     }
 
+    /// Drops the `pruned` objects (as [`ObjectMemory::prune`] returns them) from every
+    /// snapshot, and snapshots left without objects, so no snapshot refers to an object the
+    /// memory no longer has. The rest stay on their frames (which still saw their remaining
+    /// objects), as in 3D-Mem's `periodic_cleanup_objects`; the next
+    /// [`SnapshotMemory::update`] clusters as usual.
+    pub fn forget(&mut self, pruned: &[InstanceId]) {
+        if pruned.is_empty() {
+            return;
+        }
+        let pruned: BTreeSet<InstanceId> = pruned.iter().copied().collect();
+        for s in &mut self.snapshots {
+            s.objects.retain(|id| !pruned.contains(id));
+        }
+        self.snapshots.retain(|s| !s.objects.is_empty());
+    }
+
     /// Brings the snapshots up to date with `memory` and returns them: with
     /// `cfg.incremental`, keeps the snapshots that still hold and clusters only the objects in
     /// none of them (module doc); without it, clusters everything from scratch

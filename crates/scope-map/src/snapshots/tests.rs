@@ -8,7 +8,7 @@ use image::RgbImage;
 use proptest::prelude::*;
 use proptest::test_runner::TestCaseError;
 use scope_core::InstanceId;
-use scope_core::config::{FrameConfidence, SnapshotConfig};
+use scope_core::config::{DetectionConfig, FrameConfidence, SnapshotConfig};
 use scope_core::{Point3, Pose};
 
 fn det(id: u32, conf: f32, x: f32, z: f32) -> Detection {
@@ -56,7 +56,11 @@ fn check_invariants(
 ) -> Result<(), TestCaseError> {
     let mut objects = std::collections::BTreeSet::new();
     let mut frames = std::collections::BTreeSet::new();
-    let enough = |o: &InstanceId| m.objects()[o].frames.len() >= min_detections as usize;
+    let enough = |o: &InstanceId| {
+        m.objects()
+            .get(o)
+            .is_some_and(|o| o.frames.len() >= min_detections as usize)
+    };
     for s in snaps {
         prop_assert!(frames.insert(s.frame), "two snapshots on {:?}", s.frame);
         let Some(fr) = m.frame(s.frame) else {
@@ -65,6 +69,7 @@ fn check_invariants(
         for o in &s.objects {
             prop_assert!(fr.saw(*o), "{:?} did not see {}", s.frame, o);
             prop_assert!(objects.insert(*o), "{} in two snapshots", o);
+            prop_assert!(m.objects().contains_key(o), "{} is not remembered", o);
             prop_assert!(enough(o), "{} is detected too rarely for a snapshot", o);
         }
     }
@@ -459,6 +464,40 @@ fn a_group_prefers_kept_frames_only_when_asked() {
     }
 }
 
+/// Issue 14: a pruned object (`map.detection.cleanup_every_frames`, 3D-Mem's
+/// `periodic_cleanup_objects`) leaves its snapshot at once ([`SnapshotMemory::forget`]): the
+/// snapshot of 1 and 2 keeps 1 on its frame, the snapshot of 5 alone goes, and the next update
+/// places nothing on a pruned object.
+#[test]
+fn pruned_objects_leave_their_snapshots() {
+    let p = Pose::identity();
+    let cfg = SnapshotConfig::default();
+    let mut m = ObjectMemory::new(0.05);
+    let f0 = m.add_frame(0, p, &[det(1, 0.9, 9.0, 0.0), det(2, 0.9, 9.5, 0.0)], None);
+    m.add_frame(0, p, &[det(1, 0.9, 9.0, 0.0)], None);
+    let f2 = m.add_frame(0, p, &[det(5, 0.9, -9.0, 0.0)], None);
+    let mut mem = SnapshotMemory::new();
+    assert_eq!(
+        layout(&mem.update(&m, here(), &cfg)),
+        vec![(f0, ids(&[1, 2])), (f2, ids(&[5]))]
+    );
+    let pruned = m.prune(here(), &DetectionConfig::default());
+    assert_eq!(pruned, ids(&[2, 5]));
+    mem.forget(&pruned);
+    assert_eq!(layout(mem.snapshots()), vec![(f0, ids(&[1]))]);
+    check_invariants(&m, mem.snapshots(), 1).unwrap();
+    let snaps = mem.update(&m, here(), &cfg);
+    check_invariants(&m, &snaps, 1).unwrap();
+    assert_eq!(layout(&snaps), vec![(f0, ids(&[1]))]);
+    // Without `forget`, the update alone drops the dangling ids as well.
+    let mut m2 = ObjectMemory::new(0.05);
+    m2.add_frame(0, p, &[det(1, 0.9, 9.0, 0.0), det(2, 0.9, 9.5, 0.0)], None);
+    let mut stale = SnapshotMemory::new();
+    stale.update(&m2, here(), &cfg);
+    m2.prune(here(), &DetectionConfig::default());
+    check_invariants(&m2, &stale.update(&m2, here(), &cfg), 1).unwrap();
+}
+
 #[test]
 fn downscale_averages_blocks() {
     // 4 × 4 image, left half black, right half white → 2 × 2: black, white.
@@ -506,9 +545,10 @@ proptest! {
 
     /// Random frame sequences and agent positions, snapshots updated after every frame (and, in
     /// a second memory, only at random step ends), with the defaults or the reference code's
-    /// settings (any `min_detections`): the invariants hold after every update, kept snapshots
-    /// (with `recluster_touched`: those with no object near the agent) keep their frame and
-    /// objects, and a twin fed the same sequence agrees.
+    /// settings (any `min_detections`), with or without object pruning after every frame, every
+    /// 2nd or 3rd (issue 14): the invariants hold after every update, no snapshot or frame refers
+    /// to a pruned object, kept snapshots (with `recluster_touched`: those with no object near
+    /// the agent) keep their frame and objects, and a twin fed the same sequence agrees.
     #[test]
     fn incremental_snapshots_keep_their_invariants(frames in prop::collection::vec(
         prop::collection::vec((1u32..30, 0.1f32..1.0), 0..8), 1..24),
@@ -516,8 +556,17 @@ proptest! {
         xs in prop::collection::vec((-10f32..10.0, -10f32..10.0), 30),
         agents in prop::collection::vec((-10f32..10.0, -10f32..10.0), 24),
         as_reference in any::<bool>(),
-        min_detections in 1u32..4) {
+        min_detections in 1u32..4,
+        prune_every in 0u32..4,
+        prune_beyond_m in 0f32..8.0) {
         let cfg = if as_reference { reference(min_detections) } else { SnapshotConfig::default() };
+        // Pruning (issue 14) after every `prune_every`-th frame (0: never), with the reference's
+        // minimum of 2 detections and a random distance.
+        let cleanup = DetectionConfig {
+            cleanup_every_frames: prune_every,
+            cleanup_distance_m: prune_beyond_m,
+            ..DetectionConfig::default()
+        };
         let (mut m, mut twin_m) = (ObjectMemory::new(0.05), ObjectMemory::new(0.05));
         let (mut each, mut twin) = (SnapshotMemory::new(), SnapshotMemory::new());
         let mut per_step = SnapshotMemory::new();
@@ -526,9 +575,21 @@ proptest! {
                 let (x, z) = xs[*id as usize];
                 det(*id, *c, x, z)
             }).collect();
-            m.add_frame(step as u32, Pose::identity(), &dets, None);
+            let fid = m.add_frame(step as u32, Pose::identity(), &dets, None);
             twin_m.add_frame(step as u32, Pose::identity(), &dets, None);
             let agent = Point3::new(agents[step].0, 0.0, agents[step].1);
+            let pruned = m.periodic_cleanup(fid, agent, &cleanup);
+            prop_assert_eq!(&pruned, &twin_m.periodic_cleanup(fid, agent, &cleanup));
+            for mem in [&mut each, &mut twin, &mut per_step] {
+                mem.forget(&pruned);
+                for s in mem.snapshots() {
+                    prop_assert!(s.objects.iter().all(|o| m.objects().contains_key(o)),
+                        "a pruned object is still in a snapshot");
+                }
+            }
+            prop_assert!(m.frames().iter().all(|f| f.detections.iter()
+                .all(|d| m.objects().get(&d.0).is_some_and(|o| o.frames.contains(&f.id)))),
+                "a frame lists an object the memory does not tie to it");
             let near = |o: &InstanceId| {
                 let c = m.objects()[o].center();
                 (c.x - agent.x).powi(2) + (c.z - agent.z).powi(2)
