@@ -3,9 +3,11 @@
 //! the object memory and its snapshot images, and after a step's last view publishes the
 //! occupancy grid on the grid channel and tells the driver what memory holds. It also answers
 //! planning queries on the agent's own map. Frames are processed strictly in order by one
-//! receive loop; the CPU work runs on the blocking pool. Every frame is processed in an
-//! `actor.perception` span (kind `frame`) under the driver's current step ([`StepSpan`]), every
-//! planning query in one under the span its message carries.
+//! receive loop; the CPU work runs on the blocking pool. With
+//! `map.detection.cleanup_every_frames` the object memory is pruned after every N-th frame
+//! (3D-Mem's `periodic_cleanup_objects`). Every frame is processed in an `actor.perception`
+//! span (kind `frame`) under the driver's current step ([`StepSpan`]), every planning query in
+//! one under the span its message carries.
 
 use crate::actors::{StepSpan, traced_blocking};
 use crate::crops::{CropPlan, cut_crop, plan_crop};
@@ -213,10 +215,24 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         }
     }
     drop(frame);
+    let agent = Point3::new(pose.translation.x, st.map.floor_y(), pose.translation.z);
+    // Object pruning (`map.detection.cleanup_every_frames`; off by default): pruned objects
+    // leave the memory, the snapshots, and the crops and images kept for them.
+    let pruned = st
+        .memory
+        .periodic_cleanup(fid, agent, &st.cfg.map.detection);
+    if !pruned.is_empty() {
+        st.snapshots.forget(&pruned);
+        let gone = |i: &InstanceId| pruned.binary_search(i).is_ok();
+        st.crop_plans.retain(|(_, i), _| !gone(i));
+        st.crops.retain(|(_, i), _| !gone(i));
+        let memory = &st.memory;
+        st.frame_images
+            .retain(|f, _| memory.frame(*f).is_some_and(|r| !r.detections.is_empty()));
+    }
     if !last {
         return Ok(None);
     }
-    let agent = Point3::new(pose.translation.x, st.map.floor_y(), pose.translation.z);
     let occ = st.map.occupancy(&agent);
     publish_grid(&st.grids, &occ, st.episode, h.step, &agent)?;
     st.planning = Some(PlanningGrid::build(&occ, &st.cfg.map.planning));
