@@ -229,7 +229,8 @@ impl ObjectMemory {
     /// code's `processing_needed(filter_interval, ...)` counts `cnt_step · total_views + view`
     /// instead (`docs/fidelity.md`, §5 object pruning).
     pub fn cleanup_due(frame: FrameId, cfg: &DetectionConfig) -> bool {
-        cfg.cleanup_every_frames > 0 && (frame.0 + 1) % cfg.cleanup_every_frames == 0
+        cfg.cleanup_every_frames > 0
+            && (u64::from(frame.0) + 1).is_multiple_of(u64::from(cfg.cleanup_every_frames))
     }
 
     /// Runs [`ObjectMemory::prune`] when [`ObjectMemory::cleanup_due`] says so after `frame`;
