@@ -27,6 +27,22 @@ impl SnapshotMemory {
         &self.snapshots
     }
 
+    /// Drops the `pruned` objects (as [`ObjectMemory::prune`] returns them) from every
+    /// snapshot, and snapshots left without objects, so no snapshot refers to an object the
+    /// memory no longer has. The rest stay on their frames (which still saw their remaining
+    /// objects), as in 3D-Mem's `periodic_cleanup_objects`; the next
+    /// [`SnapshotMemory::update`] clusters as usual.
+    pub fn forget(&mut self, pruned: &[InstanceId]) {
+        if pruned.is_empty() {
+            return;
+        }
+        let pruned: BTreeSet<InstanceId> = pruned.iter().copied().collect();
+        for s in &mut self.snapshots {
+            s.objects.retain(|id| !pruned.contains(id));
+        }
+        self.snapshots.retain(|s| !s.objects.is_empty());
+    }
+
     /// Brings the snapshots up to date with `memory` and returns them: with
     /// `cfg.incremental`, keeps the snapshots that still hold and clusters only the objects in
     /// none of them (module doc); without it, clusters everything from scratch
@@ -95,9 +111,17 @@ impl SnapshotMemory {
             .collect();
         let clustered = pool.len();
         let mut joined = 0usize;
+        // A frame backs a kept snapshot when its index is below `kept`; without
+        // `prefer_kept_frames` (the reference code) only frames of snapshots made in this call
+        // are preferred, but a group landing on a kept snapshot's frame still joins it.
+        let preferred = |by_frame: &BTreeMap<FrameId, usize>, f: FrameId| {
+            by_frame
+                .get(&f)
+                .is_some_and(|&i| cfg.prefer_kept_frames || i >= kept)
+        };
         bisect(memory, pool, cfg, |group, frames| {
             let Some(frame) = best_frame(memory, frames, &group, cfg.frame_confidence, |f| {
-                by_frame.contains_key(&f)
+                preferred(&by_frame, f)
             }) else {
                 return;
             };
