@@ -436,8 +436,10 @@ fn goat_and_aeqa_run_through_the_bridge_and_success_is_the_bridges_geodesic() {
     );
 }
 
-#[test]
-fn a_bridge_killed_mid_episode_fails_only_that_episode_and_is_replaced() {
+/// Runs 2 GOAT episodes one at a time through the bridge, sends `signal` to the bridge once
+/// episode 0's first subtask is done, and checks that only episode 0 failed, that a second
+/// bridge ran episode 1 and that no bridge outlives the run. Returns the failure's reason.
+fn fault_mid_episode(signal: i32, extra: &[&str]) -> String {
     use std::io::BufRead as _;
     let tmp = tempfile::tempdir().unwrap();
     let (d, hm3d) = generated_hm3d(tmp.path());
@@ -458,6 +460,7 @@ fn a_bridge_killed_mid_episode_fails_only_that_episode_and_is_replaced() {
         &set,
     ]
     .iter()
+    .chain(extra)
     .map(ToString::to_string)
     .collect();
     args.extend(quick(&out, &db));
@@ -472,15 +475,15 @@ fn a_bridge_killed_mid_episode_fails_only_that_episode_and_is_replaced() {
     let scope_pid = child.id();
     let stderr = child.stderr.take().unwrap();
     let mut seen = Vec::new();
-    let mut killed = None;
+    let mut hit = None;
     for line in std::io::BufReader::new(stderr).lines() {
         let line = line.unwrap();
-        // The first subtask of episode 0 is done and the episode goes on: kill its bridge.
-        if killed.is_none() && line.starts_with("subtask done: episode 0 subtask 0") {
+        // The first subtask of episode 0 is done and the episode goes on: strike its bridge.
+        if hit.is_none() && line.starts_with("subtask done: episode 0 subtask 0") {
             let pid = bridge_of(scope_pid).expect("the bridge process of the run");
             // SAFETY: kill(2) on the bridge process this test's child started.
-            assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
-            killed = Some(pid);
+            assert_eq!(unsafe { libc::kill(pid as i32, signal) }, 0);
+            hit = Some(pid);
         }
         seen.push(line);
     }
@@ -488,7 +491,7 @@ fn a_bridge_killed_mid_episode_fails_only_that_episode_and_is_replaced() {
     let mut stdout = String::new();
     std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut stdout).unwrap();
     let err = seen.join("\n");
-    assert!(killed.is_some(), "{err}");
+    assert!(hit.is_some(), "{err}");
     assert_eq!(status.code(), Some(1), "{stdout}\n{err}");
     assert!(
         stdout.contains("episodes 2 (finished 1, failed 1)"),
@@ -502,16 +505,38 @@ fn a_bridge_killed_mid_episode_fails_only_that_episode_and_is_replaced() {
         .collect();
     assert_eq!(failed.len(), 1, "{eps:?}");
     assert!(
-        failed[0].contains("bridge") && failed[0].contains("exited"),
-        "the reason names the dead bridge: {}",
-        failed[0]
-    );
-    assert!(
         err.contains("habitat bridges: 2 started"),
         "a replacement ran episode 1:\n{err}"
     );
-    // No bridge outlives the run.
+    // No bridge outlives the run (a stopped one included: it was SIGKILLed after the grace).
     assert_eq!(bridge_of(scope_pid), None);
+    failed[0].clone()
+}
+
+#[test]
+fn a_bridge_killed_mid_episode_fails_only_that_episode_and_is_replaced() {
+    let reason = fault_mid_episode(libc::SIGKILL, &[]);
+    assert!(
+        reason.contains("bridge") && reason.contains("exited"),
+        "the reason names the dead bridge: {reason}"
+    );
+}
+
+#[test]
+fn a_hung_bridge_times_out_fails_only_its_episode_and_is_replaced() {
+    let reason = fault_mid_episode(
+        libc::SIGSTOP,
+        &[
+            "--set",
+            "world.habitat.request_timeout_s=3",
+            "--set",
+            "world.habitat.stop_grace_s=1",
+        ],
+    );
+    assert!(
+        reason.contains("timed out after 3.0 s"),
+        "the reason names the hung request: {reason}"
+    );
 }
 
 /// The pid of a running bridge started by process `parent` (`--parent-pid parent`), if any.
