@@ -11,12 +11,16 @@
 //! Lines are appended as each episode ends, so an interrupted run keeps what it finished.
 //! Layers: defaults ← `--config` ← the variant's switches ← `--set` ← the flags below.
 
+mod output;
+mod progress;
+
 use super::{Classify as _, CmdResult, bad_input, failed};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use output::{append_line, export_lines, open_store, prepare_out};
+use progress::Bars;
 use scope_core::ScopeConfig;
 use scope_core::config::{CassetteMode, Schedule, VlmBackendKind};
-use scope_eval::store::{RunRow, RunStatus, Store};
-use scope_runtime::driver::{Progress, ProgressEvent};
+use scope_eval::store::{RunRow, RunStatus};
 use scope_runtime::record::EpisodeRecord;
 use scope_runtime::run_config::{
     OperatorLayers, RunChoices, RunConfigError, Submitter, VlmChoice as RunVlm, resolve_run_config,
@@ -25,10 +29,9 @@ use scope_runtime::scheduler::{RunError, RunPlan, run};
 use scope_runtime::spec::{Benchmark, generated};
 use scope_runtime::summary::RunSummary;
 use std::collections::BTreeSet;
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::AtomicU64;
 
 /// Which VLM answers.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -254,156 +257,6 @@ pub fn resolve_config(
         RunConfigError::UnknownVariant { .. } => bad_input(anyhow::anyhow!("{e}")),
         other => bad_input(anyhow::Error::new(other).context("invalid configuration")),
     })
-}
-
-#[derive(Debug)]
-struct Bars {
-    episodes: ProgressBar,
-    subtasks: ProgressBar,
-    vlm: ProgressBar,
-    in_flight: AtomicU64,
-    calls: AtomicU64,
-    tokens: AtomicU64,
-    cost_micro: AtomicU64,
-    plain: bool,
-}
-
-impl Bars {
-    fn vlm_message(&self) {
-        self.vlm.set_message(format!(
-            "VLM: {} in flight, {} calls, {} tokens, ${:.4}",
-            self.in_flight.load(Ordering::Relaxed),
-            self.calls.load(Ordering::Relaxed),
-            self.tokens.load(Ordering::Relaxed),
-            self.cost_micro.load(Ordering::Relaxed) as f64 / 1e6
-        ));
-    }
-}
-
-impl Progress for Bars {
-    fn event(&self, e: ProgressEvent<'_>) {
-        match e {
-            ProgressEvent::EpisodeStarted { .. }
-            | ProgressEvent::Step { .. }
-            | ProgressEvent::Map(_) => {}
-            ProgressEvent::CallStarted(_) => {
-                self.in_flight.fetch_add(1, Ordering::Relaxed);
-                self.vlm_message();
-            }
-            ProgressEvent::CallFinished {
-                tokens, cost_usd, ..
-            } => {
-                self.in_flight.fetch_sub(1, Ordering::Relaxed);
-                self.calls.fetch_add(1, Ordering::Relaxed);
-                self.tokens.fetch_add(tokens, Ordering::Relaxed);
-                self.cost_micro
-                    .fetch_add((cost_usd * 1e6).round() as u64, Ordering::Relaxed);
-                self.vlm_message();
-            }
-            ProgressEvent::SubtaskFinished(r) => {
-                self.subtasks.inc(1);
-                if self.plain {
-                    eprintln!(
-                        "subtask done: episode {} subtask {} ({}) {} in {} steps",
-                        r.episode_index,
-                        r.subtask,
-                        r.goal_type.as_str(),
-                        match r.success {
-                            Some(true) => "succeeded",
-                            Some(false) => "failed",
-                            None => "unreachable goal (not scored)",
-                        },
-                        r.steps
-                    );
-                }
-            }
-        }
-    }
-}
-
-fn append_line<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
-    let line = serde_json::to_string(value).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    writeln!(f, "{line}").map_err(|e| format!("{}: {e}", path.display()))
-}
-
-fn prepare_out(out: &Path) -> CmdResult<()> {
-    if out.join("episodes.jsonl").exists() || out.join("summary.json").exists() {
-        return Err(bad_input(anyhow::anyhow!(
-            "results directory {} already holds a run (episodes.jsonl / summary.json); choose another --out",
-            out.display()
-        )));
-    }
-    std::fs::create_dir_all(out)
-        .input_ctx(|| format!("cannot create results directory {}", out.display()))?;
-    let probe = out.join(".write-test");
-    std::fs::write(&probe, b"")
-        .input_ctx(|| format!("results directory {} is not writable", out.display()))?;
-    let _ = std::fs::remove_file(probe);
-    Ok(())
-}
-
-fn open_store(path: &Path) -> CmdResult<Store> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).input_ctx(|| {
-            format!(
-                "cannot create the directory of result store {}",
-                path.display()
-            )
-        })?;
-    }
-    Store::open(path).input_ctx(|| {
-        let why = writable_problem(path).unwrap_or_default();
-        format!("cannot use result store {}{why}", path.display())
-    })
-}
-
-/// Why the store at `path` cannot be written, when that is the reason (a read-only file system,
-/// no write permission on the file or its directory): `": <why>"`, for the error message.
-fn writable_problem(path: &Path) -> Option<String> {
-    let probe = if path.exists() {
-        std::fs::OpenOptions::new().append(true).open(path).err()
-    } else {
-        let dir = path.parent().filter(|d| !d.as_os_str().is_empty())?;
-        let p = dir.join(format!(".scope-write-probe-{}", std::process::id()));
-        let r = std::fs::File::create(&p);
-        let _ = std::fs::remove_file(&p);
-        r.err()
-    }?;
-    Some(match probe.kind() {
-        std::io::ErrorKind::ReadOnlyFilesystem => ": it is on a read-only file system".to_owned(),
-        std::io::ErrorKind::PermissionDenied => {
-            ": it is read-only for this user (no write permission on it or its directory)"
-                .to_owned()
-        }
-        _ => format!(": it cannot be opened for writing: {probe}"),
-    })
-}
-
-/// Rewrites the results directory's JSON lines from the store (canonical order, every episode
-/// exactly once), so they match the store after a resume.
-fn export_lines(out: &Path, episodes: &[EpisodeRecord]) -> CmdResult {
-    let subs = out.join("subtasks.jsonl");
-    let eps = out.join("episodes.jsonl");
-    let mut s = String::new();
-    let mut e = String::new();
-    for rec in episodes {
-        for sub in &rec.subtasks {
-            s.push_str(&serde_json::to_string(sub).work_ctx(|| "subtask row".to_owned())?);
-            s.push('\n');
-        }
-        let mut slim = rec.clone();
-        slim.subtasks.clear();
-        slim.exchanges.clear();
-        e.push_str(&serde_json::to_string(&slim).work_ctx(|| "episode row".to_owned())?);
-        e.push('\n');
-    }
-    std::fs::write(&subs, s).work_ctx(|| format!("cannot write {}", subs.display()))?;
-    std::fs::write(&eps, e).work_ctx(|| format!("cannot write {}", eps.display()))
 }
 
 /// Runs `scope eval --resume RUN`: the stored configuration and plan, the episodes not yet
