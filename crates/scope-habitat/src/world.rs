@@ -449,31 +449,6 @@ impl World for HabitatWorld {
         out: FrameBuffers<'_>,
     ) -> Result<(), WorldError> {
         out.check(intrinsics)?;
-        if !same_camera(intrinsics, &self.intrinsics) {
-            // Another size or a narrower field of view (frontier snapshots, GOAT image goals):
-            // cut from the sensor's own frame at the same pose.
-            let k = self.intrinsics;
-            let n = k.pixel_count();
-            let (mut rgb, mut depth_m, mut instance) =
-                (vec![0u8; 3 * n], vec![0f32; n], vec![0u32; n]);
-            self.render(
-                world_from_camera,
-                &k,
-                FrameBuffers {
-                    rgb: &mut rgb,
-                    depth_m: &mut depth_m,
-                    instance: &mut instance,
-                },
-            )?;
-            let src = crate::resample::SourceFrame {
-                k: &k,
-                rgb: &rgb,
-                depth_m: &depth_m,
-                instance: &instance,
-            };
-            return crate::resample::resample(&src, intrinsics, out)
-                .map_err(|message| WorldError::Bridge { message });
-        }
         let t = world_from_camera.translation.vector;
         let q = world_from_camera.rotation.as_ref().coords; // [x, y, z, w]
         let body = json!({
@@ -488,18 +463,57 @@ impl World for HabitatWorld {
             Ok(r) => r,
             Err(e) => return Err(conn.describe(&e)),
         };
-        let got = conn.client().receive_frame(
+        if same_camera(intrinsics, &self.intrinsics) {
+            return match conn.client().receive_frame(
+                rendered.request_id,
+                rendered.seq,
+                rendered.width,
+                rendered.height,
+                out,
+                timeout,
+            ) {
+                Ok(_) => Ok(()),
+                Err(e) => Err(conn.describe(&e)),
+            };
+        }
+        // Another size or a narrower field of view (frontier snapshots, GOAT image goals): cut
+        // from the sensor's frame at the same pose, read in place in the bridge's sample.
+        let frame = match conn.client().take_frame(
             rendered.request_id,
             rendered.seq,
             rendered.width,
             rendered.height,
-            out,
             timeout,
-        );
-        match got {
-            Ok(_) => Ok(()),
-            Err(e) => Err(conn.describe(&e)),
+        ) {
+            Ok(f) => f,
+            Err(e) => return Err(conn.describe(&e)),
+        };
+        let src = crate::resample::SourceFrame {
+            k: &self.intrinsics,
+            rgb: frame.rgb(),
+            depth_m: frame.depth_m(),
+            instance: frame.instance(),
+        };
+        let semantic = frame.has_semantic();
+        let FrameBuffers {
+            rgb,
+            depth_m,
+            instance,
+        } = out;
+        crate::resample::resample(
+            &src,
+            intrinsics,
+            FrameBuffers {
+                rgb,
+                depth_m,
+                instance: &mut *instance,
+            },
+        )
+        .map_err(|message| WorldError::Bridge { message })?;
+        if !semantic {
+            instance.fill(0);
         }
+        Ok(())
     }
 
     fn is_navigable(&self, p: &Point3) -> bool {
