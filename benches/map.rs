@@ -206,7 +206,7 @@ fn episode_memory(s: &Scene) -> (usize, usize, usize, usize, Duration) {
                 )
                 .unwrap();
             let img = (!dets.is_empty())
-                .then(|| downscale_rgb(&frame.rgb, k.width, k.height, size).unwrap());
+                .then(|| downscale_rgb(&frame.rgb, 3, k.width, k.height, size).unwrap());
             memory.add_frame(step, pose, &dets, img);
             frames += 1;
         }

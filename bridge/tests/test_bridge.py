@@ -76,12 +76,14 @@ def test_load_scene_and_render_into_the_shared_sample(bridge: Bridge, scene_file
         assert h.flags == int(FrameFlags.DEPTH | FrameFlags.SEMANTIC | FrameFlags.RGB)
         assert (h.depth_offset, h.depth_len) == (0, 4 * n)
         assert (h.semantic_offset, h.semantic_len) == (4 * n, 4 * n)
-        assert (h.rgb_offset, h.rgb_len) == (8 * n, 3 * n)
-        assert f.payload_len == 11 * n
+        assert (h.rgb_offset, h.rgb_len) == (8 * n, 4 * n)
+        assert f.payload_len == 12 * n
         assert f.payload_ptr % 8 == 0
         assert f.depth.shape == (25, 33) and f.depth.dtype == np.float32
         assert f.semantic.shape == (25, 33) and f.semantic.dtype == np.uint32
-        assert f.rgb.shape == (25, 33, 3) and f.rgb.dtype == np.uint8
+        assert f.rgba.shape == (25, 33, 4) and f.rgba.dtype == np.uint8
+        assert f.rgb.shape == (25, 33, 3) and np.shares_memory(f.rgb, f.rgba)
+        assert int(f.rgba[12, 16, 3]) == 255, "habitat's alpha travels as it is"
         # Known answers: the west wall 2.5 m ahead, ceiling in the top row, floor in the bottom.
         assert math.isclose(float(f.depth[12, 16]), 2.5, abs_tol=1e-5)
         assert f.semantic[12, 16] == scenes.WEST
@@ -297,12 +299,12 @@ def test_a_new_sensor_size_reloads_and_resizes_frames(bridge: Bridge, scene_file
     info = load(bridge, scene_files, sensor={"width": 17, "height": 13})
     assert info["reused"] is False and info["scene_epoch"] == 2
     with bridge.client.render(A, yaw_rad=0.0) as f:
-        assert (f.header.width, f.header.height, f.payload_len) == (17, 13, 11 * 17 * 13)
+        assert (f.header.width, f.header.height, f.payload_len) == (17, 13, 12 * 17 * 13)
         assert f.header.scene_epoch == 2
     # A frame bigger than the samples were sized for (64 × 64) grows them.
     load(bridge, scene_files, sensor={"width": 90, "height": 70})
     with bridge.client.render(A, yaw_rad=0.0) as f:
-        assert (f.header.width, f.header.height, f.payload_len) == (90, 70, 11 * 90 * 70)
+        assert (f.header.width, f.header.height, f.payload_len) == (90, 70, 12 * 90 * 70)
 
 
 def test_large_requests_and_replies_grow_their_samples(bridge: Bridge, scene_files: Dict[str, str]) -> None:

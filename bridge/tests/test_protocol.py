@@ -74,12 +74,13 @@ def test_frame_layout_keeps_planes_aligned() -> None:
     for w, h in [(1, 1), (33, 25), (1280, 1280)]:
         lay = protocol.frame_layout(w, h)
         n = w * h
-        assert lay["total"] == 11 * n
+        assert lay["total"] == 12 * n
+        assert lay["rgb_len"] == 4 * n, "colour travels as RGBA"
         assert lay["depth_offset"] % 4 == 0 and lay["semantic_offset"] % 4 == 0
         assert lay["depth_offset"] + lay["depth_len"] == lay["semantic_offset"]
         assert lay["semantic_offset"] + lay["semantic_len"] == lay["rgb_offset"]
         assert lay["rgb_offset"] + lay["rgb_len"] == lay["total"]
-    assert protocol.frame_layout(1280, 1280)["total"] == 18_022_400
+    assert protocol.frame_layout(1280, 1280)["total"] == 19_660_800
 
 
 def test_service_names() -> None:

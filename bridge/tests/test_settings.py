@@ -22,7 +22,7 @@ def test_defaults_are_3d_mems() -> None:
     assert (sensor.width, sensor.height, sensor.hfov_deg, sensor.sensor_height_m) == (1280, 1280, 120.0, 1.5)
     assert math.isclose(sensor.tilt_rad, math.radians(-30.0))
     assert (s.defaults.agent.radius_m, s.defaults.agent.height_m) == (0.1, 1.5)
-    assert s.frames.max_frame_bytes() == 11 * 1280 * 1280
+    assert s.frames.max_frame_bytes() == 12 * 1280 * 1280
     k = sensor.intrinsics()
     assert math.isclose(k["fx"], 640.0 / math.tan(math.radians(60.0)))
     assert (k["cx"], k["cy"]) == (640.0, 640.0) and k["fy"] == k["fx"]

@@ -28,6 +28,7 @@ import numpy as np
 
 from .iox import make_config, make_node, service_name
 from .protocol import (
+    COLOR_CHANNELS,
     PROTOCOL_VERSION,
     FrameHeader,
     Kind,
@@ -104,14 +105,18 @@ class Frame:
         self.semantic: "np.ndarray[Any, Any]" = buf[hdr.semantic_offset : hdr.semantic_offset + hdr.semantic_len].view(
             np.uint32
         ).reshape(hgt, w)
-        self.rgb: "np.ndarray[Any, Any]" = buf[hdr.rgb_offset : hdr.rgb_offset + hdr.rgb_len].reshape(hgt, w, 3)
-        for a in (self.depth, self.semantic, self.rgb):
+        self.rgba: "np.ndarray[Any, Any]" = buf[hdr.rgb_offset : hdr.rgb_offset + hdr.rgb_len].reshape(
+            hgt, w, COLOR_CHANNELS
+        )
+        for a in (self.depth, self.semantic, self.rgba):
             a.flags.writeable = False
+        #: The colour without its alpha: a view of :attr:`rgba`, not a copy.
+        self.rgb: "np.ndarray[Any, Any]" = self.rgba[:, :, :3]
         self.payload_ptr = int(sample.payload_ptr)
 
     def release(self) -> None:
         """Returns the sample to the publisher; the views must not be used afterwards."""
-        self.depth = self.semantic = self.rgb = np.empty(0)
+        self.depth = self.semantic = self.rgba = self.rgb = np.empty(0)
         self._sample = None
 
     def __enter__(self) -> "Frame":

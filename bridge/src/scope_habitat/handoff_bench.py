@@ -10,12 +10,10 @@ one of two ways:
   observations (vertically flipped views of reused buffers: depth `f32`, semantic `u32`,
   colour RGBA `u8`) into the loan, the 160-byte `FrameHeader` filled in, and `send()`. Then
   the benchmark-only event service `P/handoff/sent` is notified, as the server answers the
-  render after publishing its frame. With `--channels 3` the payload is the protocol frame
-  (`11·n` bytes, RGB with alpha dropped); with `--channels 4` it is the same layout with the
-  RGBA plane kept (`12·n` bytes, `rgb_len = 4·n`): not a protocol frame, only its size.
+  render after publishing its frame. The payload is the protocol frame (`12·n` bytes: depth,
+  semantic, RGBA; :func:`scope_habitat.protocol.frame_layout`).
 * `pickle` — the baseline: the same observations as a dict of numpy arrays
-  (`{"depth", "semantic", "rgb"}`, with `rgb` the RGB view for `--channels 3` and the RGBA
-  array for 4), `pickle.dumps` (highest protocol, in-band) and `sendall` over the Unix socket
+  (`{"depth", "semantic", "rgb"}`, `rgb` the RGBA array), `pickle.dumps` (highest protocol, in-band) and `sendall` over the Unix socket
   `--socket`, prefixed by 24 bytes: message length, send stamp, sequence number (three
   little-endian `u64`).
 
@@ -55,10 +53,12 @@ import numpy as np
 
 from .iox import make_config, make_node, service_name
 from .protocol import (
+    COLOR_CHANNELS,
     PAYLOAD_ALIGNMENT,
     PROTOCOL_VERSION,
     FrameFlags,
     FrameHeader,
+    frame_layout,
     frames_service,
 )
 
@@ -125,23 +125,19 @@ def _summary(fields: Dict[str, Any]) -> None:
     sys.stdout.flush()
 
 
-def _fill_header(
-    hdr: FrameHeader, stamp_ns: int, seq: int, width: int, height: int, channels: int
-) -> None:
+def _fill_header(hdr: FrameHeader, stamp_ns: int, seq: int, width: int, height: int) -> None:
     """The header the server writes, with the send stamp in `request_id`."""
-    n = width * height
     hdr.request_id = stamp_ns
     hdr.seq = seq
     hdr.protocol = PROTOCOL_VERSION
     hdr.width = width
     hdr.height = height
     hdr.flags = int(FrameFlags.DEPTH | FrameFlags.SEMANTIC | FrameFlags.RGB)
-    hdr.depth_offset = 0
-    hdr.depth_len = 4 * n
-    hdr.semantic_offset = 4 * n
-    hdr.semantic_len = 4 * n
-    hdr.rgb_offset = 8 * n
-    hdr.rgb_len = channels * n
+    layout = frame_layout(width, height)
+    for key in ("depth_offset", "depth_len", "semantic_offset", "semantic_len"):
+        setattr(hdr, key, layout[key])
+    hdr.rgb_offset = layout["rgb_offset"]
+    hdr.rgb_len = layout["rgb_len"]
     for i in range(3):
         hdr.agent_position[i] = 0.0
         hdr.camera_position[i] = 0.0
@@ -160,9 +156,9 @@ def _fill_header(
 
 def run_iceoryx2(args: argparse.Namespace) -> int:
     """Publishes the frames on `P/frames` as the server does; see the module doc."""
-    w, h, c = args.width, args.height, args.channels
+    w, h, c = args.width, args.height, COLOR_CHANNELS
     n = w * h
-    total = (8 + c) * n
+    total = frame_layout(w, h)["total"]
     node = make_node(make_config(args.iceoryx2_root, args.iceoryx2_prefix), "handoff-bench")
     ports: Dict[str, Any] = {}
     try:
@@ -218,9 +214,9 @@ def run_iceoryx2(args: argparse.Namespace) -> int:
             rgb_v = buf[8 * n : (8 + c) * n]
             np.copyto(depth_v.reshape(h, w), obs.depth)
             np.copyto(sem_v.reshape(h, w), obs.semantic, casting="unsafe")
-            np.copyto(rgb_v.reshape(h, w, c), obs.color[:, :, :c])
+            np.copyto(rgb_v.reshape(h, w, c), obs.color)
             del buf, depth_v, sem_v, rgb_v
-            _fill_header(sample.user_header().contents, t0, seq, w, h, c)
+            _fill_header(sample.user_header().contents, t0, seq, w, h)
             t1 = time.monotonic_ns()
             reached = sample.assume_init().send()
             notifier.notify()
@@ -251,7 +247,7 @@ def run_iceoryx2(args: argparse.Namespace) -> int:
 
 def run_pickle(args: argparse.Namespace) -> int:
     """Sends the frames as pickled dicts over the Unix socket; see the module doc."""
-    w, h, c = args.width, args.height, args.channels
+    w, h = args.width, args.height
     obs = Observations.make(w, h)
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
@@ -266,9 +262,8 @@ def run_pickle(args: argparse.Namespace) -> int:
                 return 1
             obs.render(seq)
             t0 = time.monotonic_ns()
-            color = obs.color[:, :, :3] if c == 3 else obs.color
             data = pickle.dumps(
-                {"depth": obs.depth, "semantic": obs.semantic, "rgb": color},
+                {"depth": obs.depth, "semantic": obs.semantic, "rgb": obs.color},
                 protocol=pickle.HIGHEST_PROTOCOL,
             )
             t1 = time.monotonic_ns()
@@ -308,13 +303,6 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--transport", choices=["iceoryx2", "pickle"], required=True)
     p.add_argument("--width", type=int, required=True)
     p.add_argument("--height", type=int, required=True)
-    p.add_argument(
-        "--channels",
-        type=int,
-        choices=[3, 4],
-        default=3,
-        help="3: the protocol frame (RGB); 4: RGBA kept (the issue's 12 bytes per pixel)",
-    )
     p.add_argument("--frames", type=int, required=True, help="frames to send, warm-up included")
     p.add_argument("--service", help="service prefix P (iceoryx2)")
     p.add_argument("--iceoryx2-prefix", help="iceoryx2's global file prefix")

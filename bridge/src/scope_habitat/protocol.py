@@ -27,7 +27,7 @@ from typing import Any, Dict, List, Mapping
 
 #: Version of this protocol. A `hello` reply reports it; every other request whose header
 #: carries a different value is refused with :attr:`Status.PROTOCOL_MISMATCH`.
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 
 #: The iceoryx2 version both sides must run (its shared memory checks the exact version).
 ICEORYX2_VERSION = "0.10.0"
@@ -38,8 +38,12 @@ HABITAT_SIM_VERSION = "0.2.5"
 #: Alignment (bytes) of every `[u8]` payload, so `f32`/`u32` planes can be viewed in place.
 PAYLOAD_ALIGNMENT = 8
 
-#: Bytes per pixel of a frame payload: depth f32 + semantic u32 + RGB 3 × u8.
-FRAME_BYTES_PER_PIXEL = 11
+#: Bytes per pixel of a frame payload: depth f32 + semantic u32 + colour RGBA 4 × u8 (habitat's
+#: colour sensor output as it is, so the copy into the sample is contiguous).
+FRAME_BYTES_PER_PIXEL = 12
+
+#: Bytes per pixel of the colour plane (RGBA).
+COLOR_CHANNELS = 4
 
 
 class Kind(enum.IntEnum):
@@ -148,10 +152,11 @@ class FrameHeader(ctypes.Structure):
     The payload holds three planes, each row-major with the **top row first** (habitat's
     observations are already top-row-first views; the server copies them as they are):
     depth `f32` metres along the camera's −z (0 where habitat saw nothing), semantic `u32`
-    instance ids (0 = unknown; all zeros when :attr:`FrameFlags.SEMANTIC` is clear) and RGB
-    `3 × u8` (habitat's alpha dropped). With `n = width · height` the server lays them out as
-    depth at 0, semantic at `4n`, RGB at `8n` (`11n` bytes in all), and states each plane's
-    byte offset and length in the header; readers should use the header's values.
+    instance ids (0 = unknown; all zeros when :attr:`FrameFlags.SEMANTIC` is clear) and colour
+    RGBA `4 × u8` (habitat's colour observation as it is; the fields keep protocol 1's name
+    `rgb`). With `n = width · height` the server lays them out as depth at 0, semantic at `4n`,
+    colour at `8n` (`12n` bytes in all), and states each plane's byte offset and length in the
+    header; readers should use the header's values.
 
     Poses are in the habitat frame (metres, y up); rotations are unit quaternions `[x, y, z, w]`
     mapping body to world; the camera looks along its −z.
@@ -197,7 +202,7 @@ def frame_layout(width: int, height: int) -> Dict[str, int]:
         "semantic_offset": 4 * n,
         "semantic_len": 4 * n,
         "rgb_offset": 8 * n,
-        "rgb_len": 3 * n,
+        "rgb_len": COLOR_CHANNELS * n,
         "total": FRAME_BYTES_PER_PIXEL * n,
     }
 

@@ -32,6 +32,7 @@ import numpy as np
 from . import __version__
 from .iox import iceoryx2_version, make_config, make_node, service_name
 from .protocol import (
+    COLOR_CHANNELS,
     HABITAT_SIM_VERSION,
     PAYLOAD_ALIGNMENT,
     PROTOCOL_VERSION,
@@ -459,14 +460,20 @@ class BridgeServer:
             o = layout
             depth_v = buf[o["depth_offset"] : o["depth_offset"] + 4 * n].view(np.float32)
             sem_v = buf[o["semantic_offset"] : o["semantic_offset"] + 4 * n].view(np.uint32)
-            rgb_v = buf[o["rgb_offset"] : o["rgb_offset"] + 3 * n]
+            rgb_v = buf[o["rgb_offset"] : o["rgb_offset"] + COLOR_CHANNELS * n]
             # One copy per plane, out of habitat's flipped views into the loaned sample.
             np.copyto(depth_v.reshape(h, w), depth)
             if semantic is not None:
                 np.copyto(sem_v.reshape(h, w), semantic, casting="unsafe")
             else:
                 sem_v.fill(0)
-            np.copyto(rgb_v.reshape(h, w, 3), color[:, :, :3])
+            rgba = rgb_v.reshape(h, w, COLOR_CHANNELS)
+            if channels == COLOR_CHANNELS:
+                np.copyto(rgba, color)
+            else:  # an RGB observation: alpha set opaque
+                np.copyto(rgba[:, :, :3], color)
+                rgba[:, :, 3] = 255
+            del rgba
             del buf, depth_v, sem_v, rgb_v
             self.seq += 1
             flags = FrameFlags.DEPTH | FrameFlags.RGB

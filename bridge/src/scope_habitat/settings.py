@@ -14,6 +14,8 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping, Optional
 
+from .protocol import FRAME_BYTES_PER_PIXEL
+
 #: 3D-Mem's camera tilt: −30° in radians.
 DEFAULT_TILT_RAD = -math.pi / 6.0
 
@@ -204,14 +206,17 @@ class FramesSettings:
     max_subscribers: int = 1
     #: Samples a subscriber's queue holds (the oldest is overwritten when full).
     buffer: int = 2
-    #: Samples a subscriber may hold at once.
-    borrowed: int = 2
+    #: Samples a subscriber may hold at once. The Rust runtime hands each frame to perception
+    #: in place and holds up to `runtime.transport.frame_buffer` + 2 of them (the one being
+    #: integrated, those queued, the one the renderer waits to queue): 3 with the default
+    #: buffer of 1, and one more to spare.
+    borrowed: int = 4
 
     KEYS = ("max_width", "max_height", "max_subscribers", "buffer", "borrowed")
 
     def max_frame_bytes(self) -> int:
         """Payload bytes of the largest frame the samples are sized for."""
-        return 11 * self.max_width * self.max_height
+        return FRAME_BYTES_PER_PIXEL * self.max_width * self.max_height
 
 
 @dataclass(frozen=True)

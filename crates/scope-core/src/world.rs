@@ -2,11 +2,12 @@
 //!
 //! [`World`] is the one seam between everything above (mapping, the agent, the runtime, the
 //! evaluation) and whatever simulates the house: the embedded ray-cast simulator of `scope-sim`
-//! today, a Habitat-backed bridge later. It renders observations into buffers the caller owns (so
-//! they can be shared-memory samples), answers geodesic and navigability queries, moves the agent
-//! along a path without crossing walls, and exposes the ground-truth objects that episode goals
-//! refer to. All positions are in the habitat frame (metres, y up); y of a floor point is the
-//! floor height.
+//! and the habitat-sim bridge of `scope-habitat`. It renders observations into buffers the
+//! caller owns (so they can be shared-memory samples) or, for a world whose frames arrive in
+//! memory of its own, lends them out in place ([`World::render_held`]); it answers geodesic and
+//! navigability queries, moves the agent along a path without crossing walls, and exposes the
+//! ground-truth objects that episode goals refer to. All positions are in the habitat frame
+//! (metres, y up); y of a floor point is the floor height.
 
 use crate::camera::PinholeIntrinsics;
 use crate::frame::{Point3, Pose};
@@ -129,6 +130,67 @@ pub struct ObjectInfo {
     pub extent_m: [f32; 3],
 }
 
+/// Read-only views of the three channels of one rendered frame, row-major, top row first:
+/// what [`World::render_held`] lends out, read where the world keeps it.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameView<'a> {
+    /// Image width (pixels).
+    pub width: u32,
+    /// Image height (pixels).
+    pub height: u32,
+    /// Colour, [`FrameView::rgb_channels`] bytes per pixel: R, G, B (and an alpha byte that
+    /// readers ignore when there are 4).
+    pub rgb: &'a [u8],
+    /// Bytes per pixel of [`FrameView::rgb`]: 3 (RGB) or 4 (RGBA, as habitat-sim renders).
+    pub rgb_channels: usize,
+    /// Planar depth (distance along the camera's −z axis, metres); 0 or the miss value where
+    /// no surface is seen.
+    pub depth_m: &'a [f32],
+    /// Instance id per pixel; 0 where no surface is seen or nothing is known.
+    pub instance: &'a [u32],
+}
+
+impl FrameView<'_> {
+    /// Pixels in the frame (`width · height`).
+    pub fn pixel_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// Checks that the planes fit the frame's size and that the colour has 3 or 4 channels.
+    ///
+    /// # Errors
+    /// [`WorldError::BufferSize`] naming the first plane of the wrong length.
+    pub fn check(&self) -> Result<(), WorldError> {
+        let n = self.pixel_count();
+        let channels_ok = matches!(self.rgb_channels, 3 | 4);
+        for (channel, got, expected) in [
+            ("rgb", self.rgb.len(), self.rgb_channels * n),
+            ("depth", self.depth_m.len(), n),
+            ("instance", self.instance.len(), n),
+        ] {
+            if got != expected || (channel == "rgb" && !channels_ok) {
+                return Err(WorldError::BufferSize {
+                    channel,
+                    width: self.width,
+                    height: self.height,
+                    expected: if channels_ok { expected } else { 3 * n },
+                    got,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A rendered frame a world keeps in memory of its own and lends out until it is dropped —
+/// for the habitat-sim bridge, the shared-memory sample the bridge process wrote, so the
+/// frame reaches perception without a copy. `Send`: it moves from the renderer's thread to
+/// the consumer's.
+pub trait HeldFrame: Send + std::fmt::Debug {
+    /// The frame's planes, read in place.
+    fn view(&self) -> FrameView<'_>;
+}
+
 /// The result of moving along a path.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MoveOutcome {
@@ -159,6 +221,22 @@ pub trait World: Send + Sync + std::fmt::Debug {
         intrinsics: &PinholeIntrinsics,
         out: FrameBuffers<'_>,
     ) -> Result<(), WorldError>;
+
+    /// Renders the view of a camera at `world_from_camera` into memory the world keeps and
+    /// lends the frame out ([`HeldFrame`]) instead of writing into the caller's buffers. Worlds
+    /// whose frames arrive in memory they do not fill themselves (another process's shared
+    /// memory) implement it, and then return `Some` for every camera, so a consumer sees one
+    /// path per world; the default is `None`: use [`World::render`].
+    ///
+    /// # Errors
+    /// As [`World::render`].
+    fn render_held(
+        &self,
+        _world_from_camera: &Pose,
+        _intrinsics: &PinholeIntrinsics,
+    ) -> Result<Option<Box<dyn HeldFrame>>, WorldError> {
+        Ok(None)
+    }
 
     /// Whether the agent (a cylinder of the configured radius) can stand at `p`.
     fn is_navigable(&self, p: &Point3) -> bool;
@@ -282,4 +360,56 @@ impl WorldSource for BuiltWorld {
     }
 
     fn release(&self, _world: std::sync::Arc<dyn World>, _healthy: bool) {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_frame_view_checks_its_planes_and_colour_channels() {
+        let (rgba, depth, inst) = (vec![0u8; 4 * 6], vec![0f32; 6], vec![0u32; 6]);
+        let view = |rgb: &[u8], channels| {
+            FrameView {
+                width: 3,
+                height: 2,
+                rgb,
+                rgb_channels: channels,
+                depth_m: &depth,
+                instance: &inst,
+            }
+            .check()
+        };
+        assert_eq!(view(&rgba, 4), Ok(()));
+        assert_eq!(view(&rgba[..18], 3), Ok(()));
+        let Err(WorldError::BufferSize {
+            channel,
+            expected,
+            got,
+            ..
+        }) = view(&rgba[..18], 4)
+        else {
+            panic!("18 bytes are not 6 RGBA pixels");
+        };
+        assert_eq!((channel, expected, got), ("rgb", 24, 18));
+        assert!(matches!(
+            view(&rgba[..12], 2),
+            Err(WorldError::BufferSize { channel: "rgb", .. })
+        ));
+        let short = FrameView {
+            width: 3,
+            height: 2,
+            rgb: &rgba,
+            rgb_channels: 4,
+            depth_m: &depth[..5],
+            instance: &inst,
+        };
+        assert!(matches!(
+            short.check(),
+            Err(WorldError::BufferSize {
+                channel: "depth",
+                ..
+            })
+        ));
+    }
 }

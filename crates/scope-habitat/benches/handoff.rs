@@ -15,7 +15,7 @@
 //!   reused buffers), fill the 160-byte header, send — then notify a benchmark-only event
 //!   service, as the server answers the render after publishing. This side waits on that event,
 //!   takes the sample off its subscriber, checks it with the crate's own
-//!   [`HeldFrame::from_sample`] (what [`scope_habitat::BridgeClient::take_frame`] does) and reads
+//!   [`BridgeFrame::from_sample`] (what [`scope_habitat::BridgeClient::take_frame`] does) and reads
 //!   every plane in place (one byte per 4 KiB page), without a copy.
 //! - *pickle over a Unix socket* (the baseline): `pickle.dumps` of a dict of the same numpy
 //!   arrays, length-prefixed, `sendall`. This side reads the whole message into a reused buffer
@@ -26,10 +26,9 @@
 //! processes), taken on the Python side when the frame is in hand, before the loan or the
 //! pickling, and carried in the frame header's `request_id` (iceoryx2) or the message prefix
 //! (pickle). So it includes Python's copy into the loan (or its pickling), which the Python
-//! side also times per frame: the table splits it off. Sizes: 1280² protocol frames (RGB,
-//! 11 B/px: 18.0 MB), 1280² with RGBA kept (12 B/px: 19.66 MB, the issue's figure — not a
-//! protocol frame: the protocol's RGB plane is 3 B/px and `from_sample` refuses another length,
-//! so those samples are read in place through the header's offsets instead), and 320².
+//! side also times per frame: the table splits it off, and the handoff proper is send → planes
+//! read. Sizes: 1280² protocol frames (depth, semantic, RGBA: 12 B/px, 19.66 MB, the issue's
+//! figure) and 320².
 //!
 //! **Bridge loop.** The real bridge (`python -m scope_habitat serve`) on the tests' stand-in
 //! `habitat_sim`, started through [`BridgeProcess`], renders a pose in a loop: a `render`
@@ -45,7 +44,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::prelude::{Alignment, ServiceName, SignalHandlingMode, ipc_threadsafe};
 use scope_habitat::protocol::{HabitatFrameHeader, Kind, PAYLOAD_ALIGNMENT, frames_service};
-use scope_habitat::{BridgeOptions, BridgeProcess, BridgeSpawn, HeldFrame};
+use scope_habitat::{BridgeFrame, BridgeOptions, BridgeProcess, BridgeSpawn};
 use std::hint::black_box;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixListener;
@@ -310,9 +309,8 @@ fn measured_part(mut v: Vec<u64>) -> Vec<u64> {
     v
 }
 
-/// Handoff through iceoryx2, received with the crate's frame path (`channels == 3`) or read in
-/// place through the header's offsets (`channels == 4`, not a protocol frame).
-fn via_iceoryx2(scratch: &mut Scratch, width: u32, height: u32, channels: u32) -> Result<Measured> {
+/// Handoff through iceoryx2, received with the crate's frame path.
+fn via_iceoryx2(scratch: &mut Scratch, width: u32, height: u32) -> Result<Measured> {
     let prefix = scratch.service_prefix("iox");
     let options = scratch.options();
     let config = options.iceoryx2_config()?;
@@ -331,8 +329,6 @@ fn via_iceoryx2(scratch: &mut Scratch, width: u32, height: u32, channels: u32) -
             width.to_string(),
             "--height".into(),
             height.to_string(),
-            "--channels".into(),
-            channels.to_string(),
             "--frames".into(),
             (WARMUP + MEASURED).to_string(),
             "--service".into(),
@@ -365,7 +361,6 @@ fn via_iceoryx2(scratch: &mut Scratch, width: u32, height: u32, channels: u32) -
         .listener_builder()
         .create()
         .map_err(|e| anyhow!("create the listener: {e:?}"))?;
-    let n = width as usize * height as usize;
     let mut latency_ns = Vec::with_capacity(WARMUP + MEASURED);
     let mut checksum = 0u64;
     for want in 1..=(WARMUP + MEASURED) as u64 {
@@ -389,30 +384,12 @@ fn via_iceoryx2(scratch: &mut Scratch, width: u32, height: u32, channels: u32) -
         if seq != want {
             bail!("got frame {seq}, expected {want}");
         }
-        if channels == 3 {
-            let frame = HeldFrame::from_sample(sample, width, height)?;
-            checksum += touch(bytemuck::cast_slice(frame.depth_m()));
-            checksum += touch(bytemuck::cast_slice(frame.instance()));
-            checksum += touch(frame.rgb());
-            latency_ns.push(monotonic_ns().saturating_sub(stamp));
-            drop(frame);
-        } else {
-            let h = *sample.user_header();
-            let payload: &[u8] = sample.payload();
-            let plane = |off: u64, len: u64| {
-                payload
-                    .get(off as usize..(off + len) as usize)
-                    .context("a plane outside the payload")
-            };
-            if h.rgb_len as usize != channels as usize * n {
-                bail!("the colour plane is {} bytes", h.rgb_len);
-            }
-            checksum += touch(plane(h.depth_offset, h.depth_len)?);
-            checksum += touch(plane(h.semantic_offset, h.semantic_len)?);
-            checksum += touch(plane(h.rgb_offset, h.rgb_len)?);
-            latency_ns.push(monotonic_ns().saturating_sub(stamp));
-            drop(sample);
-        }
+        let frame = BridgeFrame::from_sample(sample, width, height)?;
+        checksum += touch(bytemuck::cast_slice(frame.depth_m()));
+        checksum += touch(bytemuck::cast_slice(frame.instance()));
+        checksum += touch(frame.rgba());
+        latency_ns.push(monotonic_ns().saturating_sub(stamp));
+        drop(frame);
     }
     black_box(checksum);
     let summary = py.finish()?;
@@ -426,7 +403,7 @@ fn via_iceoryx2(scratch: &mut Scratch, width: u32, height: u32, channels: u32) -
 }
 
 /// The baseline: the same planes pickled and sent over a Unix socket, read here into a buffer.
-fn via_pickle(scratch: &mut Scratch, width: u32, height: u32, channels: u32) -> Result<Measured> {
+fn via_pickle(scratch: &mut Scratch, width: u32, height: u32) -> Result<Measured> {
     scratch.next += 1;
     let path = scratch
         .dir
@@ -443,8 +420,6 @@ fn via_pickle(scratch: &mut Scratch, width: u32, height: u32, channels: u32) -> 
             width.to_string(),
             "--height".into(),
             height.to_string(),
-            "--channels".into(),
-            channels.to_string(),
             "--frames".into(),
             (WARMUP + MEASURED).to_string(),
             "--socket".into(),
@@ -535,15 +510,14 @@ struct Row {
 
 fn handoff_rows(scratch: &mut Scratch) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
-    for (label, side, channels) in [
-        ("1280² protocol frame (RGB)", 1280u32, 3u32),
-        ("1280² RGBA-sized (issue)", 1280, 4),
-        ("320² protocol frame (RGB)", 320, 3),
+    for (label, side) in [
+        ("1280² protocol frame (RGBA)", 1280u32),
+        ("320² protocol frame (RGBA)", 320),
     ] {
         eprintln!("handoff: {label} through iceoryx2 ...");
-        let iox = via_iceoryx2(scratch, side, side, channels)?;
+        let iox = via_iceoryx2(scratch, side, side)?;
         eprintln!("handoff: {label} pickled over a Unix socket ...");
-        let pickle = via_pickle(scratch, side, side, channels)?;
+        let pickle = via_pickle(scratch, side, side)?;
         rows.push(Row { label, iox, pickle });
     }
     Ok(rows)
@@ -580,15 +554,17 @@ fn print_handoff(rows: &[Row]) {
         );
         println!("    ratio pickle / iceoryx2 (medians): {:.1}x", pm / im);
         if r.label.starts_with("1280") {
+            let handoff = median_ms(&minus(&i.latency_ns, &i.prepare_ns));
             println!(
-                "    target median ≤ {TARGET_MS} ms: {} ({im:.3} ms); send → planes read alone: \
-                 {}",
-                if im <= TARGET_MS { "met" } else { "NOT met" },
-                if median_ms(&minus(&i.latency_ns, &i.prepare_ns)) <= TARGET_MS {
+                "    target: the handoff (send → planes read in Rust) median ≤ {TARGET_MS} ms: {} \
+                 ({handoff:.3} ms; {:.1}x faster than pickle's sendall → read); with Python's \
+                 one np.copyto out of habitat's buffers: {im:.3} ms",
+                if handoff <= TARGET_MS {
                     "met"
                 } else {
                     "NOT met"
-                }
+                },
+                median_ms(&minus(&p.latency_ns, &p.prepare_ns)) / handoff,
             );
         }
     }
@@ -667,7 +643,7 @@ fn bridge_loop(scratch: &mut Scratch, side: u32, budget: Duration) -> Result<Loo
         let frame = c.take_frame(r.request_id, r.seq, side, side, FRAME_TIMEOUT)?;
         checksum += touch(bytemuck::cast_slice(frame.depth_m()));
         checksum += touch(bytemuck::cast_slice(frame.instance()));
-        checksum += touch(frame.rgb());
+        checksum += touch(frame.rgba());
         Ok(())
     };
     for i in 0..2 {

@@ -63,7 +63,7 @@
 //! Frames: [`HabitatWorld`]'s `render` copies the bridge's sample once into the caller's
 //! buffers (the `World` contract, [`BridgeClient::receive_frame`]); a caller that wants no copy
 //! at all sends the render itself and keeps the sample, [`BridgeClient::take_frame`] →
-//! [`HeldFrame`], whose planes are read in place.
+//! [`BridgeFrame`], whose planes are read in place.
 //!
 //! The crate sits beside `scope-sim` (it depends on `scope-core` and iceoryx2 only), so the
 //! runtime and the evaluation can pick either world.
@@ -76,7 +76,7 @@ mod resample;
 pub mod world;
 
 pub use client::{
-    BridgeClient, BridgeError, BridgeOptions, FrameInfo, FrameSample, HeldFrame, HelloInfo,
+    BridgeClient, BridgeError, BridgeFrame, BridgeOptions, FrameInfo, FrameSample, HelloInfo,
     RawReply, check_versions,
 };
 pub use pool::{BridgePool, PooledScene};

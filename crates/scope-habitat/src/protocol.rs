@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use std::fmt;
 
 /// The protocol version this crate speaks (the headers' `protocol` field).
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// The iceoryx2 version the bridge must run: iceoryx2's shared memory checks the exact version.
 pub const ICEORYX2_VERSION: &str = "0.10.0";
@@ -16,14 +16,18 @@ pub const HABITAT_SIM_VERSION: &str = "0.2.5";
 /// Alignment (bytes) of every payload on the bridge's services.
 pub const PAYLOAD_ALIGNMENT: usize = 8;
 
-/// Bytes per pixel of a frame sample: depth `f32`, semantic `u32`, RGB `3 × u8`.
-pub const FRAME_BYTES_PER_PIXEL: usize = 11;
+/// Bytes per pixel of a frame sample: depth `f32`, semantic `u32`, colour RGBA `4 × u8` (as
+/// habitat-sim's colour sensor renders it, so the bridge's copy is one contiguous `np.copyto`).
+pub const FRAME_BYTES_PER_PIXEL: usize = 12;
+
+/// Bytes per pixel of a frame's colour plane (RGBA).
+pub const COLOR_CHANNELS: usize = 4;
 
 /// Frame flag bit: the depth plane holds sensor data.
 pub const FLAG_DEPTH: u32 = 1;
 /// Frame flag bit: the semantic plane holds sensor data (clear: an all-zero plane).
 pub const FLAG_SEMANTIC: u32 = 2;
-/// Frame flag bit: the RGB plane holds sensor data.
+/// Frame flag bit: the colour (RGBA) plane holds sensor data.
 pub const FLAG_RGB: u32 = 4;
 
 /// The request-response control service of prefix `p`.
@@ -102,9 +106,10 @@ pub struct HabitatFrameHeader {
     pub semantic_offset: u64,
     /// Its length (bytes, `4·n`).
     pub semantic_len: u64,
-    /// Byte offset of the RGB plane (`3 × u8` per pixel).
+    /// Byte offset of the colour plane (RGBA, `4 × u8` per pixel; the field keeps the name
+    /// `rgb` of protocol 1).
     pub rgb_offset: u64,
-    /// Its length (bytes, `3·n`).
+    /// Its length (bytes, `4·n`).
     pub rgb_len: u64,
     /// Agent base (floor point), habitat frame, metres.
     pub agent_position: [f32; 3],

@@ -11,19 +11,7 @@
 //! interpolated. A view wider than the sensor's cannot be made and is an error.
 
 use scope_core::camera::PinholeIntrinsics;
-use scope_core::world::FrameBuffers;
-
-/// The sensor's frame, top row first: RGB (3 bytes per pixel), planar depth (metres), ids.
-pub(crate) struct SourceFrame<'a> {
-    /// The sensor's intrinsics.
-    pub k: &'a PinholeIntrinsics,
-    /// RGB, 3 bytes per pixel.
-    pub rgb: &'a [u8],
-    /// Planar depth (metres).
-    pub depth_m: &'a [f32],
-    /// Instance ids.
-    pub instance: &'a [u32],
-}
+use scope_core::world::{FrameBuffers, FrameView};
 
 /// For each target pixel, the index of the sensor pixel it takes, row by row.
 ///
@@ -71,20 +59,30 @@ pub(crate) fn pixel_map(
     Ok(out)
 }
 
-/// Fills `out` (sized for `dst`) from `src` through [`pixel_map`].
+/// Fills `out` (sized for `dst`; RGB) from the sensor's frame `src` (intrinsics `k`, colour RGB
+/// or RGBA) through [`pixel_map`].
 ///
 /// # Errors
-/// As [`pixel_map`].
+/// As [`pixel_map`], and a message when `src` does not fit `k`.
 pub(crate) fn resample(
-    src: &SourceFrame<'_>,
+    k: &PinholeIntrinsics,
+    src: &FrameView<'_>,
     dst: &PinholeIntrinsics,
     out: FrameBuffers<'_>,
 ) -> Result<(), String> {
-    let map = pixel_map(src.k, dst)?;
+    src.check().map_err(|e| e.to_string())?;
+    if (src.width, src.height) != (k.width, k.height) {
+        return Err(format!(
+            "a {}x{} frame from a {}x{} sensor",
+            src.width, src.height, k.width, k.height
+        ));
+    }
+    let map = pixel_map(k, dst)?;
+    let c = src.rgb_channels;
     for (i, &j) in map.iter().enumerate() {
         out.depth_m[i] = src.depth_m[j];
         out.instance[i] = src.instance[j];
-        out.rgb[3 * i..3 * i + 3].copy_from_slice(&src.rgb[3 * j..3 * j + 3]);
+        out.rgb[3 * i..3 * i + 3].copy_from_slice(&src.rgb[c * j..c * j + 3]);
     }
     Ok(())
 }
@@ -120,18 +118,21 @@ mod tests {
     #[test]
     fn planes_are_copied_from_the_mapped_pixels() {
         let src_k = k(4, 4, 90.0);
-        let rgb: Vec<u8> = (0..48).collect();
+        let rgba: Vec<u8> = (0..64).collect();
         let depth: Vec<f32> = (0..16).map(|i| i as f32).collect();
         let ids: Vec<u32> = (0..16).collect();
-        let src = SourceFrame {
-            k: &src_k,
-            rgb: &rgb,
+        let src = FrameView {
+            width: 4,
+            height: 4,
+            rgb: &rgba,
+            rgb_channels: 4,
             depth_m: &depth,
             instance: &ids,
         };
         let dst = k(2, 2, 90.0);
         let (mut r, mut d, mut i) = (vec![0u8; 12], vec![0f32; 4], vec![0u32; 4]);
         resample(
+            &src_k,
             &src,
             &dst,
             FrameBuffers {
@@ -144,7 +145,8 @@ mod tests {
         // Target pixel centres land on source pixels (1, 1), (3, 1), (1, 3), (3, 3).
         assert_eq!(i, [5, 7, 13, 15]);
         assert_eq!(d, [5.0, 7.0, 13.0, 15.0]);
-        assert_eq!(&r[..3], &[15, 16, 17]);
+        // RGBA in, RGB out: pixel 5's bytes 20..23, its alpha (23) dropped.
+        assert_eq!(&r[..6], &[20, 21, 22, 28, 29, 30]);
     }
 
     proptest! {

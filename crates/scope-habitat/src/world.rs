@@ -14,14 +14,16 @@
 //! near → [`WorldError::OffMap`], an unknown id → [`WorldError::UnknownInstance`], anything
 //! else (timeouts, a dead bridge, server errors) → [`WorldError::Bridge`] with the message.
 
-use crate::client::{BridgeClient, BridgeError};
+use crate::client::{BridgeClient, BridgeError, BridgeFrame};
 use crate::process::BridgeProcess;
 use crate::protocol::Kind;
 use scope_core::camera::PinholeIntrinsics;
 use scope_core::config::ScopeConfig;
 use scope_core::frame::{Point3, Pose};
 use scope_core::ids::{InstanceId, SceneId};
-use scope_core::world::{FrameBuffers, MoveOutcome, ObjectInfo, World, WorldError};
+use scope_core::world::{
+    FrameBuffers, FrameView, HeldFrame, MoveOutcome, ObjectInfo, World, WorldError,
+};
 use serde::Deserialize;
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -416,6 +418,66 @@ impl HabitatWorld {
         }
     }
 
+    /// Renders the loaded sensor at the camera pose `world_from_camera` and takes the frame
+    /// (held in the bridge's sample).
+    fn render_frame(&self, world_from_camera: &Pose) -> Result<BridgeFrame, WorldError> {
+        let t = world_from_camera.translation.vector;
+        let q = world_from_camera.rotation.as_ref().coords; // [x, y, z, w]
+        let body = json!({
+            "position": [t.x, t.y, t.z],
+            "rotation_xyzw": [q.x, q.y, q.z, q.w],
+            "pose_of": "camera",
+        });
+        let mut conn = self.connection()?;
+        let client = conn.client();
+        let timeout = client.request_timeout();
+        let rendered: Rendered = match client.request(Kind::Render, &body) {
+            Ok(r) => r,
+            Err(e) => return Err(conn.describe(&e)),
+        };
+        match conn.client().take_frame(
+            rendered.request_id,
+            rendered.seq,
+            rendered.width,
+            rendered.height,
+            timeout,
+        ) {
+            Ok(f) => Ok(f),
+            Err(e) => Err(conn.describe(&e)),
+        }
+    }
+
+    /// Another size or a narrower field of view (frontier snapshots, GOAT image goals), cut
+    /// from the sensor's frame at the same pose into `out`.
+    fn cut(
+        &self,
+        frame: &BridgeFrame,
+        intrinsics: &PinholeIntrinsics,
+        out: FrameBuffers<'_>,
+    ) -> Result<(), WorldError> {
+        let semantic = frame.has_semantic();
+        let FrameBuffers {
+            rgb,
+            depth_m,
+            instance,
+        } = out;
+        crate::resample::resample(
+            &self.intrinsics,
+            &frame.view(),
+            intrinsics,
+            FrameBuffers {
+                rgb,
+                depth_m,
+                instance: &mut *instance,
+            },
+        )
+        .map_err(|message| WorldError::Bridge { message })?;
+        if !semantic {
+            instance.fill(0);
+        }
+        Ok(())
+    }
+
     fn find_path(&self, from: &Point3, to: &Point3) -> Result<Vec<Point3>, WorldError> {
         let path: Path = self.call(
             Kind::FindPath,
@@ -449,71 +511,29 @@ impl World for HabitatWorld {
         out: FrameBuffers<'_>,
     ) -> Result<(), WorldError> {
         out.check(intrinsics)?;
-        let t = world_from_camera.translation.vector;
-        let q = world_from_camera.rotation.as_ref().coords; // [x, y, z, w]
-        let body = json!({
-            "position": [t.x, t.y, t.z],
-            "rotation_xyzw": [q.x, q.y, q.z, q.w],
-            "pose_of": "camera",
-        });
-        let mut conn = self.connection()?;
-        let client = conn.client();
-        let timeout = client.request_timeout();
-        let rendered: Rendered = match client.request(Kind::Render, &body) {
-            Ok(r) => r,
-            Err(e) => return Err(conn.describe(&e)),
-        };
+        let frame = self.render_frame(world_from_camera)?;
         if same_camera(intrinsics, &self.intrinsics) {
-            return match conn.client().receive_frame(
-                rendered.request_id,
-                rendered.seq,
-                rendered.width,
-                rendered.height,
-                out,
-                timeout,
-            ) {
-                Ok(_) => Ok(()),
-                Err(e) => Err(conn.describe(&e)),
-            };
+            frame.copy_into(out);
+            return Ok(());
         }
-        // Another size or a narrower field of view (frontier snapshots, GOAT image goals): cut
-        // from the sensor's frame at the same pose, read in place in the bridge's sample.
-        let frame = match conn.client().take_frame(
-            rendered.request_id,
-            rendered.seq,
-            rendered.width,
-            rendered.height,
-            timeout,
-        ) {
-            Ok(f) => f,
-            Err(e) => return Err(conn.describe(&e)),
-        };
-        let src = crate::resample::SourceFrame {
-            k: &self.intrinsics,
-            rgb: frame.rgb(),
-            depth_m: frame.depth_m(),
-            instance: frame.instance(),
-        };
-        let semantic = frame.has_semantic();
-        let FrameBuffers {
-            rgb,
-            depth_m,
-            instance,
-        } = out;
-        crate::resample::resample(
-            &src,
-            intrinsics,
-            FrameBuffers {
-                rgb,
-                depth_m,
-                instance: &mut *instance,
-            },
-        )
-        .map_err(|message| WorldError::Bridge { message })?;
-        if !semantic {
-            instance.fill(0);
+        self.cut(&frame, intrinsics, out)
+    }
+
+    /// The sensor's frame itself for the loaded camera (the bridge's sample, read in place by
+    /// whoever takes it: no copy); another size or a narrower field of view is cut from it
+    /// into a frame of its own (RGB).
+    fn render_held(
+        &self,
+        world_from_camera: &Pose,
+        intrinsics: &PinholeIntrinsics,
+    ) -> Result<Option<Box<dyn HeldFrame>>, WorldError> {
+        let frame = self.render_frame(world_from_camera)?;
+        if same_camera(intrinsics, &self.intrinsics) {
+            return Ok(Some(Box::new(frame)));
         }
-        Ok(())
+        let mut view = CutView::zeroed(intrinsics);
+        self.cut(&frame, intrinsics, view.buffers())?;
+        Ok(Some(Box::new(view)))
     }
 
     fn is_navigable(&self, p: &Point3) -> bool {
@@ -587,6 +607,51 @@ impl World for HabitatWorld {
 
 /// Whether two intrinsics describe the same image (sizes equal, focal lengths and principal
 /// points within 1e-3 pixels: the bridge computes them in Python, the runtime in Rust).
+/// A view cut from the sensor's frame (another size or a narrower field of view), in buffers
+/// of its own: RGB, planar depth (metres), instance ids.
+#[derive(Debug)]
+struct CutView {
+    width: u32,
+    height: u32,
+    rgb: Vec<u8>,
+    depth_m: Vec<f32>,
+    instance: Vec<u32>,
+}
+
+impl CutView {
+    fn zeroed(k: &PinholeIntrinsics) -> Self {
+        let n = k.pixel_count();
+        Self {
+            width: k.width,
+            height: k.height,
+            rgb: vec![0; 3 * n],
+            depth_m: vec![0.0; n],
+            instance: vec![0; n],
+        }
+    }
+
+    fn buffers(&mut self) -> FrameBuffers<'_> {
+        FrameBuffers {
+            rgb: &mut self.rgb,
+            depth_m: &mut self.depth_m,
+            instance: &mut self.instance,
+        }
+    }
+}
+
+impl HeldFrame for CutView {
+    fn view(&self) -> FrameView<'_> {
+        FrameView {
+            width: self.width,
+            height: self.height,
+            rgb: &self.rgb,
+            rgb_channels: 3,
+            depth_m: &self.depth_m,
+            instance: &self.instance,
+        }
+    }
+}
+
 fn same_camera(a: &PinholeIntrinsics, b: &PinholeIntrinsics) -> bool {
     let close = |x: f32, y: f32| (x - y).abs() <= 1e-3;
     (a.width, a.height) == (b.width, b.height)

@@ -76,7 +76,7 @@ fn a_held_frame_is_read_in_place_and_outlives_the_next_render() {
     let centre = 12 * 33 + 16;
     assert!((first.depth_m()[centre] - 2.5).abs() < 1e-5);
     assert_eq!(first.instance()[centre], 3, "the west wall");
-    assert_eq!(first.rgb()[3 * centre..3 * centre + 3], [180, 30, 30]);
+    assert_eq!(first.rgba()[4 * centre..4 * centre + 4], [180, 30, 30, 255]);
     assert!(first.has_semantic());
     let kept = first.depth_m().to_vec();
     let second = render(c, 5.0, -std::f64::consts::FRAC_PI_2);

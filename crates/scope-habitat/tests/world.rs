@@ -131,6 +131,23 @@ fn renders_a_known_depth_instance_and_colour_at_the_centre() {
             ..
         }
     ));
+    // The same view lent out in place: the bridge's RGBA sample itself, equal to the copy.
+    let held = w.render_held(&pose, &intr).unwrap().unwrap();
+    let v = held.view();
+    assert_eq!((v.width, v.height, v.rgb_channels), (W, H, 4));
+    let as_rgb: Vec<u8> = v.rgb.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+    assert_eq!(as_rgb, rgb);
+    assert_eq!(v.instance, &inst[..]);
+    let bits = |d: &[f32]| d.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(v.depth_m), bits(&depth));
+    // A narrower view is cut from it into a frame of its own (RGB), centred on the same wall.
+    let narrow = PinholeIntrinsics::from_hfov(11, 11, 45.0).unwrap();
+    let cut = w.render_held(&pose, &narrow).unwrap().unwrap();
+    let c = cut.view();
+    assert_eq!((c.width, c.height, c.rgb_channels), (11, 11, 3));
+    assert_eq!(c.instance[5 * 11 + 5], WEST);
+    assert_eq!(c.rgb[3 * (5 * 11 + 5)..3 * (5 * 11 + 5) + 3], WEST_RGB);
+    drop((held, cut));
     drop(w);
     assert_eq!(env.wait_clean(), Vec::<PathBuf>::new());
 }

@@ -4,7 +4,7 @@
 //! which things happened — so runs are deterministic under any schedule.
 
 use scope_core::InstanceId;
-use scope_core::world::World;
+use scope_core::world::{FrameView, World};
 use scope_vlm::request::{Image, ImageId, VisibleInstance};
 use std::collections::BTreeMap;
 
@@ -86,37 +86,36 @@ pub enum ImageError {
     },
 }
 
-/// A VLM image from a rendered frame: `rgb` (`width × height`) box-filtered to `size²` (kept
-/// as is when already that size), grounded with the frame's instance channel.
+/// A VLM image from a rendered frame: its colour (RGB or RGBA, `width × height`) box-filtered
+/// to `size²` (copied as is when already that size and RGB), grounded with the frame's
+/// instance channel.
 ///
 /// # Errors
-/// [`ImageError::Downscale`] when the buffers do not match the size.
-#[allow(clippy::too_many_arguments)] // one call site per role; a struct would only rename them
+/// [`ImageError::Downscale`] when the planes do not match the frame's size.
 pub fn vlm_image(
     id: ImageId,
-    rgb: &[u8],
-    instance: &[u32],
-    width: u32,
-    height: u32,
+    frame: &FrameView<'_>,
     size: u32,
     world: &dyn World,
     camera_xz: [f32; 2],
 ) -> Result<Image, ImageError> {
+    let (width, height) = (frame.width, frame.height);
     let fail = |message: String| ImageError::Downscale {
         width,
         height,
         message,
     };
-    let pixels: Vec<u8> = if width == size && height == size {
-        rgb.to_vec()
+    frame.check().map_err(|e| fail(e.to_string()))?;
+    let pixels: Vec<u8> = if width == size && height == size && frame.rgb_channels == 3 {
+        frame.rgb.to_vec()
     } else {
-        scope_map::snapshots::downscale_rgb(rgb, width, height, size)
+        scope_map::snapshots::downscale_rgb(frame.rgb, frame.rgb_channels, width, height, size)
             .map_err(|e| fail(e.to_string()))?
             .into_raw()
     };
     let img = Image::from_rgb(id, size, size, pixels).map_err(|e| fail(e.to_string()))?;
     Ok(img.with_grounding(
-        visible_instances(instance, world),
+        visible_instances(frame.instance, world),
         world.room_type_at(camera_xz[0], camera_xz[1]),
     ))
 }

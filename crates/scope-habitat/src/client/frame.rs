@@ -1,11 +1,13 @@
-//! Replies and frames as the client hands them on: [`RawReply`], [`FrameInfo`], and [`HeldFrame`], a render read in place in its shared-memory sample.
+//! Replies and frames as the client hands them on: [`RawReply`], [`FrameInfo`], and
+//! [`BridgeFrame`], a render read in place in its shared-memory sample.
 
 use super::*;
+use scope_core::world::{FrameView, HeldFrame};
 
 /// A sample of `P/frames` as the client's subscriber receives it (the `ipc_threadsafe` service
 /// variant, payload `[u8]`, user header [`HabitatFrameHeader`]). A subscriber opened outside
-/// [`BridgeClient`] (the frame-handoff benchmark's) turns its samples into [`HeldFrame`]s with
-/// [`HeldFrame::from_sample`].
+/// [`BridgeClient`] (the frame-handoff benchmark's) turns its samples into [`BridgeFrame`]s with
+/// [`BridgeFrame::from_sample`].
 pub type FrameSample = Sample<Svc, [u8], HabitatFrameHeader>;
 
 /// A reply's header fields and raw body.
@@ -28,10 +30,10 @@ pub struct FrameInfo {
 
 /// A received frame: the shared-memory sample of `P/frames`, read in place. It stays valid
 /// whatever the bridge renders next, until dropped (at most `frames.borrowed` may be held).
-/// The planes were checked by [`HeldFrame::from_sample`] (length, bounds, alignment), which
+/// The planes were checked by [`BridgeFrame::from_sample`] (length, bounds, alignment), which
 /// [`BridgeClient::take_frame`] calls.
 #[derive(Debug)]
-pub struct HeldFrame {
+pub struct BridgeFrame {
     pub(super) header: HabitatFrameHeader,
     pub(super) depth: std::ops::Range<usize>,
     pub(super) semantic: std::ops::Range<usize>,
@@ -39,9 +41,9 @@ pub struct HeldFrame {
     pub(super) sample: FrameSample,
 }
 
-impl HeldFrame {
+impl BridgeFrame {
     /// Checks a frame sample's header against the expected size `width × height` — each plane
-    /// has its length (`4·n`, `4·n`, `3·n` bytes), lies inside the payload and is aligned for
+    /// has its length (`4·n`, `4·n`, `4·n` bytes), lies inside the payload and is aligned for
     /// its element type — and keeps the sample, whose planes are then read in place. The
     /// request id and sequence number are the caller's to match ([`BridgeClient::take_frame`]
     /// does).
@@ -83,9 +85,9 @@ impl HeldFrame {
         };
         let depth = plane("depth", h.depth_offset, h.depth_len, 4 * n, 4)?;
         let semantic = plane("semantic", h.semantic_offset, h.semantic_len, 4 * n, 4)?;
-        let rgb = plane("rgb", h.rgb_offset, h.rgb_len, 3 * n, 1)?;
+        let rgb = plane("rgb", h.rgb_offset, h.rgb_len, COLOR_CHANNELS * n, 1)?;
         debug_assert!(payload.len() >= FRAME_BYTES_PER_PIXEL * n);
-        Ok(HeldFrame {
+        Ok(BridgeFrame {
             header: h,
             depth,
             semantic,
@@ -116,8 +118,52 @@ impl HeldFrame {
         bytemuck::try_cast_slice(&self.sample.payload()[self.semantic.clone()]).unwrap_or(&[])
     }
 
-    /// RGB, 3 bytes per pixel, row-major, top row first.
-    pub fn rgb(&self) -> &[u8] {
+    /// Colour, RGBA (4 bytes per pixel, alpha as habitat rendered it), row-major, top row
+    /// first.
+    pub fn rgba(&self) -> &[u8] {
         &self.sample.payload()[self.rgb.clone()]
+    }
+
+    /// Copies the planes into `out`, which must hold this frame's pixel count in each plane
+    /// (RGB: 3 bytes per pixel): depth, instance ids (zeros without semantic data) and colour
+    /// with the alpha dropped. Planes of another length are filled as far as both reach.
+    pub fn copy_into(&self, out: FrameBuffers<'_>) {
+        for (to, from) in out.depth_m.iter_mut().zip(self.depth_m()) {
+            *to = *from;
+        }
+        if self.has_semantic() {
+            for (to, from) in out.instance.iter_mut().zip(self.instance()) {
+                *to = *from;
+            }
+        } else {
+            out.instance.fill(0);
+        }
+        for (to, from) in out
+            .rgb
+            .chunks_exact_mut(3)
+            .zip(self.rgba().chunks_exact(COLOR_CHANNELS))
+        {
+            to.copy_from_slice(&from[..3]);
+        }
+    }
+
+    /// The three planes as a [`FrameView`] (colour RGBA), read in place.
+    pub fn view(&self) -> FrameView<'_> {
+        FrameView {
+            width: self.header.width,
+            height: self.header.height,
+            rgb: self.rgba(),
+            rgb_channels: COLOR_CHANNELS,
+            depth_m: self.depth_m(),
+            instance: self.instance(),
+        }
+    }
+}
+
+/// A bridge frame is what `HabitatWorld::render_held` lends out: perception reads the planes
+/// in the bridge's shared-memory sample, which goes back to the bridge when the frame drops.
+impl HeldFrame for BridgeFrame {
+    fn view(&self) -> FrameView<'_> {
+        BridgeFrame::view(self)
     }
 }

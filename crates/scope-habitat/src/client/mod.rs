@@ -2,7 +2,7 @@
 //! typed errors for the status codes, the `hello` handshake and render frames.
 
 use crate::protocol::{
-    FLAG_SEMANTIC, FRAME_BYTES_PER_PIXEL, HABITAT_SIM_VERSION, HabitatFrameHeader,
+    COLOR_CHANNELS, FLAG_SEMANTIC, FRAME_BYTES_PER_PIXEL, HABITAT_SIM_VERSION, HabitatFrameHeader,
     HabitatRequestHeader, HabitatResponseHeader, ICEORYX2_VERSION, Kind, PAYLOAD_ALIGNMENT,
     PROTOCOL_VERSION, Status, ctl_service, done_service, frames_service, wake_service,
 };
@@ -32,7 +32,7 @@ mod options;
 
 pub use error::BridgeError;
 use error::status_error;
-pub use frame::{FrameInfo, FrameSample, HeldFrame, RawReply};
+pub use frame::{BridgeFrame, FrameInfo, FrameSample, RawReply};
 pub use hello::{HelloInfo, check_versions};
 pub use options::BridgeOptions;
 
@@ -430,7 +430,7 @@ impl BridgeClient {
         width: u32,
         height: u32,
         timeout: Duration,
-    ) -> Result<HeldFrame, BridgeError> {
+    ) -> Result<BridgeFrame, BridgeError> {
         let kind = Kind::Render;
         let start = Instant::now();
         let sample = loop {
@@ -465,12 +465,14 @@ impl BridgeClient {
                 detail: format!("frame {seq} belongs to request {found}, not {request_id}"),
             });
         }
-        HeldFrame::from_sample(sample, width, height)
+        BridgeFrame::from_sample(sample, width, height)
     }
 
     /// As [`BridgeClient::take_frame`], then copies the planes into `out`: depth (metres,
     /// planar, 0 where nothing was rendered), instance ids (zeroed when the frame has no
-    /// semantic data) and RGB, all top row first. This is the one copy `World::render` makes.
+    /// semantic data) and RGB (the alpha dropped), all top row first. This is the copy
+    /// `World::render` makes into a caller's buffers; the runtime's frames take
+    /// `World::render_held` instead and are not copied.
     ///
     /// # Errors
     /// As [`BridgeClient::take_frame`], and [`BridgeError::BadReply`] when `out` does not hold
@@ -497,13 +499,7 @@ impl BridgeClient {
             });
         }
         let frame = self.take_frame(request_id, seq, width, height, timeout)?;
-        out.depth_m.copy_from_slice(frame.depth_m());
-        if frame.has_semantic() {
-            out.instance.copy_from_slice(frame.instance());
-        } else {
-            out.instance.fill(0);
-        }
-        out.rgb.copy_from_slice(frame.rgb());
+        frame.copy_into(out);
         Ok(FrameInfo {
             header: frame.header,
             semantic: frame.has_semantic(),

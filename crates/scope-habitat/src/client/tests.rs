@@ -30,7 +30,7 @@ fn a_version_mismatch_is_refused() {
     };
     assert!(check_versions(&good).is_ok());
     let mut bad = good.clone();
-    bad.protocol = 2;
+    bad.protocol = PROTOCOL_VERSION - 1;
     assert!(
         matches!(check_versions(&bad), Err(BridgeError::Version { ref what, .. }) if what == "protocol")
     );

@@ -3,20 +3,27 @@
 use crate::error::MapError;
 use image::RgbImage;
 
-/// Downscales an RGB frame (3 bytes per pixel, row-major) to `size × size` pixels with a box
-/// filter (each output pixel averages the input pixels it covers).
+/// Downscales a colour frame (`channels` bytes per pixel, row-major: 3 for RGB, 4 for RGBA
+/// whose alpha is ignored) to a `size × size` RGB image with a box filter (each output pixel
+/// averages the input pixels it covers).
 ///
 /// # Errors
-/// [`MapError::BufferSize`] when `rgb` does not hold `width · height · 3` bytes,
-/// [`MapError::Image`] for an empty image or size.
-pub fn downscale_rgb(rgb: &[u8], width: u32, height: u32, size: u32) -> Result<RgbImage, MapError> {
-    let n = width as usize * height as usize * 3;
-    if rgb.len() != n {
+/// [`MapError::BufferSize`] when `rgb` does not hold `width · height · channels` bytes or
+/// `channels` is neither 3 nor 4, [`MapError::Image`] for an empty image or size.
+pub fn downscale_rgb(
+    rgb: &[u8],
+    channels: usize,
+    width: u32,
+    height: u32,
+    size: u32,
+) -> Result<RgbImage, MapError> {
+    let n = width as usize * height as usize * channels;
+    if rgb.len() != n || !matches!(channels, 3 | 4) {
         return Err(MapError::BufferSize {
             channel: "rgb",
             width,
             height,
-            expected: n,
+            expected: width as usize * height as usize * 3,
             got: rgb.len(),
         });
     }
@@ -37,8 +44,8 @@ pub fn downscale_rgb(rgb: &[u8], width: u32, height: u32, size: u32) -> Result<R
             let x1 = ((ox + 1) * w / s).max(x0 + 1).min(w);
             let mut acc = [0u32; 3];
             for y in y0..y1 {
-                let row = &rgb[(y * w + x0) * 3..(y * w + x1) * 3];
-                for px in row.chunks_exact(3) {
+                let row = &rgb[(y * w + x0) * channels..(y * w + x1) * channels];
+                for px in row.chunks_exact(channels) {
                     acc[0] += px[0] as u32;
                     acc[1] += px[1] as u32;
                     acc[2] += px[2] as u32;

@@ -509,10 +509,21 @@ fn downscale_averages_blocks() {
             }
         }
     }
-    let img = downscale_rgb(&rgb, 4, 4, 2).unwrap();
+    let img = downscale_rgb(&rgb, 3, 4, 4, 2).unwrap();
     assert_eq!(img.get_pixel(0, 0).0, [0, 0, 0]);
     assert_eq!(img.get_pixel(1, 1).0, [255, 255, 255]);
-    assert!(downscale_rgb(&rgb, 5, 4, 2).is_err());
+    assert!(downscale_rgb(&rgb, 3, 5, 4, 2).is_err());
+    // The same picture as RGBA (alpha 7, ignored) gives the same image.
+    let rgba: Vec<u8> = rgb
+        .chunks_exact(3)
+        .flat_map(|p| [p[0], p[1], p[2], 7])
+        .collect();
+    assert_eq!(downscale_rgb(&rgba, 4, 4, 4, 2).unwrap(), img);
+    assert!(
+        downscale_rgb(&rgba, 3, 4, 4, 2).is_err(),
+        "RGBA bytes read as RGB"
+    );
+    assert!(downscale_rgb(&rgb[..32], 2, 4, 4, 2).is_err(), "2 channels");
 }
 
 proptest! {

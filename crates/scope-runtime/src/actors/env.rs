@@ -1,6 +1,8 @@
 //! The Env actor: the simulator. It renders the step's views straight into loaned iceoryx2
 //! samples of the frame channel (no copy on the path), frontier snapshots into the snapshot
-//! channel, goal pictures, and moves the agent. Rendering runs on the blocking pool (the
+//! channel, goal pictures, and moves the agent. A world that holds its frames in memory of its
+//! own (the habitat-sim bridge's shared-memory samples, [`World::render_held`]) lends each one
+//! out, and the box travels the same channel to perception: still no copy. Rendering runs on the blocking pool (the
 //! renderer itself fans out over rayon), never on the actor's arbiter thread. Each handler runs
 //! in an `actor.env` span under the driver's span carried in the message.
 
@@ -77,16 +79,20 @@ fn world_err(e: impl std::fmt::Display) -> ActorError {
     }
 }
 
-/// Renders one view into a loaned sample and sends it.
+/// Renders one view and sends it: the frame the world holds when it holds its frames, else
+/// rendered into a loaned sample.
 fn render_into_sample(
     world: &dyn World,
     publisher: &Mutex<FramePublisher>,
     header: FrameHeader,
 ) -> Result<(), ActorError> {
     let publisher = publisher.lock().unwrap_or_else(|e| e.into_inner());
-    let mut loan = publisher.loan(header).map_err(transport)?;
     let pose = header.pose();
     let k = header.intrinsics();
+    if let Some(held) = world.render_held(&pose, &k).map_err(world_err)? {
+        return publisher.send_held(header, held).map_err(transport);
+    }
+    let mut loan = publisher.loan(header).map_err(transport)?;
     world.render(&pose, &k, loan.buffers()).map_err(world_err)?;
     loan.send().map_err(transport)
 }
@@ -160,20 +166,17 @@ impl Handler<RenderGoal> for EnvActor {
                 nalgebra::Translation3::new(g.position.x, g.position.y, g.position.z),
                 g.rotation,
             );
-            let mut frame = Frame::zeroed(k);
-            world
-                .render(&pose, &k, frame.buffers())
-                .map_err(world_err)?;
-            let img = vlm_image(
-                id,
-                &frame.rgb,
-                &frame.instance,
-                k.width,
-                k.height,
-                size,
-                world.as_ref(),
-                [g.position.x, g.position.z],
-            )
+            let xz = [g.position.x, g.position.z];
+            let img = match world.render_held(&pose, &k).map_err(world_err)? {
+                Some(held) => vlm_image(id, &held.view(), size, world.as_ref(), xz),
+                None => {
+                    let mut frame = Frame::zeroed(k);
+                    world
+                        .render(&pose, &k, frame.buffers())
+                        .map_err(world_err)?;
+                    vlm_image(id, &frame.view(), size, world.as_ref(), xz)
+                }
+            }
             .map_err(world_err)?;
             Ok(Arc::new(img))
         }))

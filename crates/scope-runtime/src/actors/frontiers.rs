@@ -286,10 +286,7 @@ impl Actor for FrontierActor {
                         let id = FrontierId(h.view);
                         let img = vlm_image(
                             image_id(episode, ImageRole::Frontier(h.view)),
-                            frame.rgb(),
-                            frame.instance(),
-                            h.width,
-                            h.height,
+                            &frame.view(),
                             size,
                             world.as_ref(),
                             [h.position[0], h.position[2]],

@@ -165,8 +165,10 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         )
         .map_err(map_err)?;
     let size = st.cfg.map.snapshot.image_size;
-    let small = scope_map::snapshots::downscale_rgb(frame.rgb(), k.width, k.height, size)
-        .map_err(map_err)?;
+    let view = frame.view();
+    let small =
+        scope_map::snapshots::downscale_rgb(view.rgb, view.rgb_channels, k.width, k.height, size)
+            .map_err(map_err)?;
     let last = h.view + 1 >= h.views_in_step;
     let fid = st
         .memory

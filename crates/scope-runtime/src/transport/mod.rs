@@ -254,9 +254,10 @@ impl TransportNode {
             cfg.frame_buffer as usize,
             cfg.max_loaned as usize,
         )?;
+        let (held_tx, held_rx) = frame::held_queue(cfg.frame_buffer as usize);
         Ok((
-            FramePublisher::new(publisher, max_width, max_height),
-            FrameSubscriber::new(subscriber),
+            FramePublisher::new(publisher, held_tx, max_width, max_height),
+            FrameSubscriber::new(subscriber, held_rx),
         ))
     }
 

@@ -5,14 +5,44 @@
 //! exactly `11 · width · height` bytes laid out as three planes (see [`FrameHeader`]); the
 //! publisher sizes its samples for the channel's maximum frame and lends each one at the size
 //! of the frame in hand.
+//!
+//! A frame a world holds in memory of its own ([`HeldFrame`]: the habitat-sim bridge's
+//! shared-memory sample) travels the same channel without a copy: [`FramePublisher::send_held`]
+//! passes the box, not the pixels, through a bounded queue of the channel's buffer size, and
+//! the subscriber hands it out as a [`ReceivedFrame`] like any other. A publisher sends all its
+//! frames one way or the other (mixing would lose their order), which it enforces.
 
 use super::TransportError;
 use super::channel::{BlobHeader, BlobLoan, BlobPublisher, BlobSubscriber, ReceivedBlob};
 use iceoryx2::prelude::ZeroCopySend;
-use scope_core::world::FrameBuffers;
+use scope_core::world::{FrameBuffers, FrameView, HeldFrame};
 use scope_core::{PinholeIntrinsics, Pose, QuatXyzw, Vec3};
 use std::fmt;
 use std::ops::Range;
+use std::sync::atomic::{AtomicU8, Ordering};
+use tokio::sync::mpsc;
+
+/// A held frame on its way: the header the sender gave it and the frame itself.
+type HeldDelivery = (FrameHeader, Box<dyn HeldFrame>);
+
+/// The held-frame queue of a new channel: capacity `buffer` (at least 1), like the samples.
+pub(super) fn held_queue(buffer: usize) -> (HeldSender, HeldReceiver) {
+    let (tx, rx) = mpsc::channel(buffer.max(1));
+    (HeldSender(tx), HeldReceiver(rx))
+}
+
+/// The sending end of a channel's held-frame queue.
+#[derive(Debug)]
+pub(super) struct HeldSender(mpsc::Sender<HeldDelivery>);
+
+/// The receiving end of a channel's held-frame queue.
+#[derive(Debug)]
+pub(super) struct HeldReceiver(mpsc::Receiver<HeldDelivery>);
+
+/// How a publisher has sent so far (`FramePublisher::mode`).
+const MODE_NONE: u8 = 0;
+const MODE_SAMPLES: u8 = 1;
+const MODE_HELD: u8 = 2;
 
 /// The header in front of a frame. `#[repr(C)]`, 80 bytes, no implicit padding.
 ///
@@ -147,17 +177,79 @@ fn planes(bytes: &[u8], n: usize) -> (&[f32], &[u32], &[u8]) {
 #[derive(Debug)]
 pub struct FramePublisher {
     blob: BlobPublisher<FrameHeader>,
+    held: HeldSender,
+    /// [`MODE_NONE`] until the first frame, then how this publisher sends.
+    mode: AtomicU8,
     max_width: u32,
     max_height: u32,
 }
 
 impl FramePublisher {
-    pub(super) fn new(blob: BlobPublisher<FrameHeader>, max_width: u32, max_height: u32) -> Self {
+    pub(super) fn new(
+        blob: BlobPublisher<FrameHeader>,
+        held: HeldSender,
+        max_width: u32,
+        max_height: u32,
+    ) -> Self {
         Self {
             blob,
+            held,
+            mode: AtomicU8::new(MODE_NONE),
             max_width,
             max_height,
         }
+    }
+
+    /// Fixes how this publisher sends (`mode`) at its first frame; refuses the other way later.
+    fn settle(&self, mode: u8) -> Result<(), TransportError> {
+        match self
+            .mode
+            .compare_exchange(MODE_NONE, mode, Ordering::AcqRel, Ordering::Acquire)
+        {
+            Ok(_) => Ok(()),
+            Err(m) if m == mode => Ok(()),
+            Err(_) => Err(TransportError::BadFrame {
+                channel: self.channel().to_owned(),
+                detail: "a channel carries either rendered samples or held frames, not both \
+                         (their order would be lost)"
+                    .to_owned(),
+            }),
+        }
+    }
+
+    /// Sends a frame the world holds (read in place by the subscriber; only the box moves)
+    /// with `header`, whose size must be the frame's. Waits while the channel's queue is full
+    /// (as the renderer waits for a free sample). Call it from a blocking thread (the Env
+    /// actor's blocking pool), not from async code.
+    ///
+    /// # Errors
+    /// [`TransportError::BadFrame`] when the header's size is not the frame's, the planes do not
+    /// fit it, or this publisher has sent rendered samples before;
+    /// [`TransportError::NoSubscriber`] when the subscriber is gone.
+    pub fn send_held(
+        &self,
+        header: FrameHeader,
+        frame: Box<dyn HeldFrame>,
+    ) -> Result<(), TransportError> {
+        let bad = |detail: String| TransportError::BadFrame {
+            channel: self.channel().to_owned(),
+            detail,
+        };
+        let view = frame.view();
+        if (view.width, view.height) != (header.width, header.height) {
+            return Err(bad(format!(
+                "a held {}x{} frame sent with a {}x{} header",
+                view.width, view.height, header.width, header.height
+            )));
+        }
+        view.check().map_err(|e| bad(e.to_string()))?;
+        self.settle(MODE_HELD)?;
+        self.held
+            .0
+            .blocking_send((header, frame))
+            .map_err(|_| TransportError::NoSubscriber {
+                channel: self.channel().to_owned(),
+            })
     }
 
     /// The channel's name.
@@ -176,8 +268,10 @@ impl FramePublisher {
     ///
     /// # Errors
     /// [`TransportError::TooLarge`] when the frame is wider or taller than the channel's
-    /// maximum, [`TransportError::Loan`] when no sample is free.
+    /// maximum, [`TransportError::Loan`] when no sample is free, [`TransportError::BadFrame`]
+    /// when this publisher has sent held frames before.
     pub fn loan(&self, header: FrameHeader) -> Result<FrameLoan, TransportError> {
+        self.settle(MODE_SAMPLES)?;
         let len = header.payload_len();
         match len {
             Some(len) if header.width <= self.max_width && header.height <= self.max_height => {
@@ -244,11 +338,12 @@ impl FrameLoan {
 #[derive(Debug)]
 pub struct FrameSubscriber {
     blob: BlobSubscriber<FrameHeader>,
+    held: HeldReceiver,
 }
 
 impl FrameSubscriber {
-    pub(super) fn new(blob: BlobSubscriber<FrameHeader>) -> Self {
-        Self { blob }
+    pub(super) fn new(blob: BlobSubscriber<FrameHeader>, held: HeldReceiver) -> Self {
+        Self { blob, held }
     }
 
     /// The channel's name.
@@ -257,14 +352,20 @@ impl FrameSubscriber {
     }
 
     /// Waits (async, tokio `AsyncFd` on the paired event listener: no polling, no blocking of
-    /// the runtime thread) for the next frame. Cancel-safe.
+    /// the runtime thread) for the next frame, a rendered sample or a held frame. Cancel-safe.
     ///
     /// # Errors
     /// [`TransportError::BadFrame`] for a payload that does not match its header,
     /// [`TransportError::Receive`] as [`BlobSubscriber::recv`].
     pub async fn recv(&mut self) -> Result<ReceivedFrame, TransportError> {
-        let blob = self.blob.recv().await?;
-        ReceivedFrame::check(blob)
+        tokio::select! {
+            biased;
+            Some((header, frame)) = self.held.0.recv() => Ok(ReceivedFrame {
+                header,
+                planes: Planes::Held(frame),
+            }),
+            blob = self.blob.recv() => ReceivedFrame::check(blob?),
+        }
     }
 
     /// Takes the next frame if one is there, without waiting.
@@ -272,24 +373,42 @@ impl FrameSubscriber {
     /// # Errors
     /// As [`FrameSubscriber::recv`].
     pub fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, TransportError> {
+        if let Ok((header, frame)) = self.held.0.try_recv() {
+            return Ok(Some(ReceivedFrame {
+                header,
+                planes: Planes::Held(frame),
+            }));
+        }
         self.blob.try_recv()?.map(ReceivedFrame::check).transpose()
     }
 }
 
-/// A received frame in shared memory, returned to the publisher when dropped. `Send`; `Debug`
-/// prints the header and plane lengths, not pixels.
+/// Where a received frame's planes are.
+enum Planes {
+    /// A sample of the channel, in its shared memory.
+    Sample(ReceivedBlob<FrameHeader>),
+    /// A frame the world holds (checked against the header when sent).
+    Held(Box<dyn HeldFrame>),
+}
+
+/// A received frame, read in place: a sample in the channel's shared memory (returned to the
+/// publisher when dropped) or a frame the world holds (given back to it when dropped). `Send`;
+/// `Debug` prints the header and plane lengths, not pixels.
 pub struct ReceivedFrame {
-    blob: ReceivedBlob<FrameHeader>,
+    header: FrameHeader,
+    planes: Planes,
 }
 
 impl fmt::Debug for ReceivedFrame {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let v = self.view();
         f.debug_struct("ReceivedFrame")
-            .field("channel", &self.blob.channel())
+            .field("held", &matches!(self.planes, Planes::Held(_)))
             .field("header", self.header())
-            .field("rgb_len", &self.rgb().len())
-            .field("depth_len", &self.depth_m().len())
-            .field("instance_len", &self.instance().len())
+            .field("rgb_len", &v.rgb.len())
+            .field("rgb_channels", &v.rgb_channels)
+            .field("depth_len", &v.depth_m.len())
+            .field("instance_len", &v.instance.len())
             .finish()
     }
 }
@@ -320,33 +439,59 @@ impl ReceivedFrame {
                 channel: blob.channel().to_owned(),
                 detail,
             }),
-            None => Ok(Self { blob }),
+            None => Ok(Self {
+                header,
+                planes: Planes::Sample(blob),
+            }),
         }
     }
 
     /// The frame's header.
     pub fn header(&self) -> &FrameHeader {
-        self.blob.header()
+        &self.header
     }
 
-    /// RGB, 3 bytes per pixel, row-major, top row first.
-    pub fn rgb(&self) -> &[u8] {
-        planes(self.blob.bytes(), self.header().pixel_count()).2
+    /// Whether the frame is one a world holds (sent with [`FramePublisher::send_held`]).
+    pub fn is_held(&self) -> bool {
+        matches!(self.planes, Planes::Held(_))
+    }
+
+    /// The three planes, read in place (colour: RGB from a sample, as the world renders it —
+    /// RGB or RGBA — from a held frame).
+    pub fn view(&self) -> FrameView<'_> {
+        match &self.planes {
+            Planes::Sample(blob) => {
+                let (depth_m, instance, rgb) = planes(blob.bytes(), self.header.pixel_count());
+                FrameView {
+                    width: self.header.width,
+                    height: self.header.height,
+                    rgb,
+                    rgb_channels: 3,
+                    depth_m,
+                    instance,
+                }
+            }
+            Planes::Held(frame) => frame.view(),
+        }
     }
 
     /// Planar depth (metres along the camera's −z), row-major.
     pub fn depth_m(&self) -> &[f32] {
-        planes(self.blob.bytes(), self.header().pixel_count()).0
+        self.view().depth_m
     }
 
     /// Instance id per pixel (0 where nothing is seen), row-major.
     pub fn instance(&self) -> &[u32] {
-        planes(self.blob.bytes(), self.header().pixel_count()).1
+        self.view().instance
     }
 
-    /// Address range of the sample payload (all three planes) in this process.
-    pub fn payload_range(&self) -> Range<usize> {
-        self.blob.payload_range()
+    /// Address range of the sample payload (all three planes) in this process; `None` for a
+    /// held frame, whose planes the world places.
+    pub fn payload_range(&self) -> Option<Range<usize>> {
+        match &self.planes {
+            Planes::Sample(blob) => Some(blob.payload_range()),
+            Planes::Held(_) => None,
+        }
     }
 }
 

@@ -1,5 +1,6 @@
 //! Frame channel tests: header round trips, in-place round trips, clean shutdown, wake-ups.
 
+use super::super::TransportError;
 use super::super::test_support::{prefix, runtime};
 use super::super::{TransportNode, leftover_files, raise_fd_limit, remove_leftovers};
 use super::*;
@@ -124,9 +125,11 @@ fn a_full_size_frame_goes_round_trip_in_place() {
             .unwrap()
     });
     assert_eq!(*got.header(), hd);
-    assert_eq!(got.payload_range().len(), 11 * n);
+    assert_eq!(got.payload_range().unwrap().len(), 11 * n);
+    assert!(!got.is_held());
     assert!(
-        got.rgb()
+        got.view()
+            .rgb
             .iter()
             .enumerate()
             .all(|(i, &v)| v == (i * 31 % 251) as u8)
@@ -207,7 +210,7 @@ fn the_renderer_writes_into_the_loan() {
         let got = subscriber.try_recv().unwrap().unwrap();
         if seq == 1 {
             assert_eq!(got.header().intrinsics(), kk);
-            assert_eq!(got.rgb(), &rgb[..]);
+            assert_eq!(got.view().rgb, &rgb[..]);
             assert_eq!(got.instance(), &inst[..]);
             let bits = |v: &[f32]| v.iter().map(|d| d.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(got.depth_m()), bits(&depth));
@@ -342,4 +345,131 @@ fn recv_wakes_up_through_the_event_fd() {
     let publisher = sender.join().unwrap();
     drop((publisher, subscriber, rt, node));
     assert_clean(&p);
+}
+
+/// A frame a test world holds: RGBA, depth and ids in vectors of its own.
+#[derive(Debug)]
+struct TestHeld {
+    width: u32,
+    height: u32,
+    rgba: Vec<u8>,
+    depth: Vec<f32>,
+    instance: Vec<u32>,
+}
+
+impl TestHeld {
+    fn new(width: u32, height: u32, fill: u8) -> Box<Self> {
+        let n = (width * height) as usize;
+        Box::new(Self {
+            width,
+            height,
+            rgba: vec![fill; 4 * n],
+            depth: vec![f32::from(fill); n],
+            instance: vec![u32::from(fill); n],
+        })
+    }
+}
+
+impl HeldFrame for TestHeld {
+    fn view(&self) -> FrameView<'_> {
+        FrameView {
+            width: self.width,
+            height: self.height,
+            rgb: &self.rgba,
+            rgb_channels: 4,
+            depth_m: &self.depth,
+            instance: &self.instance,
+        }
+    }
+}
+
+#[test]
+fn held_frames_arrive_in_order_and_are_read_where_the_world_keeps_them() {
+    let p = prefix("held");
+    let node = TransportNode::new(&p).unwrap();
+    let cfg = TransportConfig::default();
+    let (publisher, mut subscriber) = node.frame_channel("frames", 64, 48, &cfg).unwrap();
+    let frames: Vec<Box<TestHeld>> = (0..4u8).map(|i| TestHeld::new(64, 48, 10 + i)).collect();
+    let where_: Vec<usize> = frames.iter().map(|f| f.rgba.as_ptr() as usize).collect();
+    // The queue holds `frame_buffer` (1) frames: the sender waits for the receiver.
+    let sender = std::thread::spawn(move || {
+        for (i, f) in frames.into_iter().enumerate() {
+            publisher.send_held(header(i as u64, 64, 48), f).unwrap();
+        }
+        publisher
+    });
+    let got: Vec<(u64, usize, u8, usize)> = runtime().block_on(async {
+        let mut got = Vec::new();
+        for _ in 0..4 {
+            let f = tokio::time::timeout(TIMEOUT, subscriber.recv())
+                .await
+                .unwrap()
+                .unwrap();
+            assert!(f.is_held() && f.payload_range().is_none());
+            let v = f.view();
+            assert_eq!(
+                (v.rgb_channels, f.depth_m().len(), f.instance().len()),
+                (4, 64 * 48, 64 * 48)
+            );
+            got.push((
+                f.header().seq,
+                v.rgb.as_ptr() as usize,
+                v.rgb[0],
+                f.instance()[7] as usize,
+            ));
+        }
+        got
+    });
+    let publisher = sender.join().unwrap();
+    for (i, (seq, ptr, colour, id)) in got.into_iter().enumerate() {
+        assert_eq!(seq, i as u64, "in the order sent");
+        assert_eq!(ptr, where_[i], "the planes were not copied");
+        assert_eq!((colour, id), (10 + i as u8, 10 + i));
+    }
+    // One way per publisher: after held frames, a loan is refused (and the other way round).
+    let err = publisher.loan(header(9, 64, 48)).unwrap_err();
+    assert!(matches!(err, TransportError::BadFrame { .. }), "{err}");
+    let (samples, _sub) = node.frame_channel("frames2", 64, 48, &cfg).unwrap();
+    drop(samples.loan(header(0, 64, 48)).unwrap());
+    let err = samples
+        .send_held(header(1, 64, 48), TestHeld::new(64, 48, 1))
+        .unwrap_err();
+    assert!(err.to_string().contains("not both"), "{err}");
+    drop((publisher, subscriber, samples, _sub, node));
+    assert_clean(&p);
+}
+
+#[test]
+fn a_held_frame_that_does_not_fit_its_header_is_refused() {
+    let p = prefix("held-bad");
+    let node = TransportNode::new(&p).unwrap();
+    let cfg = TransportConfig::default();
+    let (publisher, _subscriber) = node.frame_channel("frames", 64, 48, &cfg).unwrap();
+    let err = publisher
+        .send_held(header(0, 64, 48), TestHeld::new(32, 48, 1))
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("32x48 frame sent with a 64x48"),
+        "{err}"
+    );
+    let mut short = TestHeld::new(64, 48, 1);
+    short.depth.pop();
+    let err = publisher.send_held(header(0, 64, 48), short).unwrap_err();
+    assert!(err.to_string().contains("depth"), "{err}");
+    drop(publisher);
+    // A subscriber gone: the send says so instead of waiting for ever.
+    drop(_subscriber);
+    let err = publisher_for_gone(&node);
+    assert!(matches!(err, TransportError::NoSubscriber { .. }), "{err}");
+    drop(node);
+    assert_clean(&p);
+}
+
+fn publisher_for_gone(node: &TransportNode) -> TransportError {
+    let cfg = TransportConfig::default();
+    let (publisher, subscriber) = node.frame_channel("gone", 64, 48, &cfg).unwrap();
+    drop(subscriber);
+    publisher
+        .send_held(header(0, 64, 48), TestHeld::new(64, 48, 1))
+        .unwrap_err()
 }
