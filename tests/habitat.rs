@@ -607,3 +607,66 @@ fn a_missing_habitat_sim_stops_the_run_before_it_starts() {
     );
     assert!(!db.exists(), "no run was created");
 }
+
+/// An interpreter with the bridge but iceoryx2 0.9.3 instead of 0.10.0
+/// (`SCOPE_BRIDGE_PYTHON_OTHER_ICEORYX2`, which `bash .ci/run` makes and sets).
+fn python_other_iceoryx2() -> String {
+    match std::env::var("SCOPE_BRIDGE_PYTHON_OTHER_ICEORYX2") {
+        Ok(p) if !p.trim().is_empty() => p,
+        _ => panic!(
+            "SCOPE_BRIDGE_PYTHON_OTHER_ICEORYX2 is not set: run `bash .ci/run` (it creates \
+             target/bridge-venv-iceoryx2-0.9 with iceoryx2==0.9.3 and the bridge, and sets it)"
+        ),
+    }
+}
+
+#[test]
+fn a_bridge_with_another_iceoryx2_is_refused_at_start() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = write_fixture(&tmp.path().join("data")).unwrap();
+    let scenes = tmp.path().join("hm3d");
+    touch(
+        &scenes,
+        &format!("00802-{FIXTURE_SCENE_A}"),
+        FIXTURE_SCENE_A,
+        &ALL,
+    );
+    touch(
+        &scenes,
+        &format!("00843-{FIXTURE_SCENE_B}"),
+        FIXTURE_SCENE_B,
+        &ALL,
+    );
+    let other = python_other_iceoryx2();
+    let set = format!("world.habitat.python=\"{other}\"");
+    let db = tmp.path().join("s.db");
+    let run = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_scope"))
+            .args(["eval", "--world", "habitat"])
+            .args(extra)
+            .args(["--dataset", s(&data.goat_split()), "--scenes", s(&scenes)])
+            .args(["--set", &set])
+            .env("PYTHONPATH", standin())
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap()
+    };
+    // `--check` names the interpreter, the version found and the one needed.
+    let o = run(&["--check"]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{out}\n{err}");
+    for needle in [
+        other.as_str(),
+        "iceoryx2 0.9.3",
+        "iceoryx2==0.10.0",
+        "exited 5",
+    ] {
+        assert!(err.contains(needle), "{needle:?} in\n{err}");
+    }
+    // A run stops before it starts: no store, no episode.
+    let o = run(&["--db", s(&db), "--out", s(&tmp.path().join("out"))]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{out}\n{err}");
+    assert!(err.contains("iceoryx2 0.9.3"), "{err}");
+    assert!(!db.exists(), "no run was created");
+}

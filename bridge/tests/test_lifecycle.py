@@ -12,7 +12,8 @@ from typing import Any, Dict
 import pytest
 
 from conftest import Bridge, IoxEnv, connect, server_config, spawn, unique_prefix
-from scope_habitat.cli import EXIT_NO_HABITAT, EXIT_SERVICES, EXIT_USAGE
+from scope_habitat import cli
+from scope_habitat.cli import EXIT_ICEORYX2_VERSION, EXIT_NO_HABITAT, EXIT_SERVICES, EXIT_USAGE
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -50,6 +51,21 @@ def test_missing_habitat_sim_exits_with_a_clear_message(tmp_path: Path, iox_env:
     assert sys.executable in log, "the message names the interpreter"
     assert "conda install habitat-sim=0.2.5" in log
     assert iox_env.wait_clean() == []
+
+
+def test_another_iceoryx2_is_refused_before_anything_starts(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    assert cli.iceoryx2_problem() is None, "this venv has exactly the pinned iceoryx2"
+    monkeypatch.setattr(cli, "iceoryx2_version", lambda: "0.9.3")
+    problem = cli.iceoryx2_problem()
+    assert problem is not None and "iceoryx2 0.9.3" in problem and "iceoryx2==0.10.0" in problem
+    assert sys.executable in problem, "the message names the interpreter"
+    assert cli.main(["serve", "--service", unique_prefix("oldiox")]) == EXIT_ICEORYX2_VERSION
+    assert cli.main(["check"]) == EXIT_ICEORYX2_VERSION
+    monkeypatch.setattr(cli, "iceoryx2_version", lambda: None)
+    assert "has no iceoryx2" in (cli.iceoryx2_problem() or "")
+    # (`tests/habitat.rs` runs the same refusal end to end with a real iceoryx2 0.9.3.)
 
 
 def test_check_reports_a_missing_habitat_sim(tmp_path: Path) -> None:

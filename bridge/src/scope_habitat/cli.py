@@ -8,7 +8,10 @@ Exit codes (the Rust supervisor tells the failures apart by them):
 * 1 — an unexpected failure while serving;
 * 2 — bad command line or configuration file;
 * 3 — `habitat_sim` cannot be imported by this interpreter;
-* 4 — the iceoryx2 services cannot be created (e.g. the prefix is served by a live bridge).
+* 4 — the iceoryx2 services cannot be created (e.g. the prefix is served by a live bridge);
+* 5 — the interpreter has no iceoryx2 or another version than the one SCOPE-rs is built with
+  (:data:`scope_habitat.protocol.ICEORYX2_VERSION`; iceoryx2's shared memory checks the exact
+  version, so no other can talk to the Rust side).
 
 Messages go to stderr through `logging`; nothing is written to stdout.
 """
@@ -23,19 +26,35 @@ import sys
 from types import ModuleType
 from typing import List, Optional
 
-from .protocol import HABITAT_SIM_VERSION
+from .protocol import HABITAT_SIM_VERSION, ICEORYX2_VERSION, iceoryx2_version
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_NO_HABITAT = 3
 EXIT_SERVICES = 4
+EXIT_ICEORYX2_VERSION = 5
 
 log = logging.getLogger("scope_habitat")
 
 
 class HabitatImportError(Exception):
     """`habitat_sim` cannot be imported; the message says what to do."""
+
+
+def iceoryx2_problem() -> Optional[str]:
+    """Why this interpreter's iceoryx2 cannot talk to the Rust side (missing, or not exactly
+    :data:`ICEORYX2_VERSION`), naming the interpreter and the fix; `None` when it can."""
+    found = iceoryx2_version()
+    if found == ICEORYX2_VERSION:
+        return None
+    what = "has no iceoryx2" if found is None else f"has iceoryx2 {found}"
+    return (
+        f"the Python interpreter {sys.executable} {what}; SCOPE-rs needs exactly iceoryx2 "
+        f"{ICEORYX2_VERSION} (its shared memory checks the exact version on both sides): "
+        f"`{sys.executable} -m pip install iceoryx2=={ICEORYX2_VERSION}`, or reinstall the "
+        "bridge with `pip install ./bridge`, which pins it"
+    )
 
 
 def import_habitat_sim() -> ModuleType:
@@ -113,13 +132,15 @@ def _parser() -> argparse.ArgumentParser:
 
 def _check(level: Optional[str]) -> int:
     _setup_logging(level or "info")
+    problem = iceoryx2_problem()
+    if problem is not None:
+        log.error("%s", problem)
+        return EXIT_ICEORYX2_VERSION
     try:
         hs = import_habitat_sim()
     except HabitatImportError as e:
         log.error("%s", e)
         return EXIT_NO_HABITAT
-    from .iox import iceoryx2_version
-
     log.info(
         "habitat_sim %s (%s), iceoryx2 %s, python %s",
         getattr(hs, "__version__", "unknown"),
@@ -158,6 +179,10 @@ def _serve(
     if not service or any(c.isspace() for c in service):
         log.error("--service must be a non-empty prefix without whitespace, not %r", service)
         return EXIT_USAGE
+    problem = iceoryx2_problem()
+    if problem is not None:
+        log.error("%s", problem)
+        return EXIT_ICEORYX2_VERSION
     try:
         hs = import_habitat_sim()
     except HabitatImportError as e:

@@ -54,16 +54,6 @@ def make_node(config: Any, name: str) -> Any:
 
 
 @functools.lru_cache(maxsize=1)
-def iceoryx2_version() -> str:
-    """The installed iceoryx2 Python package's version."""
-    try:
-        from importlib.metadata import version
-
-        return version("iceoryx2")
-    except Exception:  # metadata missing (e.g. a vendored copy)
-        return "unknown"
-
-
 def service_name(name: str) -> Any:
     """An iceoryx2 `ServiceName`."""
     return iox2.ServiceName.new(name)

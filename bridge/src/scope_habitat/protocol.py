@@ -23,7 +23,7 @@ import ctypes
 import enum
 import json
 import math
-from typing import Any, Dict, List, Mapping
+from typing import Any, Dict, List, Mapping, Optional
 
 #: Version of this protocol. A `hello` reply reports it; every other request whose header
 #: carries a different value is refused with :attr:`Status.PROTOCOL_MISMATCH`.
@@ -31,6 +31,17 @@ PROTOCOL_VERSION = 2
 
 #: The iceoryx2 version both sides must run (its shared memory checks the exact version).
 ICEORYX2_VERSION = "0.10.0"
+
+
+def iceoryx2_version() -> Optional[str]:
+    """The installed iceoryx2 Python package's version from its metadata (without importing
+    it), `None` when it is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("iceoryx2")
+    except PackageNotFoundError:
+        return None
 
 #: The habitat-sim version the bridge is written against.
 HABITAT_SIM_VERSION = "0.2.5"

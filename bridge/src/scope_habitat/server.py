@@ -30,7 +30,7 @@ import iceoryx2 as iox2
 import numpy as np
 
 from . import __version__
-from .iox import iceoryx2_version, make_config, make_node, service_name
+from .iox import make_config, make_node, service_name
 from .protocol import (
     COLOR_CHANNELS,
     HABITAT_SIM_VERSION,
@@ -45,6 +45,7 @@ from .protocol import (
     Status,
     ctl_service,
     decode_body,
+    iceoryx2_version,
     done_service,
     encode_body,
     frame_layout,
@@ -392,7 +393,7 @@ class BridgeServer:
         hs = self.habitat_sim
         return {
             "protocol": PROTOCOL_VERSION,
-            "iceoryx2": iceoryx2_version(),
+            "iceoryx2": iceoryx2_version() or "unknown",
             "habitat_sim": habitat_version(hs),
             "habitat_sim_expected": HABITAT_SIM_VERSION,
             "habitat_sim_file": getattr(hs, "__file__", None),

@@ -27,6 +27,10 @@ use std::time::{Duration, Instant};
 /// Exit code of `serve` when `habitat_sim` cannot be imported (`docs/bridge.md`).
 pub const EXIT_HABITAT_SIM_MISSING: i32 = 3;
 
+/// Exit code of `serve` when the interpreter's iceoryx2 is missing or not exactly
+/// [`crate::protocol::ICEORYX2_VERSION`] (`docs/bridge.md`).
+pub const EXIT_ICEORYX2_MISMATCH: i32 = 5;
+
 /// Lines of the bridge's stderr kept for error reports.
 const STDERR_TAIL_LINES: usize = 40;
 
@@ -157,7 +161,8 @@ impl BridgeProcess {
     /// `options.connect_timeout` for its services and does the `hello` handshake.
     ///
     /// # Errors
-    /// [`BridgeError::Spawn`] when the interpreter cannot be run; [`BridgeError::HabitatSimMissing`]
+    /// [`BridgeError::Spawn`] when the interpreter cannot be run; [`BridgeError::Iceoryx2Mismatch`]
+    /// when it exits 5 (another iceoryx2); [`BridgeError::HabitatSimMissing`]
     /// when the child exits 3 (naming the interpreter); [`BridgeError::StartFailed`] when it exits
     /// otherwise before serving (with its exit code and stderr tail); the errors of
     /// [`BridgeClient::connect`] (the child is killed then).
@@ -259,6 +264,12 @@ impl BridgeProcess {
         if status.code() == Some(EXIT_HABITAT_SIM_MISSING) {
             BridgeError::HabitatSimMissing {
                 python: self.spawn.python.clone(),
+                stderr_tail,
+            }
+        } else if status.code() == Some(EXIT_ICEORYX2_MISMATCH) {
+            BridgeError::Iceoryx2Mismatch {
+                python: self.spawn.python.clone(),
+                expected: crate::protocol::ICEORYX2_VERSION,
                 stderr_tail,
             }
         } else {

@@ -135,7 +135,11 @@ fn renders_a_known_depth_instance_and_colour_at_the_centre() {
     let held = w.render_held(&pose, &intr).unwrap().unwrap();
     let v = held.view();
     assert_eq!((v.width, v.height, v.rgb_channels), (W, H, 4));
-    let as_rgb: Vec<u8> = v.rgb.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+    let as_rgb: Vec<u8> = v
+        .rgb
+        .chunks_exact(4)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .collect();
     assert_eq!(as_rgb, rgb);
     assert_eq!(v.instance, &inst[..]);
     let bits = |d: &[f32]| d.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

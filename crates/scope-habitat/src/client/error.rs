@@ -173,6 +173,22 @@ pub enum BridgeError {
         /// The last lines of the bridge's stderr.
         stderr_tail: String,
     },
+    /// The bridge exited 5: the interpreter has no iceoryx2, or another version than
+    /// [`crate::protocol::ICEORYX2_VERSION`] (iceoryx2's shared memory checks the exact one).
+    #[error(
+        "the bridge interpreter {python:?} has no iceoryx2 {expected} (the bridge exited 5; \
+         iceoryx2's shared memory checks the exact version on both sides): install it with \
+         `{python} -m pip install iceoryx2=={expected}` or `pip install ./bridge`; its \
+         stderr:\n{stderr_tail}"
+    )]
+    Iceoryx2Mismatch {
+        /// The interpreter (`world.habitat.python`).
+        python: String,
+        /// The version this build needs.
+        expected: &'static str,
+        /// The last lines of the bridge's stderr (naming the version it found).
+        stderr_tail: String,
+    },
     /// The bridge exited before serving.
     #[error("the bridge ({python:?}) exited before serving ({status}); its stderr:\n{stderr_tail}")]
     StartFailed {
