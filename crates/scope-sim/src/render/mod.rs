@@ -1,0 +1,212 @@
+//! The ray-cast renderer: RGB, planar depth and instance ids from any camera pose.
+//!
+//! [`Renderer::render`] casts one ray through the centre of every pixel
+//! ([`PinholeIntrinsics::ray_dir`], camera looking along its −z, x right, y up) into a
+//! [`RayWorld`] and writes three channels straight into the caller's buffers (later those are
+//! shared-memory samples, so there is no intermediate frame and no per-pixel allocation); rows
+//! are rendered in parallel with rayon.
+//!
+//! - **RGB**: albedo × a procedural texture chosen by the material and computed from the world
+//!   hit point (wood grain, tile checker with grout, fabric weave, carpet noise, stone veins,
+//!   plaster mottling, brushed metal...) × Lambert shading with the configured directional light
+//!   plus ambient ([`RenderConfig`]). No surface is a flat fill.
+//! - **Depth**: planar depth in metres, the distance along the camera's −z axis (not along the
+//!   ray), as Habitat's depth sensor reports it; [`RenderConfig::miss_depth_m`] where nothing is
+//!   hit within [`RenderConfig::max_range_m`]. Camera rays are cast with direction `R·(x, y, −1)`,
+//!   so the time of impact is the planar depth itself.
+//! - **Instance**: the [`InstanceId`](scope_core::ids::InstanceId) of the surface, 0 on a miss.
+//!
+//! The `save_*_png` helpers write frames for people to look at (fast PNG compression).
+
+use crate::raycast::{Hit, RayWorld};
+use crate::scene::SceneSpec;
+use rayon::prelude::*;
+use scope_core::camera::PinholeIntrinsics;
+use scope_core::config::RenderConfig;
+use scope_core::frame::Pose;
+use scope_core::world::{FrameBuffers, WorldError};
+
+/// Errors rendering or saving a frame.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// A buffer that does not fit the image size.
+    #[error(transparent)]
+    Buffer(#[from] WorldError),
+    /// An image with no pixels.
+    #[error("image size {width}x{height} is empty: width and height must be at least 1 pixel")]
+    ZeroSize {
+        /// Width (pixels).
+        width: u32,
+        /// Height (pixels).
+        height: u32,
+    },
+    /// A camera pose with a non-finite component.
+    #[error("camera pose is not finite: {0}")]
+    BadPose(String),
+    /// A frame that could not be written as an image.
+    #[error("{path}: {message}")]
+    Image {
+        /// The file.
+        path: String,
+        /// What failed.
+        message: String,
+    },
+}
+
+/// Renders views of a [`RayWorld`] (see the module docs). Shared between threads.
+#[derive(Debug, Clone)]
+pub struct Renderer {
+    world: RayWorld,
+    cfg: RenderConfig,
+    /// Unit direction towards the light (habitat frame).
+    light: [f32; 3],
+}
+
+impl Renderer {
+    /// A renderer of a whole scene, with the shading of `cfg`.
+    pub fn new(scene: &SceneSpec, cfg: &RenderConfig) -> Self {
+        Self::from_world(RayWorld::from_scene(scene), cfg)
+    }
+
+    /// A renderer of an existing world (e.g. one with imported meshes).
+    pub fn from_world(world: RayWorld, cfg: &RenderConfig) -> Self {
+        let l = cfg.light_dir;
+        let n = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        let light = if n > 1e-6 && n.is_finite() {
+            [l[0] / n, l[1] / n, l[2] / n]
+        } else {
+            [0.0, 1.0, 0.0]
+        };
+        Self {
+            world,
+            cfg: cfg.clone(),
+            light,
+        }
+    }
+
+    /// The world rays are cast into.
+    pub fn world(&self) -> &RayWorld {
+        &self.world
+    }
+
+    /// The shading configuration.
+    pub fn config(&self) -> &RenderConfig {
+        &self.cfg
+    }
+
+    /// Renders the view of a camera at `world_from_camera` (habitat frame, looking along its −z)
+    /// with intrinsics `k` into `out` (row-major, top row first): RGB bytes, planar depth
+    /// (metres) and instance ids.
+    ///
+    /// # Errors
+    /// [`RenderError::ZeroSize`] for an empty image, [`RenderError::Buffer`] when a buffer does
+    /// not hold `width × height` pixels, [`RenderError::BadPose`] for a non-finite pose. Buffers
+    /// are untouched on error.
+    pub fn render(
+        &self,
+        world_from_camera: &Pose,
+        k: &PinholeIntrinsics,
+        out: FrameBuffers<'_>,
+    ) -> Result<(), RenderError> {
+        if k.width == 0 || k.height == 0 {
+            return Err(RenderError::ZeroSize {
+                width: k.width,
+                height: k.height,
+            });
+        }
+        out.check(k)?;
+        let m = world_from_camera.rotation.to_rotation_matrix();
+        let m = m.matrix();
+        let t = world_from_camera.translation.vector;
+        let origin = [t.x, t.y, t.z];
+        if !origin.iter().chain(m.iter()).all(|v| v.is_finite()) {
+            return Err(RenderError::BadPose(format!("{world_from_camera}")));
+        }
+        let rot = [
+            [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+            [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+            [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+        ];
+        let w = k.width as usize;
+        let FrameBuffers {
+            rgb,
+            depth_m,
+            instance,
+        } = out;
+        rgb.par_chunks_mut(3 * w)
+            .zip(depth_m.par_chunks_mut(w))
+            .zip(instance.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(v, ((rgb_row, depth_row), inst_row))| {
+                self.render_row(origin, &rot, k, v as u32, rgb_row, depth_row, inst_row);
+            });
+        Ok(())
+    }
+
+    /// Renders row `v` into the three row slices.
+    #[allow(clippy::too_many_arguments)] // one row's inputs and its three output slices
+    #[inline]
+    fn render_row(
+        &self,
+        origin: [f32; 3],
+        rot: &[[f32; 3]; 3],
+        k: &PinholeIntrinsics,
+        v: u32,
+        rgb_row: &mut [u8],
+        depth_row: &mut [f32],
+        inst_row: &mut [u32],
+    ) {
+        let max = self.cfg.max_range_m;
+        // dir = R·(x, y, −1) = x·R[:,0] + (y·R[:,1] − R[:,2]): the second part is fixed per row.
+        let y = k.ray_dir(0, v).y;
+        let row = [0, 1, 2].map(|i| rot[i][1] * y - rot[i][2]);
+        let col = [rot[0][0], rot[1][0], rot[2][0]];
+        for (u, ((px, d), id)) in rgb_row
+            .chunks_exact_mut(3)
+            .zip(depth_row.iter_mut())
+            .zip(inst_row.iter_mut())
+            .enumerate()
+        {
+            let x = (u as f32 + 0.5 - k.cx) / k.fx;
+            let dir = [
+                col[0] * x + row[0],
+                col[1] * x + row[1],
+                col[2] * x + row[2],
+            ];
+            match self.world.cast(origin, dir, max) {
+                Some(hit) => {
+                    *d = hit.toi;
+                    *id = hit.instance.0;
+                    px.copy_from_slice(&self.shade(&hit));
+                }
+                None => {
+                    *d = self.cfg.miss_depth_m;
+                    *id = 0;
+                    px.copy_from_slice(&[0, 0, 0]);
+                }
+            }
+        }
+    }
+
+    /// The colour of a hit: albedo × texture × (ambient + diffuse).
+    #[inline]
+    fn shade(&self, hit: &Hit) -> [u8; 3] {
+        let n = hit.normal;
+        let l = self.light;
+        let lambert = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
+        let a = self.cfg.ambient;
+        let light = a + (1.0 - a) * lambert;
+        let tex = 1.0 + self.cfg.texture_strength * texture(hit.material, hit.point, n);
+        let f = (light * tex).max(0.0);
+        hit.rgb.map(|c| round_u8(c as f32 * f))
+    }
+}
+
+mod png;
+mod texture;
+
+pub use png::{instance_color, save_depth_png, save_instance_png, save_rgb_png};
+use texture::{round_u8, texture};
+
+#[cfg(test)]
+pub(crate) mod tests;
