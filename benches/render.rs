@@ -1,9 +1,12 @@
 //! Render throughput: a generated house rendered at 320² and 1280² with HFOV 120° from camera
-//! poses inside its rooms (1.5 m high, the configured tilt), on all rayon threads and on one.
+//! poses inside its rooms (1.5 m high, the configured tilt), on all rayon threads and on one,
+//! by the ray caster and by the rasterizer (`render.renderer`).
 //!
-//! Prints Mrays/s, Mrays/s per core (rayon threads) and the speed-up over a single-threaded
-//! baseline of the same renders measured in the same run (target: ≥ 4 Mrays/s per core), then
-//! runs the criterion benchmarks (throughput in rays). Run with `cargo bench --bench render`.
+//! Prints, per renderer and size, Mrays/s (pixels/s), per core, the speed-up over a
+//! single-threaded baseline of the same renders measured in the same run (ray caster target:
+//! ≥ 4 Mrays/s per core), the CPU per view (the single-thread time), and the rasterizer against
+//! the ray caster (target: a 1280² RGB + depth + instance view ≤ 10 ms of CPU); then runs the
+//! criterion benchmarks (throughput in pixels). Run with `cargo bench --bench render`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a bench fails loudly on a broken setup
 
 use criterion::{Criterion, Throughput};
@@ -48,6 +51,11 @@ fn main() {
     let seed = 7;
     let scene = generate(seed, &cfg.scene, &cfg.agent).expect("the default house generates");
     let renderer = Renderer::new(&scene, &cfg.render);
+    let raster_cfg = scope_core::config::RenderConfig {
+        renderer: scope_core::config::RendererKind::Raster,
+        ..cfg.render.clone()
+    };
+    let raster = Renderer::new(&scene, &raster_cfg);
     // One camera per room (up to four), at the room's centre, facing the four ways in turn.
     let poses: Vec<Pose> = scene
         .rooms
@@ -83,17 +91,45 @@ fn main() {
         let k = PinholeIntrinsics::from_hfov(size, size, 120.0).unwrap();
         let mut b = Frame::zeroed(k);
         let min = Duration::from_millis(if size > 500 { 1500 } else { 600 });
-        let par = rays_per_s(&renderer, &poses, &k, &mut b, min);
-        let one = single.install(|| rays_per_s(&renderer, &poses, &k, &mut b, min));
+        let mut cpu_ms = [0.0f64; 2];
+        for (i, (name, r)) in [("ray caster", &renderer), ("rasterizer", &raster)]
+            .into_iter()
+            .enumerate()
+        {
+            let par = rays_per_s(r, &poses, &k, &mut b, min);
+            let one = single.install(|| rays_per_s(r, &poses, &k, &mut b, min));
+            cpu_ms[i] = k.pixel_count() as f64 / one * 1e3;
+            println!(
+                "{size}x{size} {name}: {:.2} Mpx/s on {threads} threads = {:.2} Mpx/s per core; \
+                 single-thread {:.2} Mpx/s; speed-up x{:.2}; {:.1} ms per view, {:.1} ms of CPU \
+                 per view (single thread){}",
+                par / 1e6,
+                par / 1e6 / threads as f64,
+                one / 1e6,
+                par / one,
+                k.pixel_count() as f64 / par * 1e3,
+                cpu_ms[i],
+                if i == 0 {
+                    " (target >= 4 Mrays/s per core)"
+                } else {
+                    ""
+                },
+            );
+        }
         println!(
-            "{size}x{size}: {:.2} Mrays/s on {threads} threads = {:.2} Mrays/s per core; \
-             single-thread baseline {:.2} Mrays/s; speed-up x{:.2}; {:.1} ms per frame \
-             (target >= 4 Mrays/s per core)",
-            par / 1e6,
-            par / 1e6 / threads as f64,
-            one / 1e6,
-            par / one,
-            k.pixel_count() as f64 / par * 1e3,
+            "{size}x{size}: the rasterizer takes {:.1} ms of CPU per view against the ray \
+             caster's {:.1} ms: x{:.1}{}",
+            cpu_ms[1],
+            cpu_ms[0],
+            cpu_ms[0] / cpu_ms[1],
+            if size == 1280 {
+                format!(
+                    "; target <= 10 ms of CPU per 1280² view: {}",
+                    if cpu_ms[1] <= 10.0 { "met" } else { "NOT met" }
+                )
+            } else {
+                String::new()
+            },
         );
 
         let mut g = c.benchmark_group(format!("render_{size}"));
@@ -107,6 +143,12 @@ fn main() {
         });
         g.bench_function("single_thread", |bench| {
             bench.iter(|| single.install(|| render_all(&renderer, &poses, &k, &mut b)))
+        });
+        g.bench_function("raster_parallel", |bench| {
+            bench.iter(|| render_all(&raster, &poses, &k, &mut b))
+        });
+        g.bench_function("raster_single_thread", |bench| {
+            bench.iter(|| single.install(|| render_all(&raster, &poses, &k, &mut b)))
         });
         g.finish();
     }

@@ -7,8 +7,11 @@
 //! - [`shapes`]: how each object and structural element is built from primitives (shared by the
 //!   renderer, the navigable grid and the glTF exporter).
 //! - [`raycast`]: the parry3d world (a top-level BVH over primitives) that rays are cast into.
-//! - [`render`]: the ray-cast renderer (RGB with Lambert shading and procedural textures, planar
-//!   depth, instance ids) writing into caller-provided buffers, in parallel with rayon.
+//! - [`render`]: the renderer (RGB with Lambert shading and procedural textures, planar depth,
+//!   instance ids) writing into caller-provided buffers, in parallel with rayon: ray cast, or
+//!   rasterized by [`raster`] (`render.renderer`).
+//! - [`raster`]: the scene's triangles projected and scan converted, shaded as the ray caster
+//!   shades.
 //! - [`nav`]: the navigable grid (5 cm), geodesic distances, shortest paths, moving in hops.
 //! - [`sim_world`]: [`sim_world::SimWorld`], the embedded implementation of
 //!   [`scope_core::world::World`].
@@ -24,6 +27,7 @@ pub mod episodes;
 pub mod gltf_io;
 pub mod hm3d_export;
 pub mod nav;
+pub mod raster;
 pub mod raycast;
 pub mod render;
 pub mod scene;

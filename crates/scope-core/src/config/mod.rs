@@ -45,8 +45,8 @@ pub use vlm::{
     OpenAiConfig, SurrogateConfig, VlmBackendKind, VlmConfig, VlmImageFormat,
 };
 pub use world::{
-    AgentConfig, EpisodesConfig, HabitatConfig, NavigationConfig, RenderConfig, SceneConfig,
-    WorldConfig,
+    AgentConfig, EpisodesConfig, HabitatConfig, NavigationConfig, RenderConfig, RendererKind,
+    SceneConfig, WorldConfig,
 };
 
 use serde::{Deserialize, Serialize};
@@ -308,6 +308,12 @@ impl ScopeConfig {
         unit("render.ambient", r.ambient)?;
         unit("render.texture_strength", r.texture_strength)?;
         positive("render.max_range_m", r.max_range_m)?;
+        check(
+            "render.raster_cylinder_segments",
+            r.raster_cylinder_segments,
+            (3..=1024).contains(&r.raster_cylinder_segments),
+            "must be in [3, 1024]",
+        )?;
         let l = r.light_dir;
         check(
             "render.light_dir",

@@ -157,10 +157,28 @@ impl Default for SceneConfig {
     }
 }
 
+/// How the embedded simulator makes its views (`render.renderer`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RendererKind {
+    /// One ray per pixel into the scene's exact shapes: the reference the rasterizer is
+    /// checked against.
+    #[default]
+    Raycast,
+    /// The scene's triangles projected and scan converted (cylinders as prisms of
+    /// `render.raster_cylinder_segments` sides), shaded as the ray caster shades.
+    Raster,
+}
+
 /// The renderer's shading model: Lambert with one directional light and an ambient term.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RenderConfig {
+    /// Ray caster or rasterizer.
+    pub renderer: RendererKind,
+    /// Sides of the polygon the rasterizer gives an upright cylinder (at least 3; a multiple
+    /// of 4 keeps the cylinder's exact bounds).
+    pub raster_cylinder_segments: u32,
     /// Direction *towards* the light in the habitat frame (normalised when used).
     pub light_dir: [f32; 3],
     /// Ambient light fraction in [0, 1].
@@ -176,6 +194,8 @@ pub struct RenderConfig {
 impl Default for RenderConfig {
     fn default() -> Self {
         Self {
+            renderer: RendererKind::Raycast,
+            raster_cylinder_segments: 32,
             light_dir: [0.35, 0.85, 0.4],
             ambient: 0.35,
             texture_strength: 0.25,

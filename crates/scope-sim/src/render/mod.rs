@@ -1,5 +1,7 @@
-//! The ray-cast renderer: RGB, planar depth and instance ids from any camera pose.
+//! The renderer: RGB, planar depth and instance ids from any camera pose.
 //!
+//! With `render.renderer = "raster"` the views are rasterized ([`crate::raster`], the same
+//! channels and the same shading from the scene's triangles); otherwise, as described here,
 //! [`Renderer::render`] casts one ray through the centre of every pixel
 //! ([`PinholeIntrinsics::ray_dir`], camera looking along its −z, x right, y up) into a
 //! [`RayWorld`] and writes three channels straight into the caller's buffers (later those are
@@ -18,11 +20,13 @@
 //!
 //! The `save_*_png` helpers write frames for people to look at (fast PNG compression).
 
+use crate::raster::{Rasterizer, View};
 use crate::raycast::{Hit, RayWorld};
 use crate::scene::SceneSpec;
+use crate::shapes::scene_parts;
 use rayon::prelude::*;
 use scope_core::camera::PinholeIntrinsics;
-use scope_core::config::RenderConfig;
+use scope_core::config::{RenderConfig, RendererKind};
 use scope_core::frame::Pose;
 use scope_core::world::{FrameBuffers, WorldError};
 
@@ -53,22 +57,33 @@ pub enum RenderError {
     },
 }
 
-/// Renders views of a [`RayWorld`] (see the module docs). Shared between threads.
+/// Renders views of a [`RayWorld`] (see the module docs), by ray casting or, with
+/// `render.renderer = "raster"`, with the [`Rasterizer`] over the same scene. Shared between
+/// threads.
 #[derive(Debug, Clone)]
 pub struct Renderer {
     world: RayWorld,
+    raster: Option<Rasterizer>,
     cfg: RenderConfig,
     /// Unit direction towards the light (habitat frame).
     light: [f32; 3],
 }
 
 impl Renderer {
-    /// A renderer of a whole scene, with the shading of `cfg`.
+    /// A renderer of a whole scene, with the renderer and shading of `cfg`.
     pub fn new(scene: &SceneSpec, cfg: &RenderConfig) -> Self {
-        Self::from_world(RayWorld::from_scene(scene), cfg)
+        let mut r = Self::from_world(RayWorld::from_scene(scene), cfg);
+        if cfg.renderer == RendererKind::Raster {
+            r.raster = Some(Rasterizer::from_parts(
+                &scene_parts(scene),
+                cfg.raster_cylinder_segments,
+            ));
+        }
+        r
     }
 
-    /// A renderer of an existing world (e.g. one with imported meshes).
+    /// A ray-casting renderer of an existing world (e.g. one with imported meshes), whatever
+    /// `cfg.renderer` says: the rasterizer is built from a scene's parts.
     pub fn from_world(world: RayWorld, cfg: &RenderConfig) -> Self {
         let l = cfg.light_dir;
         let n = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
@@ -79,9 +94,15 @@ impl Renderer {
         };
         Self {
             world,
+            raster: None,
             cfg: cfg.clone(),
             light,
         }
+    }
+
+    /// Whether views are rasterized (else ray cast).
+    pub fn rasterizes(&self) -> bool {
+        self.raster.is_some()
     }
 
     /// The world rays are cast into.
@@ -127,6 +148,17 @@ impl Renderer {
             [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
             [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
         ];
+        if let Some(raster) = &self.raster {
+            let view = View {
+                origin,
+                rot: &rot,
+                k,
+                max_range_m: self.cfg.max_range_m,
+                miss_depth_m: self.cfg.miss_depth_m,
+            };
+            raster.render(&view, out, &|hit| self.shade(hit));
+            return Ok(());
+        }
         let w = k.width as usize;
         let FrameBuffers {
             rgb,

@@ -1,0 +1,441 @@
+//! The rasterizer: the same views as the ray caster (RGB, planar depth, instance ids) by
+//! projecting the scene's triangles instead of casting a ray per pixel.
+//!
+//! [`Rasterizer::from_parts`] triangulates the scene's parts once (boxes: 12 triangles; upright
+//! cylinders: prisms over a regular polygon of `render.raster_cylinder_segments` sides, whose
+//! side facets remember the axis so they shade with the true radial normal). A view then runs in
+//! three passes, all on the caller's buffers (no frame-sized allocation):
+//!
+//! 1. **Set-up**, in parallel over triangles: each triangle goes to the camera frame (looking
+//!    along −z, x right, y up), is clipped against the near plane ([`NEAR_M`]) and projected to
+//!    pixel coordinates (`u = cx + fx·x/d`, `v = cy − fy·y/d`, `d = −z` the planar depth; pixel
+//!    `(i, j)` has its centre at `(i + 0.5, j + 0.5)`, as [`PinholeIntrinsics::ray_dir`]). Its
+//!    inverse depth is the affine function `1/d = A·u + B·v + C` of the pixel coordinates,
+//!    worked out from the plane of the triangle, so a pixel's depth is exactly the distance to
+//!    the plane along the pixel's centre ray — what the ray caster reports.
+//! 2. **Binning** into bands of [`BAND_ROWS`] rows.
+//! 3. **Scan conversion**, in parallel over bands: per row, the span between the two edges a
+//!    triangle crosses at the row's pixel centres, half-open on the right and at the bottom (a
+//!    crossing is computed from the edge's upper end point whichever triangle asks, so two
+//!    triangles sharing an edge cover every pixel centre on it exactly once); a depth test on
+//!    `1/d` (nearest wins; a tie keeps the triangle drawn first). The depth plane holds `1/d` and
+//!    the instance plane the triangle's number until the band is shaded: then the world point
+//!    (camera origin + `d`·`R·(x, y, −1)`) and the normal (turned to face the camera) go through
+//!    the ray caster's own shading, so a surface has the same colour both ways.
+//!
+//! There is no back-face culling: as with the ray caster (whose shapes report where a ray leaves
+//! them when it starts inside), the nearest surface along the pixel's ray is seen, whichever way
+//! it faces. Surfaces farther than `max_range_m` are misses, as are pixels nothing covers: the
+//! miss depth, instance 0, black.
+
+use crate::gltf_io::mesh::TriMesh;
+use crate::raycast::Hit;
+use crate::scene::Material;
+use crate::shapes::{Part, Primitive};
+use rayon::prelude::*;
+use scope_core::camera::PinholeIntrinsics;
+use scope_core::ids::InstanceId;
+use scope_core::world::FrameBuffers;
+
+/// The near clipping plane (metres of planar depth): nothing nearer is drawn.
+pub const NEAR_M: f32 = 0.005;
+
+/// Rows per band of the scan conversion (the unit of parallel work).
+pub const BAND_ROWS: usize = 16;
+
+/// How a triangle's shading normal is found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Normal {
+    /// A flat face: this unit normal.
+    Flat([f32; 3]),
+    /// The side of an upright cylinder with its axis at `(x, z)`: the radial direction of the
+    /// hit point, as the ray caster's exact cylinder gives it.
+    Radial([f32; 2]),
+}
+
+/// One triangle of the scene (metres, habitat frame) with what it renders as.
+#[derive(Clone, Copy, Debug)]
+struct Tri {
+    p: [[f32; 3]; 3],
+    /// The plane's unit normal (either side).
+    plane_n: [f32; 3],
+    normal: Normal,
+    instance: InstanceId,
+    rgb: [u8; 3],
+    material: Material,
+}
+
+/// A triangle of the current view, projected (pixel coordinates) and ready to scan.
+#[derive(Clone, Copy, Debug)]
+struct ScreenTri {
+    /// Vertices in pixel coordinates `(u, v)`, at most 4 after near clipping (a quad is split).
+    u: [f32; 3],
+    v: [f32; 3],
+    /// Inverse planar depth `1/d = a·u + b·v + c`.
+    a: f32,
+    b: f32,
+    c: f32,
+    /// Index of the scene triangle.
+    tri: u32,
+    /// First and one-past-last pixel row it may cover.
+    rows: (u32, u32),
+}
+
+/// A camera, as the set-up pass needs it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct View<'a> {
+    /// Camera position (metres, habitat frame).
+    pub origin: [f32; 3],
+    /// `world_from_camera` rotation, row-major.
+    pub rot: &'a [[f32; 3]; 3],
+    /// The pinhole.
+    pub k: &'a PinholeIntrinsics,
+    /// Farthest planar depth drawn (metres).
+    pub max_range_m: f32,
+    /// Depth written where nothing is seen (metres).
+    pub miss_depth_m: f32,
+}
+
+/// The scene's triangles (see the module docs). Shared between threads.
+#[derive(Clone, Debug, Default)]
+pub struct Rasterizer {
+    tris: Vec<Tri>,
+}
+
+impl Rasterizer {
+    /// Triangulates `parts`; cylinders become prisms over `cylinder_segments` sides (at least 3).
+    pub fn from_parts(parts: &[Part], cylinder_segments: u32) -> Self {
+        let mut tris = Vec::new();
+        for part in parts {
+            let mut mesh = TriMesh::default();
+            let axis = match part.primitive {
+                Primitive::Box {
+                    center,
+                    half_extents,
+                } => {
+                    mesh.push_box(center, half_extents);
+                    None
+                }
+                Primitive::Cylinder {
+                    center,
+                    half_height,
+                    radius,
+                } => {
+                    mesh.push_cylinder(center, half_height, radius, cylinder_segments);
+                    Some([center[0], center[2]])
+                }
+            };
+            for corner in mesh.indices.chunks_exact(3) {
+                let p = [0, 1, 2].map(|c| mesh.positions[corner[c] as usize]);
+                let n = mesh.normals[corner[0] as usize];
+                let Some(plane_n) = plane_normal(&p) else {
+                    continue; // a degenerate triangle covers nothing
+                };
+                let normal = match axis {
+                    Some(xz) if n[1] == 0.0 => Normal::Radial(xz),
+                    _ => Normal::Flat(n),
+                };
+                tris.push(Tri {
+                    p,
+                    plane_n,
+                    normal,
+                    instance: part.instance,
+                    rgb: part.rgb,
+                    material: part.material,
+                });
+            }
+        }
+        Self { tris }
+    }
+
+    /// Number of triangles.
+    pub fn triangle_count(&self) -> usize {
+        self.tris.len()
+    }
+
+    /// Renders `view` into `out` (sizes already checked against `view.k`), shading every seen
+    /// surface with `shade`.
+    pub(crate) fn render(
+        &self,
+        view: &View<'_>,
+        out: FrameBuffers<'_>,
+        shade: &(dyn Fn(&Hit) -> [u8; 3] + Sync),
+    ) {
+        let k = view.k;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let screen: Vec<ScreenTri> = self
+            .tris
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(i, t)| project(t, i as u32, view))
+            .collect();
+        let bands = h.div_ceil(BAND_ROWS);
+        let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
+        for (i, s) in screen.iter().enumerate() {
+            let (r0, r1) = s.rows;
+            if r0 >= r1 {
+                continue;
+            }
+            let (b0, b1) = (r0 as usize / BAND_ROWS, (r1 as usize - 1) / BAND_ROWS);
+            for bin in &mut bins[b0..=b1.min(bands - 1)] {
+                bin.push(i as u32);
+            }
+        }
+        let FrameBuffers {
+            rgb,
+            depth_m,
+            instance,
+        } = out;
+        rgb.par_chunks_mut(3 * w * BAND_ROWS)
+            .zip(depth_m.par_chunks_mut(w * BAND_ROWS))
+            .zip(instance.par_chunks_mut(w * BAND_ROWS))
+            .zip(bins.par_iter())
+            .enumerate()
+            .for_each(|(band, (((rgb, depth), inst), bin))| {
+                let row0 = band * BAND_ROWS;
+                let rows = depth.len() / w;
+                depth.fill(0.0);
+                inst.fill(0);
+                for &s in bin {
+                    scan(&screen[s as usize], row0, rows, w, depth, inst);
+                }
+                self.shade_band(view, row0, w, rgb, depth, inst, shade);
+            });
+    }
+
+    /// Turns a scanned band (`1/d` and triangle number + 1 per pixel) into depth, instance ids
+    /// and colour.
+    #[allow(clippy::too_many_arguments)] // one band's inputs and its three output slices
+    fn shade_band(
+        &self,
+        view: &View<'_>,
+        row0: usize,
+        w: usize,
+        rgb: &mut [u8],
+        depth: &mut [f32],
+        inst: &mut [u32],
+        shade: &(dyn Fn(&Hit) -> [u8; 3] + Sync),
+    ) {
+        let (k, rot, o) = (view.k, view.rot, view.origin);
+        let col = [rot[0][0], rot[1][0], rot[2][0]];
+        for (r, ((rgb_row, depth_row), inst_row)) in rgb
+            .chunks_exact_mut(3 * w)
+            .zip(depth.chunks_exact_mut(w))
+            .zip(inst.chunks_exact_mut(w))
+            .enumerate()
+        {
+            let y = k.ray_dir(0, (row0 + r) as u32).y;
+            let row = [0, 1, 2].map(|i| rot[i][1] * y - rot[i][2]);
+            for (u, ((px, d), id)) in rgb_row
+                .chunks_exact_mut(3)
+                .zip(depth_row.iter_mut())
+                .zip(inst_row.iter_mut())
+                .enumerate()
+            {
+                let inv = *d;
+                if *id == 0 || inv * view.max_range_m < 1.0 {
+                    *d = view.miss_depth_m;
+                    *id = 0;
+                    px.copy_from_slice(&[0, 0, 0]);
+                    continue;
+                }
+                let t = &self.tris[*id as usize - 1];
+                let toi = 1.0 / inv;
+                let x = (u as f32 + 0.5 - k.cx) / k.fx;
+                let dir = [
+                    col[0] * x + row[0],
+                    col[1] * x + row[1],
+                    col[2] * x + row[2],
+                ];
+                let point = [0, 1, 2].map(|i| o[i] + toi * dir[i]);
+                let mut n = match t.normal {
+                    Normal::Flat(n) => n,
+                    Normal::Radial([cx, cz]) => {
+                        let (dx, dz) = (point[0] - cx, point[2] - cz);
+                        let len = (dx * dx + dz * dz).sqrt();
+                        if len > 1e-9 {
+                            [dx / len, 0.0, dz / len]
+                        } else {
+                            t.plane_n
+                        }
+                    }
+                };
+                if n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2] > 0.0 {
+                    n = n.map(|c| -c);
+                }
+                let hit = Hit {
+                    toi,
+                    point,
+                    normal: n,
+                    instance: t.instance,
+                    rgb: t.rgb,
+                    material: t.material,
+                };
+                *d = toi;
+                *id = t.instance.0;
+                px.copy_from_slice(&shade(&hit));
+            }
+        }
+    }
+}
+
+/// The unit normal of a triangle's plane, `None` when it has no area.
+fn plane_normal(p: &[[f32; 3]; 3]) -> Option<[f32; 3]> {
+    let e1 = [0, 1, 2].map(|i| p[1][i] - p[0][i]);
+    let e2 = [0, 1, 2].map(|i| p[2][i] - p[0][i]);
+    let n = [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ];
+    let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    (len > 1e-12 && len.is_finite()).then(|| n.map(|c| c / len))
+}
+
+/// The camera-frame coordinates of world point `p`: `R^T (p − o)`.
+#[inline]
+fn to_camera(p: &[f32; 3], view: &View<'_>) -> [f32; 3] {
+    let d = [0, 1, 2].map(|i| p[i] - view.origin[i]);
+    let r = view.rot;
+    [0, 1, 2].map(|c| r[0][c] * d[0] + r[1][c] * d[1] + r[2][c] * d[2])
+}
+
+/// Projects one scene triangle: clipped against the near plane, it yields 0, 1 or 2 screen
+/// triangles (none when it lies behind the camera, off screen, beyond the range, or edge-on).
+fn project(t: &Tri, index: u32, view: &View<'_>) -> impl Iterator<Item = ScreenTri> {
+    let k = view.k;
+    let q = t.p.map(|p| to_camera(&p, view));
+    let depth = |c: &[f32; 3]| -c[2];
+    let mut out: [Option<ScreenTri>; 2] = [None, None];
+    let all_near = q.iter().all(|c| depth(c) < NEAR_M);
+    let all_far = q.iter().all(|c| depth(c) > view.max_range_m);
+    if all_near || all_far {
+        return out.into_iter().flatten();
+    }
+    // The plane in camera coordinates, n·q = h; 1/d = (n_x·x' + n_y·y' − n_z)/h along the
+    // pixel's ray (x', y', −1), with x' = (u − cx)/fx and y' = −(v − cy)/fy.
+    let n = to_camera_dir(&t.plane_n, view);
+    let h = n[0] * q[0][0] + n[1] * q[0][1] + n[2] * q[0][2];
+    if h.abs() < 1e-7 {
+        return out.into_iter().flatten(); // the plane passes through the camera: edge-on
+    }
+    let a = n[0] / (k.fx * h);
+    let b = -n[1] / (k.fy * h);
+    let c = (-n[0] * k.cx / k.fx + n[1] * k.cy / k.fy - n[2]) / h;
+    // Sutherland–Hodgman against d ≥ NEAR_M: at most 4 vertices.
+    let mut poly = [[0f32; 3]; 4];
+    let mut m = 0;
+    for i in 0..3 {
+        let (p0, p1) = (q[i], q[(i + 1) % 3]);
+        let (d0, d1) = (depth(&p0), depth(&p1));
+        if d0 >= NEAR_M {
+            poly[m] = p0;
+            m += 1;
+        }
+        if (d0 >= NEAR_M) != (d1 >= NEAR_M) {
+            let s = (NEAR_M - d0) / (d1 - d0);
+            poly[m] = [0, 1, 2].map(|j| p0[j] + s * (p1[j] - p0[j]));
+            m += 1;
+        }
+    }
+    let uv: [[f32; 2]; 4] = poly.map(|p| {
+        let d = depth(&p).max(NEAR_M);
+        [k.cx + k.fx * p[0] / d, k.cy - k.fy * p[1] / d]
+    });
+    let (wf, hf) = (k.width as f32, k.height as f32);
+    for (slot, fan) in out.iter_mut().zip([[0, 1, 2], [0, 2, 3]]) {
+        if fan[2] >= m {
+            break;
+        }
+        let us = fan.map(|i| uv[i][0]);
+        let vs = fan.map(|i| uv[i][1]);
+        let (umin, umax) = (us[0].min(us[1]).min(us[2]), us[0].max(us[1]).max(us[2]));
+        let (vmin, vmax) = (vs[0].min(vs[1]).min(vs[2]), vs[0].max(vs[1]).max(vs[2]));
+        if !(umin.is_finite() && umax.is_finite() && vmin.is_finite() && vmax.is_finite())
+            || umax <= 0.0
+            || umin >= wf
+            || vmax <= 0.0
+            || vmin >= hf
+        {
+            continue;
+        }
+        // Rows whose pixel centre v + 0.5 lies in [vmin, vmax).
+        let r0 = (vmin - 0.5).ceil().max(0.0) as u32;
+        let r1 = ((vmax - 0.5).ceil().max(0.0) as u32).min(k.height);
+        *slot = Some(ScreenTri {
+            u: us,
+            v: vs,
+            a,
+            b,
+            c,
+            tri: index,
+            rows: (r0, r1),
+        });
+    }
+    out.into_iter().flatten()
+}
+
+/// A world direction in camera coordinates: `R^T n`.
+#[inline]
+fn to_camera_dir(n: &[f32; 3], view: &View<'_>) -> [f32; 3] {
+    let r = view.rot;
+    [0, 1, 2].map(|c| r[0][c] * n[0] + r[1][c] * n[1] + r[2][c] * n[2])
+}
+
+/// Where the edge `(u0, v0)–(u1, v1)` crosses the row through `py`, computed from the edge's
+/// upper end point (smaller `v`, then smaller `u`), so every triangle sharing the edge gets the
+/// very same number; `None` unless `py` lies in `[v_top, v_bottom)`.
+#[inline]
+fn crossing(u0: f32, v0: f32, u1: f32, v1: f32, py: f32) -> Option<f32> {
+    let ((ua, va), (ub, vb)) = if (v0, u0) <= (v1, u1) {
+        ((u0, v0), (u1, v1))
+    } else {
+        ((u1, v1), (u0, v0))
+    };
+    if !(va <= py && py < vb) {
+        return None;
+    }
+    Some(ua + (py - va) * ((ub - ua) / (vb - va)))
+}
+
+/// Scans one screen triangle into a band (`rows` rows from image row `row0`; planes `1/d` and
+/// triangle number + 1).
+fn scan(s: &ScreenTri, row0: usize, rows: usize, w: usize, inv_d: &mut [f32], tri: &mut [u32]) {
+    let first = (s.rows.0 as usize).max(row0);
+    let last = (s.rows.1 as usize).min(row0 + rows);
+    let id = s.tri + 1;
+    for row in first..last {
+        let py = row as f32 + 0.5;
+        let mut lo = f32::INFINITY;
+        let mut hi = f32::NEG_INFINITY;
+        for (i, j) in [(0, 1), (1, 2), (2, 0)] {
+            if let Some(x) = crossing(s.u[i], s.v[i], s.u[j], s.v[j], py) {
+                lo = lo.min(x);
+                hi = hi.max(x);
+            }
+        }
+        if lo >= hi {
+            continue;
+        }
+        // Pixel centres u + 0.5 in [lo, hi).
+        let u0 = (lo - 0.5).ceil().max(0.0) as usize;
+        let u1 = ((hi - 0.5).ceil().max(0.0) as usize).min(w);
+        if u0 >= u1 {
+            continue;
+        }
+        let base = (row - row0) * w;
+        let row_c = s.b * py + s.c;
+        let zs = &mut inv_d[base + u0..base + u1];
+        let ts = &mut tri[base + u0..base + u1];
+        for (n, (z, t)) in zs.iter_mut().zip(ts.iter_mut()).enumerate() {
+            let inv = s.a * ((u0 + n) as f32 + 0.5) + row_c;
+            if inv > *z {
+                *z = inv;
+                *t = id;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
