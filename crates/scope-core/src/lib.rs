@@ -9,6 +9,7 @@
 //! - [`camera`]: the pinhole camera model built from a horizontal field of view.
 //! - [`config`]: the layered configuration (built-in defaults ← TOML file ← `--set key=value`),
 //!   where an unknown key is an error that names it.
+//! - [`phase`]: the phases of a step's CPU work as spans, for the per-step profile.
 //! - [`world`]: what an agent may ask of a world (render at a pose, geodesics, navigability),
 //!   as one trait so an embedded or a Habitat-backed world can sit below everything else.
 //!
@@ -19,6 +20,7 @@ pub mod camera;
 pub mod config;
 pub mod frame;
 pub mod ids;
+pub mod phase;
 pub mod priors;
 pub mod world;
 

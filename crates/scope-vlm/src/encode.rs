@@ -79,7 +79,9 @@ impl ImageEncoder {
         if let Some(hit) = self.lock().get(&image.id) {
             return Ok(hit.clone());
         }
-        let enc = Arc::new(self.encode_uncached(image)?);
+        let enc = Arc::new(scope_core::phase::phase("encode", || {
+            self.encode_uncached(image)
+        })?);
         let mut cache = self.lock();
         if cache.len() >= self.capacity {
             // Simple bound: drop everything; ids of a finished episode are never asked again.

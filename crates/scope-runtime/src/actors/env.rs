@@ -13,6 +13,7 @@ use crate::supervise::{ActorError, FaultPlan};
 use crate::transport::{FrameHeader, FramePublisher};
 use actix::prelude::*;
 use scope_core::PinholeIntrinsics;
+use scope_core::phase::phase;
 use scope_core::world::{MoveOutcome, World, WorldError};
 use scope_sim::sim_world::Frame;
 use scope_vlm::Image;
@@ -89,11 +90,11 @@ fn render_into_sample(
     let publisher = publisher.lock().unwrap_or_else(|e| e.into_inner());
     let pose = header.pose();
     let k = header.intrinsics();
-    if let Some(held) = world.render_held(&pose, &k).map_err(world_err)? {
+    if let Some(held) = phase("render", || world.render_held(&pose, &k)).map_err(world_err)? {
         return publisher.send_held(header, held).map_err(transport);
     }
     let mut loan = publisher.loan(header).map_err(transport)?;
-    world.render(&pose, &k, loan.buffers()).map_err(world_err)?;
+    phase("render", || world.render(&pose, &k, loan.buffers())).map_err(world_err)?;
     loan.send().map_err(transport)
 }
 

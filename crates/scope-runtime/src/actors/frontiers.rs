@@ -18,6 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use scope_agent::policy::DetectedClass;
 use scope_core::Point3;
 use scope_core::config::ScopeConfig;
+use scope_core::phase::phase;
 use scope_core::world::World;
 use scope_map::{Cell, Detector, FrontierId, FrontierTracker, GridWindow, OccupancyGrid};
 use scope_vlm::Image;
@@ -180,7 +181,7 @@ fn update(
     let mut st = lock(state);
     st.fault.check(NAME, h.step);
     let agent = Point3::new(h.agent_x, h.floor_y, h.agent_z);
-    let upd = st.tracker.update(&occ, &agent, h.step);
+    let upd = phase("frontiers", || st.tracker.update(&occ, &agent, h.step));
     for r in &upd.snapshot_requests {
         st.views.insert(r.frontier, (r.position, r.yaw_rad));
     }
@@ -284,18 +285,22 @@ impl Actor for FrontierActor {
                         let h = *frame.header();
                         let episode = lock(&st).episode;
                         let id = FrontierId(h.view);
-                        let img = vlm_image(
-                            image_id(episode, ImageRole::Frontier(h.view)),
-                            &frame.view(),
-                            size,
-                            world.as_ref(),
-                            [h.position[0], h.position[2]],
-                        )
+                        let img = phase("frontier_images", || {
+                            vlm_image(
+                                image_id(episode, ImageRole::Frontier(h.view)),
+                                &frame.view(),
+                                size,
+                                world.as_ref(),
+                                [h.position[0], h.position[2]],
+                            )
+                        })
                         .ok()
                         .map(Arc::new);
                         let mut guard = lock(&st);
                         let detected = if img.is_some() && guard.describe_frontiers {
-                            detect_classes(&guard, &frame, world.as_ref())
+                            phase("frontier_images", || {
+                                detect_classes(&guard, &frame, world.as_ref())
+                            })
                         } else {
                             Vec::new()
                         };

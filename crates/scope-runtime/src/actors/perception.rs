@@ -10,6 +10,7 @@
 //! one under the span its message carries.
 
 use crate::actors::{StepSpan, traced_blocking};
+use scope_core::phase::phase;
 use crate::crops::{CropPlan, cut_crop, plan_crop};
 use crate::images::{ImageRole, image_id, visible_instances};
 use crate::messages::{DriverEvent, Hop, Moved, PlanHop, PlanTarget, Stop};
@@ -149,13 +150,10 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     st.fault.check(NAME, h.step);
     let k = h.intrinsics();
     let pose = h.pose();
-    st.map
-        .integrate(frame.depth_m(), &k, &pose)
-        .map_err(map_err)?;
+    phase("integrate", || st.map.integrate(frame.depth_m(), &k, &pose)).map_err(map_err)?;
     let world: &dyn World = st.world.as_ref();
-    let dets = st
-        .detector
-        .detect(
+    let dets = phase("detect", || {
+        st.detector.detect(
             frame.instance(),
             frame.depth_m(),
             &k,
@@ -163,16 +161,18 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
             &WorldCategories(world),
             &mut st.rng,
         )
-        .map_err(map_err)?;
+    })
+    .map_err(map_err)?;
     let size = st.cfg.map.snapshot.image_size;
     let view = frame.view();
-    let small =
+    let small = phase("downscale", || {
         scope_map::snapshots::downscale_rgb(view.rgb, view.rgb_channels, k.width, k.height, size)
-            .map_err(map_err)?;
+    })
+    .map_err(map_err)?;
     let last = h.view + 1 >= h.views_in_step;
-    let fid = st
-        .memory
-        .add_frame(h.step, pose, &dets, Some(small.clone()));
+    let fid = phase("objects", || {
+        st.memory.add_frame(h.step, pose, &dets, Some(small.clone()))
+    });
     let mut forward = None;
     if !dets.is_empty() || last {
         let stride = (k.width / size).max(1) as usize;
@@ -220,9 +220,10 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     let agent = Point3::new(pose.translation.x, st.map.floor_y(), pose.translation.z);
     // Object pruning (`map.detection.cleanup_every_frames`; off by default): pruned objects
     // leave the memory, the snapshots, and the crops and images kept for them.
-    let pruned = st
-        .memory
-        .periodic_cleanup(fid, agent, &st.cfg.map.detection);
+    let pruned = phase("objects", || {
+        st.memory
+            .periodic_cleanup(fid, agent, &st.cfg.map.detection)
+    });
     if !pruned.is_empty() {
         st.snapshots.forget(&pruned);
         let gone = |i: &InstanceId| pruned.binary_search(i).is_ok();
@@ -235,10 +236,14 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     if !last {
         return Ok(None);
     }
-    let occ = st.map.occupancy(&agent);
-    publish_grid(&st.grids, &occ, st.episode, h.step, &agent)?;
-    st.planning = Some(PlanningGrid::build(&occ, &st.cfg.map.planning));
-    let clustered = st.snapshots.update(&st.memory, agent, &st.cfg.map.snapshot);
+    let occ = phase("occupancy", || st.map.occupancy(&agent));
+    phase("occupancy", || publish_grid(&st.grids, &occ, st.episode, h.step, &agent))?;
+    st.planning = Some(phase("planning", || {
+        PlanningGrid::build(&occ, &st.cfg.map.planning)
+    }));
+    let clustered = phase("snapshots", || {
+        st.snapshots.update(&st.memory, agent, &st.cfg.map.snapshot)
+    });
     let mut shown_crops: BTreeMap<(FrameId, InstanceId), Arc<Image>> = BTreeMap::new();
     let mut snapshots = Vec::with_capacity(clustered.len());
     for s in clustered {

@@ -125,6 +125,17 @@ impl Driver<'_> {
         traj: &[[f32; 3]],
     ) -> Option<Arc<crate::live::LiveMap>> {
         let grid = obs.live.clone()?;
+        scope_core::phase::phase("live_map", || self.build_map(agent, grid, sub, traj))
+    }
+
+    /// The live map of this step over `grid`, handed to the progress sink.
+    fn build_map(
+        &self,
+        agent: &Agent,
+        grid: Arc<crate::live::LiveGrid>,
+        sub: &SubtaskSpec,
+        traj: &[[f32; 3]],
+    ) -> Option<Arc<crate::live::LiveMap>> {
         let graph = agent.graph();
         let frontiers = grid
             .frontiers
