@@ -59,7 +59,10 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         ALLOCS.fetch_add(1, Ordering::Relaxed);
-        BYTES.fetch_add(new_size.saturating_sub(layout.size()) as u64, Ordering::Relaxed);
+        BYTES.fetch_add(
+            new_size.saturating_sub(layout.size()) as u64,
+            Ordering::Relaxed,
+        );
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -210,7 +213,10 @@ fn profile(
         prefix: format!("scopestep_{}_{size}_{renderer:?}", std::process::id()),
     };
     layer.totals.lock().unwrap().clear();
-    let (a0, b0) = (ALLOCS.load(Ordering::Relaxed), BYTES.load(Ordering::Relaxed));
+    let (a0, b0) = (
+        ALLOCS.load(Ordering::Relaxed),
+        BYTES.load(Ordering::Relaxed),
+    );
     let cpu0 = process_cpu_s().unwrap_or(0.0);
     let vlm = cfg.vlm.clone();
     let out = run(
@@ -253,7 +259,9 @@ fn store_ms(episodes: &[EpisodeRecord], cfg: &ScopeConfig) -> f64 {
     store.create_run(&row).unwrap();
     let t = Instant::now();
     for e in episodes {
-        store.record_episode("step-profile", e, &e.exchanges).unwrap();
+        store
+            .record_episode("step-profile", e, &e.exchanges)
+            .unwrap();
     }
     t.elapsed().as_secs_f64() * 1e3 / episodes.len().max(1) as f64
 }
@@ -306,8 +314,8 @@ fn print(p: &Profile) {
 fn main() {
     scope_core::phase::run_phases_one_at_a_time();
     let layer = PhaseLayer::default();
-    let filter = tracing_subscriber::filter::Targets::new()
-        .with_target(TARGET, tracing::Level::DEBUG);
+    let filter =
+        tracing_subscriber::filter::Targets::new().with_target(TARGET, tracing::Level::DEBUG);
     tracing_subscriber::registry()
         .with(layer.clone().with_filter(filter))
         .init();

@@ -437,8 +437,9 @@ fn goat_and_aeqa_run_through_the_bridge_and_success_is_the_bridges_geodesic() {
 }
 
 /// Runs 2 GOAT episodes one at a time through the bridge, sends `signal` to the bridge once
-/// episode 0's first subtask is done, and checks that only episode 0 failed, that a second
-/// bridge ran episode 1 and that no bridge outlives the run. Returns the failure's reason.
+/// the first subtask of the first episode to run is done, and checks that only that episode
+/// failed, that a second bridge ran the other one and that no bridge outlives the run. Returns
+/// the failure's reason.
 fn fault_mid_episode(signal: i32, extra: &[&str]) -> String {
     use std::io::BufRead as _;
     let tmp = tempfile::tempdir().unwrap();
@@ -478,8 +479,12 @@ fn fault_mid_episode(signal: i32, extra: &[&str]) -> String {
     let mut hit = None;
     for line in std::io::BufReader::new(stderr).lines() {
         let line = line.unwrap();
-        // The first subtask of episode 0 is done and the episode goes on: strike its bridge.
-        if hit.is_none() && line.starts_with("subtask done: episode 0 subtask 0") {
+        // The first subtask of the first episode run (the scheduler picks the order) is done and
+        // the episode goes on: strike its bridge.
+        if hit.is_none()
+            && line.starts_with("subtask done: episode ")
+            && line.contains(" subtask 0 ")
+        {
             let pid = bridge_of(scope_pid).expect("the bridge process of the run");
             // SAFETY: kill(2) on the bridge process this test's child started.
             assert_eq!(unsafe { libc::kill(pid as i32, signal) }, 0);
@@ -565,23 +570,25 @@ fn bridge_of(parent: u32) -> Option<u32> {
     None
 }
 
-#[test]
-fn a_missing_habitat_sim_stops_the_run_before_it_starts() {
+/// The fixture dataset and an HM3D tree holding every file of both its scenes (empty files: a
+/// run that refuses its bridge never opens them).
+fn fixture_with_complete_scenes() -> (
+    tempfile::TempDir,
+    scope_sim::episodes::fixture::Fixture,
+    PathBuf,
+) {
     let tmp = tempfile::tempdir().unwrap();
     let data = write_fixture(&tmp.path().join("data")).unwrap();
     let scenes = tmp.path().join("hm3d");
-    touch(
-        &scenes,
-        &format!("00802-{FIXTURE_SCENE_A}"),
-        FIXTURE_SCENE_A,
-        &ALL,
-    );
-    touch(
-        &scenes,
-        &format!("00843-{FIXTURE_SCENE_B}"),
-        FIXTURE_SCENE_B,
-        &ALL,
-    );
+    for (folder, id) in [("00802", FIXTURE_SCENE_A), ("00843", FIXTURE_SCENE_B)] {
+        touch(&scenes, &format!("{folder}-{id}"), id, &ALL);
+    }
+    (tmp, data, scenes)
+}
+
+#[test]
+fn a_missing_habitat_sim_stops_the_run_before_it_starts() {
+    let (tmp, data, scenes) = fixture_with_complete_scenes();
     let db = tmp.path().join("s.db");
     let set = format!("world.habitat.python=\"{}\"", python());
     // No stand-in on the path: this interpreter has scope_habitat but no habitat_sim.
@@ -622,21 +629,7 @@ fn python_other_iceoryx2() -> String {
 
 #[test]
 fn a_bridge_with_another_iceoryx2_is_refused_at_start() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data = write_fixture(&tmp.path().join("data")).unwrap();
-    let scenes = tmp.path().join("hm3d");
-    touch(
-        &scenes,
-        &format!("00802-{FIXTURE_SCENE_A}"),
-        FIXTURE_SCENE_A,
-        &ALL,
-    );
-    touch(
-        &scenes,
-        &format!("00843-{FIXTURE_SCENE_B}"),
-        FIXTURE_SCENE_B,
-        &ALL,
-    );
+    let (tmp, data, scenes) = fixture_with_complete_scenes();
     let other = python_other_iceoryx2();
     let set = format!("world.habitat.python=\"{other}\"");
     let db = tmp.path().join("s.db");

@@ -164,7 +164,9 @@ fn an_eqa_answer_from_an_older_snapshot_is_walked_to_before_answering() {
     // House 1's question is answered from a snapshot taken earlier, away from where the agent
     // then stands: steps without a decision follow the answer while the agent walks to within
     // observe_distance_aeqa_m of that snapshot's observation point (METHOD.md §14). Found by
-    // scanning generated questions; a change of the agent may move it to another house.
+    // scanning generated questions with the ray caster (the rasterizer's views differ on a few
+    // silhouette pixels, enough to change this episode's path); a change of the agent may move
+    // it to another house.
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("walk");
     let (o, _) = eval(
@@ -178,6 +180,8 @@ fn an_eqa_answer_from_an_older_snapshot_is_walked_to_before_answering() {
             "3dmem",
             "--set",
             "map.frontier.snapshot_size_px=360",
+            "--set",
+            "render.renderer=\"raycast\"",
         ],
     );
     ok(&o);

@@ -11,8 +11,8 @@
 //! progress; the process's CPU time while a phase runs is then that phase's.
 
 use std::cell::Cell;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The `tracing` target of the phase spans.
 pub const TARGET: &str = "scope::phase";

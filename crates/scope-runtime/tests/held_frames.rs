@@ -237,11 +237,13 @@ fn an_episode_over_held_frames_matches_the_same_episode_over_samples() {
             })
             .collect()
     };
-    assert_eq!(
-        exchanges(a),
-        exchanges(b),
-        "same prompts' images and answers"
-    );
+    // As a multiset: the calls of one step run together and are recorded as they finish,
+    // whose order a loaded machine can change.
+    let (mut xa, mut xb) = (exchanges(a), exchanges(b));
+    xa.sort();
+    xb.sort();
+    assert_eq!(xa.len(), xb.len(), "as many exchanges");
+    assert!(xa == xb, "same prompts' images and answers");
     let held_views = counts.held.load(Ordering::Relaxed);
     assert!(held_views >= b.steps as usize, "{held_views} views held");
     assert_eq!(

@@ -163,10 +163,11 @@ impl Default for SceneConfig {
 pub enum RendererKind {
     /// One ray per pixel into the scene's exact shapes: the reference the rasterizer is
     /// checked against.
-    #[default]
     Raycast,
     /// The scene's triangles projected and scan converted (cylinders as prisms of
-    /// `render.raster_cylinder_segments` sides), shaded as the ray caster shades.
+    /// `render.raster_cylinder_segments` sides), shaded as the ray caster shades: the default,
+    /// about twice as fast per view (BENCHMARKS.md).
+    #[default]
     Raster,
 }
 
@@ -194,7 +195,7 @@ pub struct RenderConfig {
 impl Default for RenderConfig {
     fn default() -> Self {
         Self {
-            renderer: RendererKind::Raycast,
+            renderer: RendererKind::Raster,
             raster_cylinder_segments: 32,
             light_dir: [0.35, 0.85, 0.4],
             ambient: 0.35,

@@ -10,7 +10,6 @@
 //! one under the span its message carries.
 
 use crate::actors::{StepSpan, traced_blocking};
-use scope_core::phase::phase;
 use crate::crops::{CropPlan, cut_crop, plan_crop};
 use crate::images::{ImageRole, image_id, visible_instances};
 use crate::messages::{DriverEvent, Hop, Moved, PlanHop, PlanTarget, Stop};
@@ -21,6 +20,7 @@ use actix::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use scope_agent::policy::{MemoryObjectView, MemorySnapshot};
 use scope_core::config::ScopeConfig;
+use scope_core::phase::phase;
 use scope_core::world::World;
 use scope_core::{InstanceId, Point3};
 use scope_map::detection::CategoryLookup;
@@ -171,7 +171,8 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     .map_err(map_err)?;
     let last = h.view + 1 >= h.views_in_step;
     let fid = phase("objects", || {
-        st.memory.add_frame(h.step, pose, &dets, Some(small.clone()))
+        st.memory
+            .add_frame(h.step, pose, &dets, Some(small.clone()))
     });
     let mut forward = None;
     if !dets.is_empty() || last {
@@ -237,7 +238,9 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         return Ok(None);
     }
     let occ = phase("occupancy", || st.map.occupancy(&agent));
-    phase("occupancy", || publish_grid(&st.grids, &occ, st.episode, h.step, &agent))?;
+    phase("occupancy", || {
+        publish_grid(&st.grids, &occ, st.episode, h.step, &agent)
+    })?;
     st.planning = Some(phase("planning", || {
         PlanningGrid::build(&occ, &st.cfg.map.planning)
     }));

@@ -12,7 +12,10 @@ use scope_core::config::{RenderConfig, RendererKind, ScopeConfig};
 use scope_core::frame::{Point3, Pose, camera_pose};
 
 fn renderers(scene: &crate::scene::SceneSpec) -> (Renderer, Renderer) {
-    let ray = RenderConfig::default();
+    let ray = RenderConfig {
+        renderer: RendererKind::Raycast,
+        ..RenderConfig::default()
+    };
     let raster = RenderConfig {
         renderer: RendererKind::Raster,
         ..RenderConfig::default()

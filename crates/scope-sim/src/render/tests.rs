@@ -8,6 +8,7 @@ use crate::scene::{
 };
 use crate::shapes::{Primitive, scene_parts};
 use proptest::prelude::*;
+use scope_core::config::RendererKind;
 use scope_core::frame::{Point3, camera_pose};
 use scope_core::ids::{InstanceId, RoomId, SceneId};
 
@@ -101,13 +102,29 @@ fn render(r: &Renderer, pose: &Pose, k: &PinholeIntrinsics) -> Frame {
     f
 }
 
+/// Both renderers of the one-room scene (ray caster first), each with `cfg`'s other settings.
+fn both(cfg: &RenderConfig) -> [Renderer; 2] {
+    [RendererKind::Raycast, RendererKind::Raster].map(|renderer| {
+        let c = RenderConfig {
+            renderer,
+            ..cfg.clone()
+        };
+        Renderer::new(&one_room_scene(), &c)
+    })
+}
+
 #[test]
 fn centre_pixel_sees_the_box_at_its_plane_distance() {
-    let r = Renderer::new(&one_room_scene(), &RenderConfig::default());
+    for r in both(&RenderConfig::default()) {
+        centre_pixel(&r);
+    }
+}
+
+fn centre_pixel(r: &Renderer) {
     // Camera at (3, 1.5, 5) looking along −z at the box's front face (z = 2.5).
     let pose = camera_pose(&Point3::new(3.0, 0.0, 5.0), 0.0, 1.5, 0.0);
     let k = PinholeIntrinsics::from_hfov(64, 48, 90.0).unwrap();
-    let f = render(&r, &pose, &k);
+    let f = render(r, &pose, &k);
     let c = 24 * 64 + 32;
     assert_eq!(f.inst[c], 100);
     assert!((f.depth[c] - 2.5).abs() < 1e-4, "depth {}", f.depth[c]);
@@ -135,39 +152,42 @@ fn rays_out_of_the_house_miss() {
         miss_depth_m: -3.0,
         ..RenderConfig::default()
     };
-    let r = Renderer::new(&one_room_scene(), &cfg);
-    // Outside the room at z = 10, looking away from it (+z).
-    let pose = camera_pose(&Point3::new(3.0, 0.0, 10.0), std::f32::consts::PI, 1.5, 0.0);
-    let k = PinholeIntrinsics::from_hfov(16, 8, 90.0).unwrap();
-    let f = render(&r, &pose, &k);
-    assert!(f.inst.iter().all(|&i| i == 0));
-    assert!(f.depth.iter().all(|&d| d == -3.0));
-    assert!(f.rgb.iter().all(|&c| c == 0));
+    for r in both(&cfg) {
+        // Outside the room at z = 10, looking away from it (+z).
+        let pose = camera_pose(&Point3::new(3.0, 0.0, 10.0), std::f32::consts::PI, 1.5, 0.0);
+        let k = PinholeIntrinsics::from_hfov(16, 8, 90.0).unwrap();
+        let f = render(&r, &pose, &k);
+        assert!(f.inst.iter().all(|&i| i == 0));
+        assert!(f.depth.iter().all(|&d| d == -3.0));
+        assert!(f.rgb.iter().all(|&c| c == 0));
+    }
 }
 
 /// Looking straight at a wall, planar depth is constant along a row (ray distance is not).
 #[test]
 fn depth_is_planar() {
-    let r = Renderer::new(&one_room_scene(), &RenderConfig::default());
-    // From (3, 1.5, 3) looking along +z at the wall whose inner face is z = 5.95.
-    let pose = camera_pose(&Point3::new(3.0, 0.0, 3.0), std::f32::consts::PI, 1.5, 0.0);
-    let k = PinholeIntrinsics::from_hfov(80, 40, 60.0).unwrap();
-    let f = render(&r, &pose, &k);
-    for u in 0..80 {
-        let i = 20 * 80 + u;
-        assert_eq!(f.inst[i], 4);
-        assert!((f.depth[i] - 2.95).abs() < 1e-4, "u {u}: {}", f.depth[i]);
+    for r in both(&RenderConfig::default()) {
+        // From (3, 1.5, 3) looking along +z at the wall whose inner face is z = 5.95.
+        let pose = camera_pose(&Point3::new(3.0, 0.0, 3.0), std::f32::consts::PI, 1.5, 0.0);
+        let k = PinholeIntrinsics::from_hfov(80, 40, 60.0).unwrap();
+        let f = render(&r, &pose, &k);
+        for u in 0..80 {
+            let i = 20 * 80 + u;
+            assert_eq!(f.inst[i], 4);
+            assert!((f.depth[i] - 2.95).abs() < 1e-4, "u {u}: {}", f.depth[i]);
+        }
     }
 }
 
 #[test]
 fn rectangular_and_tiny_images() {
-    let r = Renderer::new(&one_room_scene(), &RenderConfig::default());
-    let pose = camera_pose(&Point3::new(3.0, 0.0, 5.0), 0.0, 1.5, -0.5);
-    for (w, h) in [(1, 1), (1, 7), (33, 5), (5, 33)] {
-        let k = PinholeIntrinsics::from_hfov(w, h, 120.0).unwrap();
-        let f = render(&r, &pose, &k);
-        assert!(f.inst.iter().all(|&i| i != u32::MAX));
+    for r in both(&RenderConfig::default()) {
+        let pose = camera_pose(&Point3::new(3.0, 0.0, 5.0), 0.0, 1.5, -0.5);
+        for (w, h) in [(1, 1), (1, 7), (33, 5), (5, 33)] {
+            let k = PinholeIntrinsics::from_hfov(w, h, 120.0).unwrap();
+            let f = render(&r, &pose, &k);
+            assert!(f.inst.iter().all(|&i| i != u32::MAX));
+        }
     }
 }
 
