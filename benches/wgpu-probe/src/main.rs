@@ -76,17 +76,6 @@ fn load(path: &str) -> Vec<Vertex> {
     out
 }
 
-/// Column-major 4×4 matrices.
-fn mul(a: &[[f32; 4]; 4], b: &[[f32; 4]; 4]) -> [[f32; 4]; 4] {
-    let mut m = [[0.0; 4]; 4];
-    for c in 0..4 {
-        for r in 0..4 {
-            m[c][r] = (0..4).map(|k| a[k][r] * b[c][k]).sum();
-        }
-    }
-    m
-}
-
 /// View matrix of a camera at (x, y, z) with yaw (about +y) then tilt (about x).
 fn view(x: f32, y: f32, z: f32, yaw: f32, tilt: f32) -> [[f32; 4]; 4] {
     let (sy, cy) = yaw.sin_cos();
