@@ -28,7 +28,8 @@ use serde::Deserialize;
 use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::{Mutex, MutexGuard};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
 
 /// Categories of structure, not objects: left out of [`World::objects`].
 const STRUCTURE: [&str; 3] = ["wall", "floor", "ceiling"];
@@ -237,6 +238,10 @@ pub struct HabitatWorld {
     objects: Vec<ObjectInfo>,
     /// The category of every semantic id, structure included.
     categories: BTreeMap<InstanceId, String>,
+    /// Bridge frames lent out by [`World::render_held`] and not yet dropped.
+    lent: Arc<AtomicUsize>,
+    /// Frames the client may hold at once (`P/frames`' `subscriber_max_borrowed_samples`).
+    max_borrowed: usize,
 }
 
 impl HabitatWorld {
@@ -251,6 +256,7 @@ impl HabitatWorld {
         cfg: &ScopeConfig,
         spec: &SceneSpec,
     ) -> Result<Self, WorldError> {
+        let max_borrowed = conn.client().max_borrowed_frames();
         let a = &cfg.agent;
         let mut body = json!({
             "scene": spec.scene.to_string_lossy(),
@@ -335,6 +341,8 @@ impl HabitatWorld {
             scene_epoch: loaded.scene_epoch,
             objects,
             categories,
+            lent: Arc::new(AtomicUsize::new(0)),
+            max_borrowed,
         })
     }
 
@@ -521,7 +529,9 @@ impl World for HabitatWorld {
 
     /// The sensor's frame itself for the loaded camera (the bridge's sample, read in place by
     /// whoever takes it: no copy); another size or a narrower field of view is cut from it
-    /// into a frame of its own (RGB).
+    /// into a frame of its own (RGB). The bridge lets this client hold `frames.borrowed`
+    /// samples at once; while all but one are lent out (the one kept for the next render),
+    /// a frame for the loaded camera is copied into a frame of its own instead of failing.
     fn render_held(
         &self,
         world_from_camera: &Pose,
@@ -529,7 +539,20 @@ impl World for HabitatWorld {
     ) -> Result<Option<Box<dyn HeldFrame>>, WorldError> {
         let frame = self.render_frame(world_from_camera)?;
         if same_camera(intrinsics, &self.intrinsics) {
-            return Ok(Some(Box::new(frame)));
+            if self.lent.fetch_add(1, Ordering::AcqRel) + 1 < self.max_borrowed {
+                return Ok(Some(Box::new(Lent {
+                    frame,
+                    lent: self.lent.clone(),
+                })));
+            }
+            self.lent.fetch_sub(1, Ordering::AcqRel);
+            tracing::debug!(
+                max = self.max_borrowed,
+                "every bridge frame but one is lent out: copying this one"
+            );
+            let mut view = CutView::zeroed(intrinsics);
+            frame.copy_into(view.buffers());
+            return Ok(Some(Box::new(view)));
         }
         let mut view = CutView::zeroed(intrinsics);
         self.cut(&frame, intrinsics, view.buffers())?;
@@ -607,6 +630,25 @@ impl World for HabitatWorld {
 
 /// Whether two intrinsics describe the same image (sizes equal, focal lengths and principal
 /// points within 1e-3 pixels: the bridge computes them in Python, the runtime in Rust).
+/// A bridge frame lent out by [`World::render_held`]: counted while it lives.
+#[derive(Debug)]
+struct Lent {
+    frame: BridgeFrame,
+    lent: Arc<AtomicUsize>,
+}
+
+impl HeldFrame for Lent {
+    fn view(&self) -> FrameView<'_> {
+        self.frame.view()
+    }
+}
+
+impl Drop for Lent {
+    fn drop(&mut self) {
+        self.lent.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
 /// A view cut from the sensor's frame (another size or a narrower field of view), in buffers
 /// of its own: RGB, planar depth (metres), instance ids.
 #[derive(Debug)]

@@ -152,6 +152,30 @@ fn renders_a_known_depth_instance_and_colour_at_the_centre() {
     assert_eq!(c.instance[5 * 11 + 5], WEST);
     assert_eq!(c.rgb[3 * (5 * 11 + 5)..3 * (5 * 11 + 5) + 3], WEST_RGB);
     drop((held, cut));
+    // The bridge lets this client hold `frames.borrowed` (4) samples: three are lent, the
+    // fourth slot stays free for the next render, whose frame is then copied, not refused.
+    let lent: Vec<_> = (0..3)
+        .map(|_| w.render_held(&pose, &intr).unwrap().unwrap())
+        .collect();
+    assert!(
+        lent.iter().all(|f| f.view().rgb_channels == 4),
+        "lent in place"
+    );
+    let copied = w.render_held(&pose, &intr).unwrap().unwrap();
+    assert_eq!(
+        copied.view().rgb_channels,
+        3,
+        "over the budget: a copy of its own"
+    );
+    assert_eq!(copied.view().instance, &inst[..]);
+    drop((lent, copied));
+    let again = w.render_held(&pose, &intr).unwrap().unwrap();
+    assert_eq!(
+        again.view().rgb_channels,
+        4,
+        "lent again once the others are back"
+    );
+    drop(again);
     drop(w);
     assert_eq!(env.wait_clean(), Vec::<PathBuf>::new());
 }

@@ -57,6 +57,8 @@ pub struct BridgeClient {
     next_id: u64,
     hello: Option<HelloInfo>,
     server_pid: Option<u32>,
+    /// `P/frames`' `subscriber_max_borrowed_samples`: frames this client may hold at once.
+    max_borrowed: usize,
     // Ports, then services, then the node: fields drop in this order.
     client: CtlClient,
     subscriber: Subscriber<Svc, [u8], HabitatFrameHeader>,
@@ -186,6 +188,7 @@ impl BridgeClient {
             .event()
             .open()
             .map_err(|e| iox(prefix, format!("open {done_name}"))(&e))?;
+        let max_borrowed = frames.static_config().subscriber_max_borrowed_samples();
         let subscriber = frames
             .subscriber_builder()
             .create()
@@ -211,6 +214,7 @@ impl BridgeClient {
             next_id: 1,
             hello: None,
             server_pid: None,
+            max_borrowed,
             client,
             subscriber,
             notifier,
@@ -504,6 +508,12 @@ impl BridgeClient {
             header: frame.header,
             semantic: frame.has_semantic(),
         })
+    }
+
+    /// How many frames this client may hold at once (the bridge's `frames.borrowed`, as
+    /// `P/frames` was created with).
+    pub fn max_borrowed_frames(&self) -> usize {
+        self.max_borrowed
     }
 
     /// Whether `P/ctl` still has a server port (a SIGKILLed bridge's port stays registered
