@@ -191,6 +191,62 @@ pub trait HeldFrame: Send + std::fmt::Debug {
     fn view(&self) -> FrameView<'_>;
 }
 
+/// A frame in buffers of its own, row-major, top row first: what a world lends out when the
+/// view is not in memory it keeps (a view cut to another size, a copy), and a test's frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OwnedFrame {
+    /// Image width (pixels).
+    pub width: u32,
+    /// Image height (pixels).
+    pub height: u32,
+    /// Colour, `rgb_channels` bytes per pixel (RGB, or RGBA whose alpha readers ignore).
+    pub rgb: Vec<u8>,
+    /// Bytes per pixel of `rgb`: 3 or 4.
+    pub rgb_channels: usize,
+    /// Planar depth (metres along the camera's −z).
+    pub depth_m: Vec<f32>,
+    /// Instance id per pixel; 0 where nothing is seen.
+    pub instance: Vec<u32>,
+}
+
+impl OwnedFrame {
+    /// A black RGB frame (depth 0, instance 0) of the size of `k`.
+    pub fn zeroed(k: &PinholeIntrinsics) -> Self {
+        let n = k.pixel_count();
+        Self {
+            width: k.width,
+            height: k.height,
+            rgb: vec![0; 3 * n],
+            rgb_channels: 3,
+            depth_m: vec![0.0; n],
+            instance: vec![0; n],
+        }
+    }
+
+    /// Mutable views of the three channels, for [`World::render`] (which writes RGB: the
+    /// frame must have 3 colour channels, else [`FrameBuffers::check`] refuses it).
+    pub fn buffers(&mut self) -> FrameBuffers<'_> {
+        FrameBuffers {
+            rgb: &mut self.rgb,
+            depth_m: &mut self.depth_m,
+            instance: &mut self.instance,
+        }
+    }
+}
+
+impl HeldFrame for OwnedFrame {
+    fn view(&self) -> FrameView<'_> {
+        FrameView {
+            width: self.width,
+            height: self.height,
+            rgb: &self.rgb,
+            rgb_channels: self.rgb_channels,
+            depth_m: &self.depth_m,
+            instance: &self.instance,
+        }
+    }
+}
+
 /// The result of moving along a path.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MoveOutcome {

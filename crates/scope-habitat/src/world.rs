@@ -22,7 +22,7 @@ use scope_core::config::ScopeConfig;
 use scope_core::frame::{Point3, Pose};
 use scope_core::ids::{InstanceId, SceneId};
 use scope_core::world::{
-    FrameBuffers, FrameView, HeldFrame, MoveOutcome, ObjectInfo, World, WorldError,
+    FrameBuffers, FrameView, HeldFrame, MoveOutcome, ObjectInfo, OwnedFrame, World, WorldError,
 };
 use serde::Deserialize;
 use serde_json::json;
@@ -550,11 +550,11 @@ impl World for HabitatWorld {
                 max = self.max_borrowed,
                 "every bridge frame but one is lent out: copying this one"
             );
-            let mut view = CutView::zeroed(intrinsics);
+            let mut view = OwnedFrame::zeroed(intrinsics);
             frame.copy_into(view.buffers());
             return Ok(Some(Box::new(view)));
         }
-        let mut view = CutView::zeroed(intrinsics);
+        let mut view = OwnedFrame::zeroed(intrinsics);
         self.cut(&frame, intrinsics, view.buffers())?;
         Ok(Some(Box::new(view)))
     }
@@ -646,51 +646,6 @@ impl HeldFrame for Lent {
 impl Drop for Lent {
     fn drop(&mut self) {
         self.lent.fetch_sub(1, Ordering::AcqRel);
-    }
-}
-
-/// A view cut from the sensor's frame (another size or a narrower field of view), in buffers
-/// of its own: RGB, planar depth (metres), instance ids.
-#[derive(Debug)]
-struct CutView {
-    width: u32,
-    height: u32,
-    rgb: Vec<u8>,
-    depth_m: Vec<f32>,
-    instance: Vec<u32>,
-}
-
-impl CutView {
-    fn zeroed(k: &PinholeIntrinsics) -> Self {
-        let n = k.pixel_count();
-        Self {
-            width: k.width,
-            height: k.height,
-            rgb: vec![0; 3 * n],
-            depth_m: vec![0.0; n],
-            instance: vec![0; n],
-        }
-    }
-
-    fn buffers(&mut self) -> FrameBuffers<'_> {
-        FrameBuffers {
-            rgb: &mut self.rgb,
-            depth_m: &mut self.depth_m,
-            instance: &mut self.instance,
-        }
-    }
-}
-
-impl HeldFrame for CutView {
-    fn view(&self) -> FrameView<'_> {
-        FrameView {
-            width: self.width,
-            height: self.height,
-            rgb: &self.rgb,
-            rgb_channels: 3,
-            depth_m: &self.depth_m,
-            instance: &self.instance,
-        }
     }
 }
 

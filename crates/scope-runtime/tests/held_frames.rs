@@ -6,7 +6,7 @@
 
 use scope_core::config::ScopeConfig;
 use scope_core::world::{
-    FrameBuffers, FrameView, HeldFrame, MoveOutcome, ObjectInfo, World, WorldError, WorldSource,
+    FrameBuffers, HeldFrame, MoveOutcome, ObjectInfo, OwnedFrame, World, WorldError, WorldSource,
 };
 use scope_core::{InstanceId, PinholeIntrinsics, Point3, Pose, SceneId};
 use scope_runtime::driver::NoProgress;
@@ -16,29 +16,6 @@ use scope_runtime::spec::{Benchmark, EpisodeSpec, generated};
 use scope_vlm::Gateway;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-
-/// An RGBA frame the world keeps (alpha 255), as habitat-sim renders colour.
-#[derive(Debug)]
-struct Kept {
-    width: u32,
-    height: u32,
-    rgba: Vec<u8>,
-    depth: Vec<f32>,
-    instance: Vec<u32>,
-}
-
-impl HeldFrame for Kept {
-    fn view(&self) -> FrameView<'_> {
-        FrameView {
-            width: self.width,
-            height: self.height,
-            rgb: &self.rgba,
-            rgb_channels: 4,
-            depth_m: &self.depth,
-            instance: &self.instance,
-        }
-    }
-}
 
 /// Counts of the two render paths.
 #[derive(Debug, Default)]
@@ -76,28 +53,16 @@ impl World for Holding {
         k: &PinholeIntrinsics,
     ) -> Result<Option<Box<dyn HeldFrame>>, WorldError> {
         self.counts.held.fetch_add(1, Ordering::Relaxed);
-        let n = k.pixel_count();
-        let (mut rgb, mut depth, mut instance) = (vec![0u8; 3 * n], vec![0f32; n], vec![0u32; n]);
-        self.inner.render(
-            pose,
-            k,
-            FrameBuffers {
-                rgb: &mut rgb,
-                depth_m: &mut depth,
-                instance: &mut instance,
-            },
-        )?;
-        let rgba = rgb
+        let mut f = OwnedFrame::zeroed(k);
+        self.inner.render(pose, k, f.buffers())?;
+        // As habitat-sim renders colour: RGBA, alpha 255.
+        f.rgb = f
+            .rgb
             .chunks_exact(3)
             .flat_map(|p| [p[0], p[1], p[2], 255])
             .collect();
-        Ok(Some(Box::new(Kept {
-            width: k.width,
-            height: k.height,
-            rgba,
-            depth,
-            instance,
-        })))
+        f.rgb_channels = 4;
+        Ok(Some(Box::new(f)))
     }
     fn is_navigable(&self, p: &Point3) -> bool {
         self.inner.is_navigable(p)

@@ -7,6 +7,7 @@ use super::*;
 use proptest::prelude::*;
 use scope_core::config::{ScopeConfig, TransportConfig};
 use scope_core::frame::{camera_pose, yaw_rotation};
+use scope_core::world::OwnedFrame;
 use scope_core::world::World;
 use scope_core::{Point3, Pose};
 use std::path::PathBuf;
@@ -348,39 +349,16 @@ fn recv_wakes_up_through_the_event_fd() {
 }
 
 /// A frame a test world holds: RGBA, depth and ids in vectors of its own.
-#[derive(Debug)]
-struct TestHeld {
-    width: u32,
-    height: u32,
-    rgba: Vec<u8>,
-    depth: Vec<f32>,
-    instance: Vec<u32>,
-}
-
-impl TestHeld {
-    fn new(width: u32, height: u32, fill: u8) -> Box<Self> {
-        let n = (width * height) as usize;
-        Box::new(Self {
-            width,
-            height,
-            rgba: vec![fill; 4 * n],
-            depth: vec![f32::from(fill); n],
-            instance: vec![u32::from(fill); n],
-        })
-    }
-}
-
-impl HeldFrame for TestHeld {
-    fn view(&self) -> FrameView<'_> {
-        FrameView {
-            width: self.width,
-            height: self.height,
-            rgb: &self.rgba,
-            rgb_channels: 4,
-            depth_m: &self.depth,
-            instance: &self.instance,
-        }
-    }
+fn held(width: u32, height: u32, fill: u8) -> Box<OwnedFrame> {
+    let n = (width * height) as usize;
+    Box::new(OwnedFrame {
+        width,
+        height,
+        rgb: vec![fill; 4 * n],
+        rgb_channels: 4,
+        depth_m: vec![f32::from(fill); n],
+        instance: vec![u32::from(fill); n],
+    })
 }
 
 #[test]
@@ -389,8 +367,8 @@ fn held_frames_arrive_in_order_and_are_read_where_the_world_keeps_them() {
     let node = TransportNode::new(&p).unwrap();
     let cfg = TransportConfig::default();
     let (publisher, mut subscriber) = node.frame_channel("frames", 64, 48, &cfg).unwrap();
-    let frames: Vec<Box<TestHeld>> = (0..4u8).map(|i| TestHeld::new(64, 48, 10 + i)).collect();
-    let where_: Vec<usize> = frames.iter().map(|f| f.rgba.as_ptr() as usize).collect();
+    let frames: Vec<Box<OwnedFrame>> = (0..4u8).map(|i| held(64, 48, 10 + i)).collect();
+    let where_: Vec<usize> = frames.iter().map(|f| f.rgb.as_ptr() as usize).collect();
     // The queue holds `frame_buffer` (1) frames: the sender waits for the receiver.
     let sender = std::thread::spawn(move || {
         for (i, f) in frames.into_iter().enumerate() {
@@ -432,7 +410,7 @@ fn held_frames_arrive_in_order_and_are_read_where_the_world_keeps_them() {
     let (samples, _sub) = node.frame_channel("frames2", 64, 48, &cfg).unwrap();
     drop(samples.loan(header(0, 64, 48)).unwrap());
     let err = samples
-        .send_held(header(1, 64, 48), TestHeld::new(64, 48, 1))
+        .send_held(header(1, 64, 48), held(64, 48, 1))
         .unwrap_err();
     assert!(err.to_string().contains("not both"), "{err}");
     drop((publisher, subscriber, samples, _sub, node));
@@ -446,14 +424,14 @@ fn a_held_frame_that_does_not_fit_its_header_is_refused() {
     let cfg = TransportConfig::default();
     let (publisher, _subscriber) = node.frame_channel("frames", 64, 48, &cfg).unwrap();
     let err = publisher
-        .send_held(header(0, 64, 48), TestHeld::new(32, 48, 1))
+        .send_held(header(0, 64, 48), held(32, 48, 1))
         .unwrap_err();
     assert!(
         err.to_string().contains("32x48 frame sent with a 64x48"),
         "{err}"
     );
-    let mut short = TestHeld::new(64, 48, 1);
-    short.depth.pop();
+    let mut short = held(64, 48, 1);
+    short.depth_m.pop();
     let err = publisher.send_held(header(0, 64, 48), short).unwrap_err();
     assert!(err.to_string().contains("depth"), "{err}");
     drop(publisher);
@@ -470,6 +448,6 @@ fn publisher_for_gone(node: &TransportNode) -> TransportError {
     let (publisher, subscriber) = node.frame_channel("gone", 64, 48, &cfg).unwrap();
     drop(subscriber);
     publisher
-        .send_held(header(0, 64, 48), TestHeld::new(64, 48, 1))
+        .send_held(header(0, 64, 48), held(64, 48, 1))
         .unwrap_err()
 }
