@@ -16,7 +16,7 @@ use scope_core::camera::PinholeIntrinsics;
 use scope_core::config::{AgentConfig, ScopeConfig};
 use scope_core::frame::{AgentState, Point3, Pose};
 use scope_core::ids::{InstanceId, SceneId};
-use scope_core::world::{FrameBuffers, FrameView, MoveOutcome, ObjectInfo, World, WorldError};
+use scope_core::world::{FrameBuffers, MoveOutcome, ObjectInfo, World, WorldError};
 
 /// How far (metres) a camera may sit outside the house's footprint, below its floor or above its
 /// walls and still be rendered (a camera exactly on a wall's outer face is fine).
@@ -83,18 +83,6 @@ impl Frame {
             rgb: &mut self.rgb,
             depth_m: &mut self.depth_m,
             instance: &mut self.instance,
-        }
-    }
-
-    /// Read-only views of the three channels (RGB, 3 bytes per pixel).
-    pub fn view(&self) -> FrameView<'_> {
-        FrameView {
-            width: self.intrinsics.width,
-            height: self.intrinsics.height,
-            rgb: &self.rgb,
-            rgb_channels: 3,
-            depth_m: &self.depth_m,
-            instance: &self.instance,
         }
     }
 }

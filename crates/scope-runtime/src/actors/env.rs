@@ -14,8 +14,7 @@ use crate::transport::{FrameHeader, FramePublisher};
 use actix::prelude::*;
 use scope_core::PinholeIntrinsics;
 use scope_core::phase::phase;
-use scope_core::world::{MoveOutcome, World, WorldError};
-use scope_sim::sim_world::Frame;
+use scope_core::world::{HeldFrame as _, MoveOutcome, OwnedFrame, World, WorldError};
 use scope_vlm::Image;
 use std::sync::{Arc, Mutex};
 
@@ -171,7 +170,7 @@ impl Handler<RenderGoal> for EnvActor {
             let img = match world.render_held(&pose, &k).map_err(world_err)? {
                 Some(held) => vlm_image(id, &held.view(), size, world.as_ref(), xz),
                 None => {
-                    let mut frame = Frame::zeroed(k);
+                    let mut frame = OwnedFrame::zeroed(&k);
                     world
                         .render(&pose, &k, frame.buffers())
                         .map_err(world_err)?;
