@@ -29,7 +29,7 @@
 //! miss depth, instance 0, black.
 
 use crate::gltf_io::mesh::TriMesh;
-use crate::raycast::Hit;
+use crate::render::Shading;
 use crate::scene::Material;
 use crate::shapes::{Part, Primitive};
 use rayon::prelude::*;
@@ -79,6 +79,20 @@ struct ScreenTri {
     tri: u32,
     /// First and one-past-last pixel row it may cover.
     rows: (u32, u32),
+}
+
+/// The per-view working lists, kept per thread so that a view allocates nothing once the lists
+/// have grown to the scene's size.
+#[derive(Default)]
+struct Scratch {
+    /// The view's screen triangles.
+    screen: Vec<ScreenTri>,
+    /// Per band, the screen triangles that may cover it.
+    bins: Vec<Vec<u32>>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::Cell<Scratch> = std::cell::Cell::new(Scratch::default());
 }
 
 /// A camera, as the set-up pass needs it.
@@ -154,23 +168,24 @@ impl Rasterizer {
     }
 
     /// Renders `view` into `out` (sizes already checked against `view.k`), shading every seen
-    /// surface with `shade`.
-    pub(crate) fn render(
-        &self,
-        view: &View<'_>,
-        out: FrameBuffers<'_>,
-        shade: &(dyn Fn(&Hit) -> [u8; 3] + Sync),
-    ) {
+    /// surface with `shading`.
+    pub(crate) fn render(&self, view: &View<'_>, out: FrameBuffers<'_>, shading: &Shading) {
         let k = view.k;
         let (w, h) = (k.width as usize, k.height as usize);
-        let screen: Vec<ScreenTri> = self
-            .tris
-            .par_iter()
-            .enumerate()
-            .flat_map_iter(|(i, t)| project(t, i as u32, view))
-            .collect();
+        // This thread's scratch, taken out for the view (a render nested in this one, run by
+        // rayon on the same thread while it waits, finds an empty one and allocates its own).
+        let mut scratch = SCRATCH.take();
+        let Scratch { screen, bins } = &mut scratch;
+        screen.clear();
+        screen.extend(
+            self.tris
+                .iter()
+                .enumerate()
+                .flat_map(|(i, t)| project(t, i as u32, view)),
+        );
         let bands = h.div_ceil(BAND_ROWS);
-        let mut bins: Vec<Vec<u32>> = vec![Vec::new(); bands];
+        bins.resize_with(bands, Vec::new);
+        bins.iter_mut().for_each(Vec::clear);
         for (i, s) in screen.iter().enumerate() {
             let (r0, r1) = s.rows;
             if r0 >= r1 {
@@ -199,12 +214,15 @@ impl Rasterizer {
                 for &s in bin {
                     scan(&screen[s as usize], row0, rows, w, depth, inst);
                 }
-                self.shade_band(view, row0, w, rgb, depth, inst, shade);
+                self.shade_band(view, row0, w, rgb, depth, inst, shading);
             });
+        SCRATCH.set(scratch);
     }
 
     /// Turns a scanned band (`1/d` and triangle number + 1 per pixel) into depth, instance ids
-    /// and colour.
+    /// and colour. Along a row, a run of pixels of one flat triangle shares one
+    /// [`Surface`](crate::render::Shading::surface): per pixel only the depth, the two texture
+    /// coordinates and a texel are worked out.
     #[allow(clippy::too_many_arguments)] // one band's inputs and its three output slices
     fn shade_band(
         &self,
@@ -214,10 +232,11 @@ impl Rasterizer {
         rgb: &mut [u8],
         depth: &mut [f32],
         inst: &mut [u32],
-        shade: &(dyn Fn(&Hit) -> [u8; 3] + Sync),
+        shading: &Shading,
     ) {
         let (k, rot, o) = (view.k, view.rot, view.origin);
         let col = [rot[0][0], rot[1][0], rot[2][0]];
+        let (inv_fx, cx) = (1.0 / k.fx, k.cx);
         for (r, ((rgb_row, depth_row), inst_row)) in rgb
             .chunks_exact_mut(3 * w)
             .zip(depth.chunks_exact_mut(w))
@@ -226,6 +245,9 @@ impl Rasterizer {
         {
             let y = k.ray_dir(0, (row0 + r) as u32).y;
             let row = [0, 1, 2].map(|i| rot[i][1] * y - rot[i][2]);
+            // The flat triangle whose surface is cached, as its number + 1 (0: none).
+            let mut cached = 0u32;
+            let mut surface = None;
             for (u, ((px, d), id)) in rgb_row
                 .chunks_exact_mut(3)
                 .zip(depth_row.iter_mut())
@@ -233,49 +255,65 @@ impl Rasterizer {
                 .enumerate()
             {
                 let inv = *d;
-                if *id == 0 || inv * view.max_range_m < 1.0 {
+                let number = *id;
+                if number == 0 || inv * view.max_range_m < 1.0 {
                     *d = view.miss_depth_m;
                     *id = 0;
                     px.copy_from_slice(&[0, 0, 0]);
                     continue;
                 }
-                let t = &self.tris[*id as usize - 1];
+                let t = &self.tris[number as usize - 1];
                 let toi = 1.0 / inv;
-                let x = (u as f32 + 0.5 - k.cx) / k.fx;
+                let x = (u as f32 + 0.5 - cx) * inv_fx;
                 let dir = [
                     col[0] * x + row[0],
                     col[1] * x + row[1],
                     col[2] * x + row[2],
                 ];
-                let point = [0, 1, 2].map(|i| o[i] + toi * dir[i]);
-                let mut n = match t.normal {
-                    Normal::Flat(n) => n,
-                    Normal::Radial([cx, cz]) => {
-                        let (dx, dz) = (point[0] - cx, point[2] - cz);
+                *d = toi;
+                *id = t.instance.0;
+                let colour = match t.normal {
+                    Normal::Flat(n) => {
+                        if cached != number {
+                            cached = number;
+                            surface = Some(shading.surface(t.rgb, t.material, facing(n, &dir)));
+                        }
+                        match &surface {
+                            Some(s) => {
+                                let (ia, ib) = s.axes();
+                                s.color_ab(o[ia] + toi * dir[ia], o[ib] + toi * dir[ib])
+                            }
+                            None => [0, 0, 0],
+                        }
+                    }
+                    Normal::Radial([ax, az]) => {
+                        let point = [0, 1, 2].map(|i| o[i] + toi * dir[i]);
+                        let (dx, dz) = (point[0] - ax, point[2] - az);
                         let len = (dx * dx + dz * dz).sqrt();
-                        if len > 1e-9 {
+                        let n = if len > 1e-9 {
                             [dx / len, 0.0, dz / len]
                         } else {
                             t.plane_n
-                        }
+                        };
+                        shading
+                            .surface(t.rgb, t.material, facing(n, &dir))
+                            .color(point[0], point[1], point[2])
                     }
                 };
-                if n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2] > 0.0 {
-                    n = n.map(|c| -c);
-                }
-                let hit = Hit {
-                    toi,
-                    point,
-                    normal: n,
-                    instance: t.instance,
-                    rgb: t.rgb,
-                    material: t.material,
-                };
-                *d = toi;
-                *id = t.instance.0;
-                px.copy_from_slice(&shade(&hit));
+                px.copy_from_slice(&colour);
             }
         }
+    }
+}
+
+/// `n`, or its opposite when it faces away from a ray along `dir`: the normal the ray caster
+/// reports (turned towards the ray's origin).
+#[inline]
+fn facing(n: [f32; 3], dir: &[f32; 3]) -> [f32; 3] {
+    if n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2] > 0.0 {
+        n.map(|c| -c)
+    } else {
+        n
     }
 }
 

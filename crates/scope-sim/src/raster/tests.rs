@@ -1,6 +1,7 @@
 //! Rasterizer tests: known pixels, watertight shared edges, near clipping, and the same views as
 //! the ray caster on generated houses.
 
+use super::NEAR_M;
 use crate::render::Renderer;
 use crate::render::tests::one_room_scene;
 use crate::scene::generate::generate;
@@ -65,7 +66,13 @@ fn agreement(a: &Frame, b: &Frame) -> Agreement {
     let (w, h) = (a.intrinsics.width as usize, a.intrinsics.height as usize);
     let edge = edge_mask(&a.instance, w, h);
     let (mut n, mut depth_ok, mut id_ok) = (0usize, 0usize, 0usize);
-    for (i, _) in edge.iter().enumerate().filter(|(_, e)| !**e) {
+    // Pixels on silhouettes are excepted, and so are surfaces the ray caster (frame `a`) finds
+    // nearer than the near plane, which the rasterizer clips by design.
+    for (i, _) in edge
+        .iter()
+        .enumerate()
+        .filter(|(i, e)| !**e && a.depth_m[*i] >= NEAR_M)
+    {
         n += 1;
         depth_ok += usize::from((a.depth_m[i] - b.depth_m[i]).abs() <= 0.01);
         id_ok += usize::from(a.instance[i] == b.instance[i]);

@@ -21,7 +21,7 @@
 //! The `save_*_png` helpers write frames for people to look at (fast PNG compression).
 
 use crate::raster::{Rasterizer, View};
-use crate::raycast::{Hit, RayWorld};
+use crate::raycast::RayWorld;
 use crate::scene::SceneSpec;
 use crate::shapes::scene_parts;
 use rayon::prelude::*;
@@ -65,8 +65,7 @@ pub struct Renderer {
     world: RayWorld,
     raster: Option<Rasterizer>,
     cfg: RenderConfig,
-    /// Unit direction towards the light (habitat frame).
-    light: [f32; 3],
+    shading: Shading,
 }
 
 impl Renderer {
@@ -85,18 +84,11 @@ impl Renderer {
     /// A ray-casting renderer of an existing world (e.g. one with imported meshes), whatever
     /// `cfg.renderer` says: the rasterizer is built from a scene's parts.
     pub fn from_world(world: RayWorld, cfg: &RenderConfig) -> Self {
-        let l = cfg.light_dir;
-        let n = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
-        let light = if n > 1e-6 && n.is_finite() {
-            [l[0] / n, l[1] / n, l[2] / n]
-        } else {
-            [0.0, 1.0, 0.0]
-        };
         Self {
             world,
             raster: None,
             cfg: cfg.clone(),
-            light,
+            shading: Shading::new(cfg),
         }
     }
 
@@ -156,7 +148,7 @@ impl Renderer {
                 max_range_m: self.cfg.max_range_m,
                 miss_depth_m: self.cfg.miss_depth_m,
             };
-            raster.render(&view, out, &|hit| self.shade(hit));
+            raster.render(&view, out, &self.shading);
             return Ok(());
         }
         let w = k.width as usize;
@@ -209,7 +201,7 @@ impl Renderer {
                 Some(hit) => {
                     *d = hit.toi;
                     *id = hit.instance.0;
-                    px.copy_from_slice(&self.shade(&hit));
+                    px.copy_from_slice(&self.shading.shade(&hit));
                 }
                 None => {
                     *d = self.cfg.miss_depth_m;
@@ -219,26 +211,14 @@ impl Renderer {
             }
         }
     }
-
-    /// The colour of a hit: albedo × texture × (ambient + diffuse).
-    #[inline]
-    fn shade(&self, hit: &Hit) -> [u8; 3] {
-        let n = hit.normal;
-        let l = self.light;
-        let lambert = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
-        let a = self.cfg.ambient;
-        let light = a + (1.0 - a) * lambert;
-        let tex = 1.0 + self.cfg.texture_strength * texture(hit.material, hit.point, n);
-        let f = (light * tex).max(0.0);
-        hit.rgb.map(|c| round_u8(c as f32 * f))
-    }
 }
 
 mod png;
+mod shading;
 mod texture;
 
 pub use png::{instance_color, save_depth_png, save_instance_png, save_rgb_png};
-use texture::{round_u8, texture};
+pub(crate) use shading::Shading;
 
 #[cfg(test)]
 pub(crate) mod tests;

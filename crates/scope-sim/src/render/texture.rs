@@ -1,7 +1,27 @@
-//! The procedural textures and the shading arithmetic: value noise, the per-material texture
-//! modulation, and rounding without libm calls.
+//! The procedural textures and the shading arithmetic: periodic value noise, the per-material
+//! texture patterns, the bank of precomputed texture tables both renderers read, and rounding
+//! without libm calls.
+//!
+//! A material's texture is a pattern over two world axes (metres) that repeats every
+//! [`PERIOD_M`] in each: its noise lattices and stripes have a whole number of periods in that
+//! span, so the pattern tiles without a seam. The pattern is evaluated once per process into a
+//! table of [`TEXELS`]² quantised texels per material (at texel centres, [`TEXEL_M`] apart), and
+//! shading reads the nearest texel: one load instead of several noise evaluations and sines per
+//! pixel.
 
 use crate::scene::Material;
+use rayon::prelude::*;
+use std::f32::consts::{PI, TAU};
+use std::sync::OnceLock;
+
+/// The span (metres) after which every texture repeats, in both texture axes.
+pub const PERIOD_M: f32 = 2.0;
+/// Texels per period and texture axis (a power of two).
+pub const TEXELS: usize = 512;
+/// The side of one texel (metres).
+pub const TEXEL_M: f32 = PERIOD_M / TEXELS as f32;
+/// How many materials there are (the tables' count).
+const MATERIALS: usize = 12;
 
 /// `x.round().clamp(0.0, 255.0) as u8` for `x ≥ 0`, without a libm call.
 #[inline]
@@ -37,100 +57,240 @@ fn hash2(i: i32, j: i32) -> f32 {
     (h >> 8) as f32 / 16_777_216.0
 }
 
-/// Smooth 2-D value noise in [0, 1] (lattice spacing 1).
+/// Smooth 2-D value noise in [0, 1] of texture point `(a, b)` (metres) on a lattice of
+/// `per_m = (along a, along b)` points per metre, shifted by `shift` lattice units. Lattice
+/// indices wrap every period, so the noise repeats every [`PERIOD_M`] when `per_m · PERIOD_M`
+/// are whole numbers (every caller's are).
 #[inline]
-fn vnoise(x: f32, y: f32) -> f32 {
+fn vnoise(a: f32, b: f32, per_m: (f32, f32), shift: (f32, f32)) -> f32 {
+    let n = (
+        (per_m.0 * PERIOD_M).round() as i32,
+        (per_m.1 * PERIOD_M).round() as i32,
+    );
+    let (x, y) = (a * per_m.0 + shift.0, b * per_m.1 + shift.1);
     let ((fx, i), (fy, j)) = (floor_i(x), floor_i(y));
     let (tx, ty) = (x - fx, y - fy);
     let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
-    let a = hash2(i, j);
-    let b = hash2(i + 1, j);
-    let c = hash2(i, j + 1);
-    let d = hash2(i + 1, j + 1);
-    let top = a + (b - a) * sx;
-    let bottom = c + (d - c) * sx;
+    let at = |di: i32, dj: i32| hash2((i + di).rem_euclid(n.0), (j + dj).rem_euclid(n.1));
+    let top = at(0, 0) + (at(1, 0) - at(0, 0)) * sx;
+    let bottom = at(0, 1) + (at(1, 1) - at(0, 1)) * sx;
     top + (bottom - top) * sy
 }
 
-/// Two octaves of value noise in [0, 1].
+/// Two octaves of value noise in [0, 1] (the second at twice the lattice density).
 #[inline]
-fn fbm(x: f32, y: f32) -> f32 {
-    (vnoise(x, y) * 2.0 + vnoise(x * 2.03 + 17.1, y * 2.03 - 5.3)) / 3.0
+fn fbm(a: f32, b: f32, per_m: (f32, f32)) -> f32 {
+    let fine = (per_m.0 * 2.0, per_m.1 * 2.0);
+    (vnoise(a, b, per_m, (0.0, 0.0)) * 2.0 + vnoise(a, b, fine, (17.1, -5.3))) / 3.0
 }
 
-/// The procedural texture of a material at world point `p` with normal `n`: a modulation in
-/// about [−1, 1] (scaled by [`RenderConfig::texture_strength`]). The 2-D texture coordinates are
-/// the two world axes across the face's dominant normal axis, in metres.
+/// Centred value noise (in [−0.5, 0.5]) with the same density along both axes.
 #[inline]
-pub(super) fn texture(material: Material, p: [f32; 3], n: [f32; 3]) -> f32 {
-    let (ax, ay, az) = (n[0].abs(), n[1].abs(), n[2].abs());
-    // (a, b): a runs horizontally where possible; b is vertical on walls.
-    let (a, b) = if ay >= ax && ay >= az {
-        (p[0], p[2])
-    } else if ax >= az {
-        (p[2], p[1])
-    } else {
-        (p[0], p[1])
-    };
+fn noise(a: f32, b: f32, per_m: f32) -> f32 {
+    vnoise(a, b, (per_m, per_m), (0.0, 0.0)) - 0.5
+}
+
+/// The angular frequency (radians per metre) of a sine with `n` whole periods in
+/// [`PERIOD_M`].
+#[inline]
+fn periods(n: f32) -> f32 {
+    TAU * n / PERIOD_M
+}
+
+/// The pattern of `material` at texture point `(a, b)` (metres; `a` runs horizontally where
+/// possible, `b` is vertical on walls): a modulation in [−1, 1], repeating every [`PERIOD_M`].
+fn pattern(material: Material, a: f32, b: f32) -> f32 {
     let t = match material {
         Material::Wood => {
-            let g = b * 22.0 + 3.0 * fbm(a * 1.3, b * 4.0);
-            let stripe = 0.5 + 0.5 * (g * std::f32::consts::TAU).sin();
-            0.6 - 1.3 * stripe * stripe + 0.5 * (vnoise(a * 60.0, b * 300.0) - 0.5)
+            // Grain along a: 22 stripes per metre, bent by noise.
+            let g = b * 22.0 + 3.0 * fbm(a, b, (1.5, 4.0));
+            let stripe = 0.5 + 0.5 * (g * TAU).sin();
+            0.6 - 1.3 * stripe * stripe + 0.5 * vnoise(a, b, (60.0, 128.0), (0.0, 0.0)) - 0.25
         }
         Material::Tile => {
-            let s = 0.3;
-            let (ca, cb) = ((a / s).floor(), (b / s).floor());
+            // 25 cm tiles, 9 mm grout lines, a faint checker.
+            let s = 0.25;
+            let ((ca, ia), (cb, ib)) = (floor_i(a / s), floor_i(b / s));
             let (fa, fb) = (a / s - ca, b / s - cb);
             if fa < 0.035 || fb < 0.035 {
                 -1.0
             } else {
-                let checker = if (ca as i32 + cb as i32).rem_euclid(2) == 0 {
+                let checker = if (ia + ib).rem_euclid(2) == 0 {
                     0.45
                 } else {
                     -0.35
                 };
-                checker + 0.4 * (vnoise(a * 12.0, b * 12.0) - 0.5)
+                checker + 0.4 * noise(a, b, 12.0)
             }
         }
         Material::Fabric => {
-            let weave = (a * 700.0).sin() * (b * 700.0).sin();
-            0.35 * weave + 1.2 * (fbm(a * 25.0, b * 25.0) - 0.5)
+            let w = periods(111.0); // a 1.8 cm weave
+            let weave = (a * w).sin() * (b * w).sin();
+            0.35 * weave + 1.2 * (fbm(a, b, (25.0, 25.0)) - 0.5)
         }
-        Material::Carpet => {
-            1.5 * (vnoise(a * 110.0, b * 110.0) - 0.5) + 0.8 * (vnoise(a * 6.0, b * 6.0) - 0.5)
-        }
+        Material::Carpet => 1.5 * noise(a, b, 110.0) + 0.8 * noise(a, b, 6.0),
         Material::Stone => {
-            let v = ((a * 1.3 + b * 0.9 + 3.0 * fbm(a * 1.4, b * 1.4)) * 5.0)
-                .sin()
-                .abs();
+            // |sin| repeats every π: 4 and 3 half-periods per period along a and b.
+            let (ka, kb) = (PI * 4.0 / PERIOD_M, PI * 3.0 / PERIOD_M);
+            let v = (a * ka + b * kb + 15.0 * fbm(a, b, (1.5, 1.5))).sin().abs();
             let vein = 1.0 - (v / 0.12).min(1.0);
-            0.25 - 1.4 * vein + 0.4 * (vnoise(a * 20.0, b * 20.0) - 0.5)
+            0.25 - 1.4 * vein + 0.4 * noise(a, b, 20.0)
         }
-        Material::Plaster => {
-            0.7 * (fbm(a * 3.0, b * 3.0) - 0.5) + 0.35 * (vnoise(a * 60.0, b * 60.0) - 0.5)
-        }
+        Material::Plaster => 0.7 * (fbm(a, b, (3.0, 3.0)) - 0.5) + 0.35 * noise(a, b, 60.0),
         Material::Metal => {
-            0.5 * (vnoise(a * 4.0, b * 400.0) - 0.5) + 0.3 * (vnoise(a * 2.0, b * 2.0) - 0.5)
+            0.5 * (vnoise(a, b, (4.0, 128.0), (0.0, 0.0)) - 0.5) + 0.3 * noise(a, b, 2.0)
         }
-        Material::Leather => {
-            1.0 * (fbm(a * 30.0, b * 30.0) - 0.5) + 0.3 * (vnoise(a * 3.0, b * 3.0) - 0.5)
-        }
+        Material::Leather => 1.0 * (fbm(a, b, (30.0, 30.0)) - 0.5) + 0.3 * noise(a, b, 3.0),
         Material::Ceramic => {
-            let s = 0.15;
-            let (fa, fb) = ((a / s).fract().abs(), (b / s).fract().abs());
+            // 12.5 cm tiles with 5 mm joints.
+            let s = 0.125;
+            let (fa, fb) = (a / s - floor_i(a / s).0, b / s - floor_i(b / s).0);
             if fa < 0.04 || fb < 0.04 {
                 -0.6
             } else {
-                0.4 * (vnoise(a * 8.0, b * 8.0) - 0.5)
+                0.4 * noise(a, b, 8.0)
             }
         }
         Material::Glass => {
             // Soft diagonal streaks, like reflections.
-            0.5 * ((a + b) * 6.0 + 2.0 * vnoise(a * 2.0, b * 2.0)).sin()
+            0.5 * ((a + b) * periods(2.0) + 2.0 * vnoise(a, b, (2.0, 2.0), (0.0, 0.0))).sin()
         }
-        Material::Plastic => 0.4 * (vnoise(a * 10.0, b * 10.0) - 0.5),
-        Material::Paper => 0.9 * (vnoise(a * 8.0, b * 150.0) - 0.5),
+        Material::Plastic => 0.4 * noise(a, b, 10.0),
+        Material::Paper => 0.9 * (vnoise(a, b, (8.0, 150.0), (0.0, 0.0)) - 0.5),
     };
     t.clamp(-1.0, 1.0)
+}
+
+/// Every material's pattern, sampled at texel centres and quantised to bytes
+/// (`t = q / 127.5 − 1`): [`TEXELS`]² bytes per material, row `b`, column `a`.
+pub(super) struct TextureBank {
+    tables: Vec<Vec<u8>>,
+}
+
+impl TextureBank {
+    /// The process's bank, built on first use (in parallel; about 3 MB).
+    pub(super) fn get() -> &'static TextureBank {
+        static BANK: OnceLock<TextureBank> = OnceLock::new();
+        BANK.get_or_init(|| {
+            let tables = (0..MATERIALS)
+                .into_par_iter()
+                .map(|m| {
+                    let material = material_of(m);
+                    let mut table = vec![0u8; TEXELS * TEXELS];
+                    for (j, row) in table.chunks_exact_mut(TEXELS).enumerate() {
+                        let b = (j as f32 + 0.5) * TEXEL_M;
+                        for (i, q) in row.iter_mut().enumerate() {
+                            let a = (i as f32 + 0.5) * TEXEL_M;
+                            *q = round_u8((pattern(material, a, b) + 1.0) * 127.5);
+                        }
+                    }
+                    table
+                })
+                .collect();
+            TextureBank { tables }
+        })
+    }
+
+    /// The table of `material` ([`TEXELS`]² bytes, row-major in `b`).
+    #[inline]
+    pub(super) fn table(&self, material: Material) -> &[u8] {
+        &self.tables[material as usize]
+    }
+}
+
+/// The material with table index `m` (the declaration order of [`Material`]).
+fn material_of(m: usize) -> Material {
+    const ALL: [Material; MATERIALS] = [
+        Material::Wood,
+        Material::Metal,
+        Material::Fabric,
+        Material::Leather,
+        Material::Ceramic,
+        Material::Glass,
+        Material::Plastic,
+        Material::Stone,
+        Material::Paper,
+        Material::Plaster,
+        Material::Tile,
+        Material::Carpet,
+    ];
+    ALL[m % MATERIALS]
+}
+
+/// The index into a texture table of the texel holding texture point `(a, b)` (metres).
+#[inline]
+pub(super) fn texel(a: f32, b: f32) -> usize {
+    const MASK: i32 = TEXELS as i32 - 1;
+    let per_m = TEXELS as f32 / PERIOD_M;
+    let i = floor_i(a * per_m).1 & MASK;
+    let j = floor_i(b * per_m).1 & MASK;
+    (j as usize) * TEXELS + i as usize
+}
+
+/// Which two world axes (`(a, b)` indices into a point) a surface with normal `n` is textured
+/// along: the two across its dominant normal axis, `a` horizontal where possible.
+#[inline]
+pub(super) fn texture_axes(n: [f32; 3]) -> (usize, usize) {
+    let (ax, ay, az) = (n[0].abs(), n[1].abs(), n[2].abs());
+    if ay >= ax && ay >= az {
+        (0, 2)
+    } else if ax >= az {
+        (2, 1)
+    } else {
+        (0, 1)
+    }
+}
+
+/// The texture of `material` at world point `p` (metres, habitat frame) on a surface with
+/// normal `n`: the modulation in [−1, 1] of its nearest texel (scaled by
+/// [`RenderConfig::texture_strength`](scope_core::config::RenderConfig) when shading).
+#[cfg(test)]
+pub(crate) fn texture(material: Material, p: [f32; 3], n: [f32; 3]) -> f32 {
+    let (ia, ib) = texture_axes(n);
+    let q = TextureBank::get().table(material)[texel(p[ia], p[ib])];
+    q as f32 / 127.5 - 1.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn material_indices_follow_the_declaration_order() {
+        for m in 0..MATERIALS {
+            assert_eq!(material_of(m) as usize, m);
+        }
+    }
+
+    #[test]
+    fn every_pattern_tiles_without_a_seam() {
+        // Across the period boundary the pattern continues as it does inside the period: the
+        // step from just below PERIOD_M to just above it is no larger than steps elsewhere.
+        for m in 0..MATERIALS {
+            let material = material_of(m);
+            for k in 0..40 {
+                let b = 0.0137 + k as f32 * 0.049;
+                let a = 0.31 + k as f32 * 0.023;
+                for (x, y) in [(a, b), (b, a)] {
+                    let here = pattern(material, x, y);
+                    let there = pattern(material, x + PERIOD_M, y);
+                    let above = pattern(material, x, y + PERIOD_M);
+                    assert!(
+                        (here - there).abs() < 1e-3 && (here - above).abs() < 1e-3,
+                        "{material:?} at ({x}, {y}): {here} vs {there} / {above}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_texel_is_found_for_any_point_and_wraps_with_the_period() {
+        for &(a, b) in &[(0.0, 0.0), (-0.001, 0.5), (1.999, -7.3), (123.4, -56.7)] {
+            let t = texel(a, b);
+            assert!(t < TEXELS * TEXELS);
+            assert_eq!(t, texel(a + PERIOD_M, b - PERIOD_M));
+        }
+        assert_eq!(texel(0.5 * TEXEL_M, 1.5 * TEXEL_M), TEXELS);
+    }
 }
