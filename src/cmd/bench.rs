@@ -5,19 +5,21 @@
 //! VLM calls per second, the mean number of calls in flight against the gateway limit, CPU
 //! utilisation, peak memory per episode (a separate phase at the paper's 1280² views), the
 //! workload's lower bound on wall time with the measured time as a multiple of it, and the
-//! projection of a full GOAT-Bench-sized workload at real latencies.
+//! projection of a full GOAT-Bench-sized workload at real latencies (its bounds, including the
+//! provider's request and token rates, and its simulated wall time). Every figure with a target
+//! is printed next to it with `met` or `NOT met`.
 
 use super::{Classify as _, CmdResult, bad_input};
 use scope_core::ScopeConfig;
 use scope_core::config::Schedule;
 use scope_runtime::driver::Progress;
+use scope_runtime::projection::{ProjectionInput, project};
 use scope_runtime::record::EpisodeRecord;
 use scope_runtime::scheduler::{RunOutcome, RunPlan, run};
 use scope_runtime::spec::{Benchmark, EpisodeSpec, generated};
 use scope_runtime::summary::RunSummary;
 use scope_runtime::throughput::{
-    InFlightMeter, LowerBound, ProjectionInput, peak_rss_bytes, process_cpu_s, project,
-    reset_peak_rss, rss_bytes,
+    InFlightMeter, LowerBound, peak_rss_bytes, process_cpu_s, reset_peak_rss, rss_bytes,
 };
 use std::sync::Arc;
 
@@ -64,6 +66,28 @@ pub struct ThroughputArgs {
     /// Provider requests-per-minute limit of the projection.
     #[arg(long, default_value_t = 10_000.0)]
     pub project_rpm: f64,
+    /// Provider tokens-per-minute limit of the projection.
+    #[arg(long, default_value_t = 2_000_000.0)]
+    pub project_tpm: f64,
+    /// Episodes at once in the projected workload.
+    #[arg(long, default_value_t = 64.0)]
+    pub project_parallel: f64,
+}
+
+/// Target: CPU per step at 1280² (seconds).
+const TARGET_CPU_PER_STEP_S: f64 = 0.15;
+/// Target: the concurrent run's speed-up over the serial one.
+const TARGET_SPEEDUP: f64 = 20.0;
+/// Target: the concurrent run's wall time as a multiple of its lower bound.
+const TARGET_OVER_BOUND: f64 = 1.25;
+/// Target: memory per running 1280² episode (MB).
+const TARGET_MB_PER_EPISODE: f64 = 150.0;
+/// Target: the projected wall time as a multiple of its largest bound.
+const TARGET_PROJECTION_OVER_BOUND: f64 = 1.2;
+
+/// `met` or `NOT met`.
+fn verdict(ok: bool) -> &'static str {
+    if ok { "met" } else { "NOT met" }
 }
 
 /// `cfg` with `edit` applied, validated again.
@@ -212,9 +236,10 @@ pub fn run_bench(cmd: BenchCmd, cfg: &ScopeConfig) -> CmdResult {
         100.0 * sa.cpu_s / (wa * cores as f64).max(1e-9),
         100.0 * sb.cpu_s / (wb * cores as f64).max(1e-9)
     );
+    let speedup = wa / wb.max(1e-9);
     println!(
-        "  speed-up concurrent vs serial: {:.1}x (target >= 20x at K = 32, latencies / 20)",
-        wa / wb.max(1e-9)
+        "  speed-up concurrent vs serial: {speedup:.1}x (target >= {TARGET_SPEEDUP}x at K = 32, latencies / 20): {}",
+        verdict(speedup >= TARGET_SPEEDUP)
     );
     println!(
         "  lower bound {:.2} s = max(VLM busy / limit {:.2} s, longest critical path {:.2} s, CPU / cores {:.2} s) -> {} binds",
@@ -224,9 +249,10 @@ pub fn run_bench(cmd: BenchCmd, cfg: &ScopeConfig) -> CmdResult {
         lb.cpu_over_cores_s,
         lb.binding()
     );
+    let over = wb / lb.bound_s().max(1e-9);
     println!(
-        "  concurrent wall = {:.2}x the lower bound (target <= 1.25x); serial = {:.1}x",
-        wb / lb.bound_s().max(1e-9),
+        "  concurrent wall = {over:.2}x the lower bound (target <= {TARGET_OVER_BOUND}x): {}; serial = {:.1}x",
+        verdict(over <= TARGET_OVER_BOUND),
         wa / lb.bound_s().max(1e-9)
     );
     if let (Some(p), Some(r0)) = (sb.peak_rss, sb.rss_before) {
@@ -265,21 +291,22 @@ pub fn run_bench(cmd: BenchCmd, cfg: &ScopeConfig) -> CmdResult {
         if let (Some(p), Some(r0)) = (sm.peak_rss, sm.rss_before) {
             let per = p.saturating_sub(r0) as f64 / 1e6 / a.memory_episodes as f64;
             println!(
-                "  memory at 1280², {} episodes at once: peak RSS {:.0} MB, {:.1} MB per running episode above the {:.0} MB before (target <= 150 MB); largest map+memory heap {:.1} MB",
+                "  memory at 1280², {} episodes at once: peak RSS {:.0} MB, {:.1} MB per running episode above the {:.0} MB before (target <= {TARGET_MB_PER_EPISODE} MB): {}; largest map+memory heap {:.1} MB",
                 a.memory_episodes,
                 p as f64 / 1e6,
                 per,
                 r0 as f64 / 1e6,
+                verdict(per <= TARGET_MB_PER_EPISODE),
                 map_peak as f64 / 1e6
             );
         }
         if steps > 0 {
-            cpu_per_step_1280 = Some(sm.cpu_s / f64::from(steps));
+            let per_step = sm.cpu_s / f64::from(steps);
+            cpu_per_step_1280 = Some(per_step);
             println!(
-                "  CPU per step at 1280²: {:.3} s ({} steps, {:.1} s CPU)",
-                sm.cpu_s / f64::from(steps),
-                steps,
-                sm.cpu_s
+                "  CPU per step at 1280²: {per_step:.3} s ({steps} steps, {:.1} s CPU) (target <= {TARGET_CPU_PER_STEP_S} s): {}",
+                sm.cpu_s,
+                verdict(per_step <= TARGET_CPU_PER_STEP_S)
             );
         }
     }
@@ -309,6 +336,8 @@ pub fn run_bench(cmd: BenchCmd, cfg: &ScopeConfig) -> CmdResult {
     };
     let critical: f64 = sa.outcome.episodes.iter().map(|e| e.vlm().critical_s).sum();
     let calls_per_step = f64::from(total) / f64::from(sum_a.steps.max(1));
+    let tokens_per_call =
+        (sum_a.vlm.prompt_tokens + sum_a.vlm.completion_tokens) as f64 / f64::from(total.max(1));
     let p = project(&ProjectionInput {
         episodes: a.project_episodes,
         calls_per_episode: a.project_calls,
@@ -316,17 +345,37 @@ pub fn run_bench(cmd: BenchCmd, cfg: &ScopeConfig) -> CmdResult {
         critical_per_call_s: critical / f64::from(a.time_factor) / f64::from(total.max(1)),
         cpu_per_call_s: cpu_per_step_1280.unwrap_or(sa.cpu_s / f64::from(sum_a.steps.max(1)))
             / calls_per_step.max(1e-9),
+        tokens_per_call,
         rpm: a.project_rpm,
+        tpm: a.project_tpm,
         concurrency: f64::from(limit),
+        parallel: a.project_parallel,
         cores: cores as f64,
     });
     println!(
-        "  projection: {} episodes x {} calls at real latencies (mean {:.1} s per call by the measured mix), {} RPM, {} in flight, {} cores:",
-        a.project_episodes, a.project_calls, mean_call_s, a.project_rpm, limit, cores
+        "  projection: {} episodes x {} calls at real latencies (mean {:.1} s per call by the measured mix), {:.0} tokens per call ({:.1} M in all), {} RPM, {} TPM, {} in flight, {} episodes at once, {} cores:",
+        a.project_episodes,
+        a.project_calls,
+        mean_call_s,
+        tokens_per_call,
+        p.tokens / 1e6,
+        a.project_rpm,
+        a.project_tpm,
+        limit,
+        a.project_parallel,
+        cores
     );
+    let parts: Vec<String> = p
+        .parts()
+        .iter()
+        .map(|(name, h)| format!("{name} {h:.2} h"))
+        .collect();
+    println!("    bounds: {} -> {} binds", parts.join(", "), p.binding());
+    let over = p.wall_h / p.bound_h().max(1e-12);
     println!(
-        "    RPM {:.2} h, VLM busy / limit {:.2} h, one episode's critical path {:.2} h, CPU / cores {:.2} h -> {:.1} h wall (reference harness: ~150 h)",
-        p.rpm_h, p.busy_over_limit_h, p.critical_path_h, p.cpu_h, p.wall_h
+        "    simulated wall {:.2} h = {over:.2}x the largest bound (target <= {TARGET_PROJECTION_OVER_BOUND}x): {} (reference harness: ~150 h)",
+        p.wall_h,
+        verdict(over <= TARGET_PROJECTION_OVER_BOUND)
     );
     Ok(())
 }

@@ -13,6 +13,8 @@
 //!   with the allow-list for what a daemon client may override.
 //! - [`record`]: what a run records; [`images`]: VLM images from frames; [`supervise`]: actor
 //!   errors, panic containment, fault injection; [`messages`]: the control messages.
+//! - [`throughput`]: what the throughput benchmark measures (calls in flight, CPU, memory, the
+//!   lower bound); [`projection`]: a full workload's bounds and simulated wall time.
 //!
 //! How to use it: build [`spec::EpisodeSpec`]s (e.g. [`spec::generated`]), then
 //! [`scheduler::run`] them with a [`scheduler::RunPlan`].
@@ -25,6 +27,7 @@ pub mod health;
 pub mod images;
 pub mod live;
 pub mod messages;
+pub mod projection;
 pub mod record;
 pub mod run_config;
 pub mod scheduler;

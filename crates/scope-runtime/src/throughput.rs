@@ -1,6 +1,6 @@
 //! What the throughput benchmark measures and computes: calls in flight over time, process CPU
-//! time and peak memory (Linux `/proc`), the lower bound on a workload's wall time, and the
-//! projection of a full GOAT-Bench-sized workload from the measured model.
+//! time and peak memory (Linux `/proc`) and the lower bound on a workload's wall time (the
+//! projection of a full workload is [`crate::projection`]).
 //!
 //! The lower bound of a workload is the largest of: its total VLM busy time over the gateway's
 //! concurrency limit, the longest episode's critical path of dependent calls (each episode's
@@ -160,83 +160,9 @@ impl LowerBound {
     }
 }
 
-/// Inputs of the full-workload projection.
-#[derive(Clone, Debug, Serialize)]
-pub struct ProjectionInput {
-    /// Episodes of the workload (GOAT-Bench: 360).
-    pub episodes: f64,
-    /// VLM calls per episode (the reference logs ~113).
-    pub calls_per_episode: f64,
-    /// Mean real latency of one call, weighted by the measured mix of call kinds (seconds).
-    pub mean_call_s: f64,
-    /// The measured critical path per call (critical path ÷ calls, uncontended, at real
-    /// latency; seconds).
-    pub critical_per_call_s: f64,
-    /// CPU seconds per call at the paper's 1280² views (measured CPU per step ÷ calls per step).
-    pub cpu_per_call_s: f64,
-    /// Requests-per-minute limit of the provider.
-    pub rpm: f64,
-    /// Calls in flight at once (gateway limit).
-    pub concurrency: f64,
-    /// Cores.
-    pub cores: f64,
-}
-
-/// The projection's parts and result (hours).
-#[derive(Clone, Debug, Serialize)]
-pub struct Projection {
-    /// Total calls ÷ RPM.
-    pub rpm_h: f64,
-    /// Total VLM busy time ÷ concurrency.
-    pub busy_over_limit_h: f64,
-    /// One episode's critical path (episodes run in parallel, so one is the floor).
-    pub critical_path_h: f64,
-    /// Total CPU ÷ cores.
-    pub cpu_h: f64,
-    /// The projected wall time: the largest part.
-    pub wall_h: f64,
-}
-
-/// Projects a workload's wall time from the measured model (see [`ProjectionInput`]).
-pub fn project(p: &ProjectionInput) -> Projection {
-    let calls = p.episodes * p.calls_per_episode;
-    let rpm_h = calls / p.rpm.max(1e-9) / 60.0;
-    let busy_over_limit_h = calls * p.mean_call_s / p.concurrency.max(1.0) / 3600.0;
-    let critical_path_h = p.calls_per_episode * p.critical_per_call_s / 3600.0;
-    let cpu_h = calls * p.cpu_per_call_s / p.cores.max(1.0) / 3600.0;
-    let wall_h = rpm_h.max(busy_over_limit_h).max(critical_path_h).max(cpu_h);
-    Projection {
-        rpm_h,
-        busy_over_limit_h,
-        critical_path_h,
-        cpu_h,
-        wall_h,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn projection_takes_the_binding_limit() {
-        let p = project(&ProjectionInput {
-            episodes: 360.0,
-            calls_per_episode: 113.0,
-            mean_call_s: 6.0,
-            critical_per_call_s: 5.0,
-            cpu_per_call_s: 0.5,
-            rpm: 10_000.0,
-            concurrency: 64.0,
-            cores: 2.0,
-        });
-        // 40 680 calls: 4.07 min at 10k RPM; 40 680 × 6 s / 64 = 1.06 h; 113 × 5 s = 0.157 h;
-        // 40 680 × 0.5 / 2 = 2.83 h → CPU binds.
-        assert!((p.rpm_h - 40_680.0 / 10_000.0 / 60.0).abs() < 1e-9);
-        assert!((p.busy_over_limit_h - 40_680.0 * 6.0 / 64.0 / 3600.0).abs() < 1e-9);
-        assert!((p.cpu_h - 40_680.0 * 0.25 / 3600.0).abs() < 1e-9);
-        assert_eq!(p.wall_h, p.cpu_h);
-    }
 
     #[test]
     fn meter_integrates_calls_in_flight() {
