@@ -142,52 +142,30 @@ impl Detector {
         }
         let w = k.width as usize;
         let mut accs: HashMap<u32, Acc> = HashMap::new();
-        let mut last: Option<(u32, Acc)> = None;
-        let flush = |accs: &mut HashMap<u32, Acc>, id: u32, a: Acc| {
-            let e = accs.entry(id).or_insert(Acc {
-                pixels: 0,
-                bbox: [u32::MAX, u32::MAX, 0, 0],
-            });
-            e.pixels += a.pixels;
-            e.bbox = [
-                e.bbox[0].min(a.bbox[0]),
-                e.bbox[1].min(a.bbox[1]),
-                e.bbox[2].max(a.bbox[2]),
-                e.bbox[3].max(a.bbox[3]),
-            ];
-        };
-        // One pass, run-length: neighbouring pixels mostly share an id.
-        for (i, &id) in instance.iter().enumerate() {
-            if id == 0 {
-                continue;
-            }
-            let (u, v) = ((i % w) as u32, (i / w) as u32);
-            match &mut last {
-                Some((lid, a)) if *lid == id => {
-                    a.pixels += 1;
-                    a.bbox = [
-                        a.bbox[0].min(u),
-                        a.bbox[1].min(v),
-                        a.bbox[2].max(u),
-                        a.bbox[3].max(v),
-                    ];
+        // One pass, run-length: along a row, neighbouring pixels mostly share an id, so each
+        // run of one id costs one map update (no per-pixel index arithmetic).
+        for (v, row) in instance.chunks_exact(w.max(1)).enumerate() {
+            let mut u = 0;
+            while u < row.len() {
+                let id = row[u];
+                let start = u;
+                u += row[u..].iter().take_while(|&&x| x == id).count();
+                if id == 0 {
+                    continue;
                 }
-                _ => {
-                    if let Some((lid, a)) = last.take() {
-                        flush(&mut accs, lid, a);
-                    }
-                    last = Some((
-                        id,
-                        Acc {
-                            pixels: 1,
-                            bbox: [u, v, u, v],
-                        },
-                    ));
-                }
+                let (u0, u1, v) = (start as u32, (u - 1) as u32, v as u32);
+                let e = accs.entry(id).or_insert(Acc {
+                    pixels: 0,
+                    bbox: [u32::MAX, u32::MAX, 0, 0],
+                });
+                e.pixels += u1 - u0 + 1;
+                e.bbox = [
+                    e.bbox[0].min(u0),
+                    e.bbox[1].min(v),
+                    e.bbox[2].max(u1),
+                    e.bbox[3].max(v),
+                ];
             }
-        }
-        if let Some((lid, a)) = last.take() {
-            flush(&mut accs, lid, a);
         }
         let mut ids: Vec<u32> = accs.keys().copied().collect();
         ids.sort_unstable();

@@ -36,12 +36,49 @@ pub fn downscale_rgb(
     let (w, h) = (width as usize, height as usize);
     let s = size as usize;
     let buf: &mut [u8] = &mut out;
+    // Output column `ox` covers input columns [ox·w/s, max((ox+1)·w/s, that + 1)), rows alike.
+    let span = |o: usize, n: usize| {
+        let a = o * n / s;
+        (a, ((o + 1) * n / s).max(a + 1).min(n))
+    };
+    if w >= s && h >= s {
+        // Shrinking: the spans partition the input, so each input pixel adds to one output
+        // pixel. Sum each input row into its output row's column sums, one pass over the frame.
+        let bin: Vec<u32> = (0..s)
+            .flat_map(|ox| {
+                let (x0, x1) = span(ox, w);
+                std::iter::repeat_n(ox as u32, x1 - x0)
+            })
+            .collect();
+        let mut acc = vec![0u32; 3 * s];
+        for oy in 0..s {
+            let (y0, y1) = span(oy, h);
+            acc.fill(0);
+            for y in y0..y1 {
+                let row = &rgb[y * w * channels..(y + 1) * w * channels];
+                for (px, &ox) in row.chunks_exact(channels).zip(&bin) {
+                    let a = &mut acc[3 * ox as usize..3 * ox as usize + 3];
+                    a[0] += u32::from(px[0]);
+                    a[1] += u32::from(px[1]);
+                    a[2] += u32::from(px[2]);
+                }
+            }
+            for ox in 0..s {
+                let (x0, x1) = span(ox, w);
+                let cnt = ((y1 - y0) * (x1 - x0)) as u32;
+                let o = (oy * s + ox) * 3;
+                for c in 0..3 {
+                    buf[o + c] = ((acc[3 * ox + c] + cnt / 2) / cnt) as u8;
+                }
+            }
+        }
+        return Ok(out);
+    }
+    // Enlarging along an axis: spans overlap, so each output pixel sums its own.
     for oy in 0..s {
-        let y0 = oy * h / s;
-        let y1 = ((oy + 1) * h / s).max(y0 + 1).min(h);
+        let (y0, y1) = span(oy, h);
         for ox in 0..s {
-            let x0 = ox * w / s;
-            let x1 = ((ox + 1) * w / s).max(x0 + 1).min(w);
+            let (x0, x1) = span(ox, w);
             let mut acc = [0u32; 3];
             for y in y0..y1 {
                 let row = &rgb[(y * w + x0) * channels..(y * w + x1) * channels];

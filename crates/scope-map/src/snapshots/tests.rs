@@ -526,6 +526,55 @@ fn downscale_averages_blocks() {
     assert!(downscale_rgb(&rgb[..32], 2, 4, 4, 2).is_err(), "2 channels");
 }
 
+/// The box filter written the plain way: every output pixel averages its own span of input.
+fn downscale_plainly(rgb: &[u8], channels: usize, w: usize, h: usize, s: usize) -> Vec<u8> {
+    let span = |o: usize, n: usize| {
+        let a = o * n / s;
+        (a, ((o + 1) * n / s).max(a + 1).min(n))
+    };
+    let mut out = vec![0u8; 3 * s * s];
+    for oy in 0..s {
+        let (y0, y1) = span(oy, h);
+        for ox in 0..s {
+            let (x0, x1) = span(ox, w);
+            for c in 0..3 {
+                let mut sum = 0u32;
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        sum += u32::from(rgb[(y * w + x) * channels + c]);
+                    }
+                }
+                let cnt = ((y1 - y0) * (x1 - x0)) as u32;
+                out[(oy * s + ox) * 3 + c] = ((sum + cnt / 2) / cnt) as u8;
+            }
+        }
+    }
+    out
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    /// Shrinking, enlarging or both, RGB or RGBA: the one-pass filter gives the plain one's
+    /// bytes.
+    #[test]
+    fn downscale_matches_the_plain_box_filter(
+        w in 1usize..40, h in 1usize..40, s in 1usize..24, rgba in any::<bool>(), seed in any::<u64>(),
+    ) {
+        let channels = if rgba { 4 } else { 3 };
+        let mut x = seed | 1;
+        let rgb: Vec<u8> = (0..w * h * channels)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 24) as u8
+            })
+            .collect();
+        let img = downscale_rgb(&rgb, channels, w as u32, h as u32, s as u32).unwrap();
+        prop_assert_eq!(img.into_raw(), downscale_plainly(&rgb, channels, w, h, s));
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
     /// Random memories: every object lands in exactly one snapshot, and its frame saw all of
