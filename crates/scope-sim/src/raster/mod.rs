@@ -245,8 +245,11 @@ impl Rasterizer {
         {
             let y = k.ray_dir(0, (row0 + r) as u32).y;
             let row = [0, 1, 2].map(|i| rot[i][1] * y - rot[i][2]);
-            // The flat triangle whose surface is cached, as its number + 1 (0: none).
+            // The triangle of the last pixel (number + 1; 0: none), its instance, and its
+            // surface when it is flat.
             let mut cached = 0u32;
+            let mut instance = 0u32;
+            let mut tri = None;
             let mut surface = None;
             for (u, ((px, d), id)) in rgb_row
                 .chunks_exact_mut(3)
@@ -262,7 +265,6 @@ impl Rasterizer {
                     px.copy_from_slice(&[0, 0, 0]);
                     continue;
                 }
-                let t = &self.tris[number as usize - 1];
                 let toi = 1.0 / inv;
                 let x = (u as f32 + 0.5 - cx) * inv_fx;
                 let dir = [
@@ -270,35 +272,44 @@ impl Rasterizer {
                     col[1] * x + row[1],
                     col[2] * x + row[2],
                 ];
+                if number != cached {
+                    cached = number;
+                    let t = &self.tris[number as usize - 1];
+                    instance = t.instance.0;
+                    surface = match t.normal {
+                        Normal::Flat(n) => {
+                            Some(shading.surface(t.rgb, t.material, facing(n, &dir)))
+                        }
+                        Normal::Radial(_) => None,
+                    };
+                    tri = Some(t);
+                }
                 *d = toi;
-                *id = t.instance.0;
-                let colour = match t.normal {
-                    Normal::Flat(n) => {
-                        if cached != number {
-                            cached = number;
-                            surface = Some(shading.surface(t.rgb, t.material, facing(n, &dir)));
-                        }
-                        match &surface {
-                            Some(s) => {
-                                let (ia, ib) = s.axes();
-                                s.color_ab(o[ia] + toi * dir[ia], o[ib] + toi * dir[ib])
-                            }
-                            None => [0, 0, 0],
-                        }
+                *id = instance;
+                let colour = match (&surface, tri) {
+                    (Some(s), _) => {
+                        let (ia, ib) = s.axes();
+                        s.color_ab(o[ia] + toi * dir[ia], o[ib] + toi * dir[ib])
                     }
-                    Normal::Radial([ax, az]) => {
+                    (None, Some(t)) => {
                         let point = [0, 1, 2].map(|i| o[i] + toi * dir[i]);
-                        let (dx, dz) = (point[0] - ax, point[2] - az);
-                        let len = (dx * dx + dz * dz).sqrt();
-                        let n = if len > 1e-9 {
-                            [dx / len, 0.0, dz / len]
-                        } else {
-                            t.plane_n
+                        let n = match t.normal {
+                            Normal::Radial([ax, az]) => {
+                                let (dx, dz) = (point[0] - ax, point[2] - az);
+                                let len = (dx * dx + dz * dz).sqrt();
+                                if len > 1e-9 {
+                                    [dx / len, 0.0, dz / len]
+                                } else {
+                                    t.plane_n
+                                }
+                            }
+                            Normal::Flat(n) => n,
                         };
                         shading
                             .surface(t.rgb, t.material, facing(n, &dir))
                             .color(point[0], point[1], point[2])
                     }
+                    (None, None) => [0, 0, 0],
                 };
                 px.copy_from_slice(&colour);
             }

@@ -5,7 +5,7 @@
 //! table and axes), so the rasterizer pays only a texel load and three multiplications per
 //! pixel; [`Shading::shade`] is the same arithmetic for one ray-cast hit.
 
-use super::texture::{TextureBank, round_u8, texel, texture_axes};
+use super::texture::{TextureBank, texel, texture_axes, to_byte};
 use crate::raycast::Hit;
 use crate::scene::Material;
 use scope_core::config::RenderConfig;
@@ -101,7 +101,7 @@ impl Surface<'_> {
     #[inline]
     pub(crate) fn color_ab(&self, a: f32, b: f32) -> [u8; 3] {
         let f = self.factor[self.table[texel(a, b)] as usize];
-        self.lit.map(|c| round_u8(c * f))
+        self.lit.map(|c| to_byte(c * f))
     }
 
     /// The colour at world point `(x, y, z)` (metres, habitat frame).

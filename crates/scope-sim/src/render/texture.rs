@@ -217,14 +217,23 @@ fn material_of(m: usize) -> Material {
     ALL[m % MATERIALS]
 }
 
-/// The index into a texture table of the texel holding texture point `(a, b)` (metres).
+/// The index into a texture table of the texel holding texture point `(a, b)` (metres, above
+/// −4096 m: a shift of 2²⁰ texels keeps the value positive, so a truncating cast floors it; the
+/// cast saturates, so any input gives a valid index).
 #[inline]
 pub(super) fn texel(a: f32, b: f32) -> usize {
-    const MASK: i32 = TEXELS as i32 - 1;
+    const MASK: u32 = TEXELS as u32 - 1;
+    const SHIFT: f32 = 1_048_576.0;
     let per_m = TEXELS as f32 / PERIOD_M;
-    let i = floor_i(a * per_m).1 & MASK;
-    let j = floor_i(b * per_m).1 & MASK;
+    let i = ((a * per_m + SHIFT) as u32) & MASK;
+    let j = ((b * per_m + SHIFT) as u32) & MASK;
     (j as usize) * TEXELS + i as usize
+}
+
+/// `x` rounded to the nearest byte value (saturating at 0 and 255) in one cast.
+#[inline]
+pub(super) fn to_byte(x: f32) -> u8 {
+    (x + 0.5) as u8
 }
 
 /// Which two world axes (`(a, b)` indices into a point) a surface with normal `n` is textured
