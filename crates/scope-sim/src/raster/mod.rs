@@ -21,7 +21,11 @@
 //!    `1/d` (nearest wins; a tie keeps the triangle drawn first). The depth plane holds `1/d` and
 //!    the instance plane the triangle's number until the band is shaded: then the world point
 //!    (camera origin + `d`·`R·(x, y, −1)`) and the normal (turned to face the camera) go through
-//!    the ray caster's own shading, so a surface has the same colour both ways.
+//!    the ray caster's own shading (`render::Shading`), so a surface has the same colour both
+//!    ways; a run of one flat triangle's pixels shares one lit surface, so a pixel costs its
+//!    depth, two texture coordinates and a texel.
+//!
+//! The triangle list and band bins live in a per-thread scratch reused from view to view.
 //!
 //! There is no back-face culling: as with the ray caster (whose shapes report where a ray leaves
 //! them when it starts inside), the nearest surface along the pixel's ray is seen, whichever way

@@ -8,10 +8,12 @@
 //! shared-memory samples, so there is no intermediate frame and no per-pixel allocation); rows
 //! are rendered in parallel with rayon.
 //!
-//! - **RGB**: albedo × a procedural texture chosen by the material and computed from the world
-//!   hit point (wood grain, tile checker with grout, fabric weave, carpet noise, stone veins,
-//!   plaster mottling, brushed metal...) × Lambert shading with the configured directional light
-//!   plus ambient ([`RenderConfig`]). No surface is a flat fill.
+//! - **RGB**: albedo × a procedural texture chosen by the material (wood grain, tile checker
+//!   with grout, fabric weave, carpet noise, stone veins, plaster mottling, brushed metal...),
+//!   read from the world hit point in a table precomputed once per process (the patterns repeat
+//!   every 2 m; `texture.rs`) × Lambert shading with the configured directional light plus
+//!   ambient ([`RenderConfig`]; `shading.rs`, shared with the rasterizer). No surface is a flat
+//!   fill.
 //! - **Depth**: planar depth in metres, the distance along the camera's −z axis (not along the
 //!   ray), as Habitat's depth sensor reports it; [`RenderConfig::miss_depth_m`] where nothing is
 //!   hit within [`RenderConfig::max_range_m`]. Camera rays are cast with direction `R·(x, y, −1)`,
