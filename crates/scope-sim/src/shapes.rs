@@ -17,7 +17,7 @@ use crate::scene::{Material, ObjectSpec, SceneSpec, StructureSpec};
 use scope_core::ids::InstanceId;
 
 /// A world-aligned solid primitive (metres, habitat frame).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Primitive {
     /// Axis-aligned box.
     Box {
@@ -38,6 +38,13 @@ pub enum Primitive {
 }
 
 impl Primitive {
+    /// The centre of the solid (metres, habitat frame).
+    pub fn center(&self) -> [f32; 3] {
+        match *self {
+            Primitive::Box { center, .. } | Primitive::Cylinder { center, .. } => center,
+        }
+    }
+
     /// The world-aligned bounding box `(min, max)` (metres).
     pub fn aabb(&self) -> ([f32; 3], [f32; 3]) {
         let (c, h) = match *self {

@@ -27,9 +27,10 @@
 //!
 //! The triangle list and band bins live in a per-thread scratch reused from view to view.
 //!
-//! There is no back-face culling: as with the ray caster (whose shapes report where a ray leaves
-//! them when it starts inside), the nearest surface along the pixel's ray is seen, whichever way
-//! it faces. Surfaces farther than `max_range_m` are misses, as are pixels nothing covers: the
+//! Back faces are culled per part: from outside a convex part its back faces lie behind its
+//! front faces, so they are skipped; from inside one (within the near plane's distance), as with
+//! the ray caster (whose shapes report where a ray leaves them when it starts inside), the
+//! nearest surface along the pixel's ray is seen, whichever way it faces. Surfaces farther than `max_range_m` are misses, as are pixels nothing covers: the
 //! miss depth, instance 0, black.
 
 use crate::gltf_io::mesh::TriMesh;
@@ -63,18 +64,57 @@ struct Tri {
     p: [[f32; 3]; 3],
     /// The plane's unit normal (either side).
     plane_n: [f32; 3],
+    /// The plane's normal pointing out of the (convex) part.
+    outward: [f32; 3],
+    /// Index of the part it bounds.
+    part: u32,
     normal: Normal,
     instance: InstanceId,
     rgb: [u8; 3],
     material: Material,
 }
 
+/// One edge of a screen triangle, from its upper end point (smaller `v`, then smaller `u`) to
+/// its lower one: where it crosses row `py` is `u_top + (py − v_top) · slope` for `py` in
+/// `[v_top, v_bottom)`. Every triangle sharing the edge works out the same numbers.
+#[derive(Clone, Copy, Debug)]
+struct Edge {
+    u_top: f32,
+    v_top: f32,
+    v_bottom: f32,
+    /// `Δu / Δv` (not finite for a horizontal edge, which crosses no row).
+    slope: f32,
+}
+
+impl Edge {
+    fn new(u0: f32, v0: f32, u1: f32, v1: f32) -> Self {
+        let ((ua, va), (ub, vb)) = if (v0, u0) <= (v1, u1) {
+            ((u0, v0), (u1, v1))
+        } else {
+            ((u1, v1), (u0, v0))
+        };
+        Self {
+            u_top: ua,
+            v_top: va,
+            v_bottom: vb,
+            slope: (ub - ua) / (vb - va),
+        }
+    }
+
+    /// Where the edge crosses the row through `py`, `None` unless `py` lies in
+    /// `[v_top, v_bottom)`.
+    #[inline]
+    fn crossing(&self, py: f32) -> Option<f32> {
+        (self.v_top <= py && py < self.v_bottom)
+            .then(|| self.u_top + (py - self.v_top) * self.slope)
+    }
+}
+
 /// A triangle of the current view, projected (pixel coordinates) and ready to scan.
 #[derive(Clone, Copy, Debug)]
 struct ScreenTri {
-    /// Vertices in pixel coordinates `(u, v)`, at most 4 after near clipping (a quad is split).
-    u: [f32; 3],
-    v: [f32; 3],
+    /// The three edges, in pixel coordinates `(u, v)`.
+    edges: [Edge; 3],
     /// Inverse planar depth `1/d = a·u + b·v + c`.
     a: f32,
     b: f32,
@@ -93,6 +133,8 @@ struct Scratch {
     screen: Vec<ScreenTri>,
     /// Per band, the screen triangles that may cover it.
     bins: Vec<Vec<u32>>,
+    /// Per part, whether the camera is inside it (then its back faces may be seen).
+    inside: Vec<bool>,
 }
 
 thread_local! {
@@ -118,13 +160,15 @@ pub(crate) struct View<'a> {
 #[derive(Clone, Debug, Default)]
 pub struct Rasterizer {
     tris: Vec<Tri>,
+    /// The solids the triangles bound, by part index.
+    solids: Vec<Primitive>,
 }
 
 impl Rasterizer {
     /// Triangulates `parts`; cylinders become prisms over `cylinder_segments` sides (at least 3).
     pub fn from_parts(parts: &[Part], cylinder_segments: u32) -> Self {
         let mut tris = Vec::new();
-        for part in parts {
+        for (part_index, part) in parts.iter().enumerate() {
             let mut mesh = TriMesh::default();
             let axis = match part.primitive {
                 Primitive::Box {
@@ -153,9 +197,22 @@ impl Rasterizer {
                     Some(xz) if n[1] == 0.0 => Normal::Radial(xz),
                     _ => Normal::Flat(n),
                 };
+                // Convex parts: the plane faces out when it faces away from the centre.
+                let centre = part.primitive.center();
+                let centroid = [0, 1, 2].map(|i| (p[0][i] + p[1][i] + p[2][i]) / 3.0);
+                let out = (0..3)
+                    .map(|i| plane_n[i] * (centroid[i] - centre[i]))
+                    .sum::<f32>();
+                let outward = if out >= 0.0 {
+                    plane_n
+                } else {
+                    plane_n.map(|c| -c)
+                };
                 tris.push(Tri {
                     p,
                     plane_n,
+                    outward,
+                    part: part_index as u32,
                     normal,
                     instance: part.instance,
                     rgb: part.rgb,
@@ -163,7 +220,10 @@ impl Rasterizer {
                 });
             }
         }
-        Self { tris }
+        Self {
+            tris,
+            solids: parts.iter().map(|p| p.primitive).collect(),
+        }
     }
 
     /// Number of triangles.
@@ -179,12 +239,19 @@ impl Rasterizer {
         // This thread's scratch, taken out for the view (a render nested in this one, run by
         // rayon on the same thread while it waits, finds an empty one and allocates its own).
         let mut scratch = SCRATCH.take();
-        let Scratch { screen, bins } = &mut scratch;
+        let Scratch {
+            screen,
+            bins,
+            inside,
+        } = &mut scratch;
+        inside.clear();
+        inside.extend(self.solids.iter().map(|s| s.contains(view.origin, NEAR_M)));
         screen.clear();
         screen.extend(
             self.tris
                 .iter()
                 .enumerate()
+                .filter(|(_, t)| inside[t.part as usize] || !faces_away(t, &view.origin))
                 .flat_map(|(i, t)| project(t, i as u32, view)),
         );
         let bands = h.div_ceil(BAND_ROWS);
@@ -321,6 +388,17 @@ impl Rasterizer {
     }
 }
 
+/// Whether a camera at `origin` sees the back of triangle `t` (is on the inner side of its
+/// plane). From outside a convex part, its back faces lie behind its front faces, so they are
+/// not drawn; from inside, they are what is seen.
+#[inline]
+fn faces_away(t: &Tri, origin: &[f32; 3]) -> bool {
+    (0..3)
+        .map(|i| t.outward[i] * (origin[i] - t.p[0][i]))
+        .sum::<f32>()
+        <= 0.0
+}
+
 /// `n`, or its opposite when it faces away from a ray along `dir`: the normal the ray caster
 /// reports (turned towards the ray's origin).
 #[inline]
@@ -416,8 +494,7 @@ fn project(t: &Tri, index: u32, view: &View<'_>) -> impl Iterator<Item = ScreenT
         let r0 = (vmin - 0.5).ceil().max(0.0) as u32;
         let r1 = ((vmax - 0.5).ceil().max(0.0) as u32).min(k.height);
         *slot = Some(ScreenTri {
-            u: us,
-            v: vs,
+            edges: [(0, 1), (1, 2), (2, 0)].map(|(i, j)| Edge::new(us[i], vs[i], us[j], vs[j])),
             a,
             b,
             c,
@@ -435,20 +512,12 @@ fn to_camera_dir(n: &[f32; 3], view: &View<'_>) -> [f32; 3] {
     [0, 1, 2].map(|c| r[0][c] * n[0] + r[1][c] * n[1] + r[2][c] * n[2])
 }
 
-/// Where the edge `(u0, v0)–(u1, v1)` crosses the row through `py`, computed from the edge's
-/// upper end point (smaller `v`, then smaller `u`), so every triangle sharing the edge gets the
-/// very same number; `None` unless `py` lies in `[v_top, v_bottom)`.
+/// `⌈x⌉` as an integer, without a libm call (saturating far outside the `i32` range, which
+/// the callers clamp to the image anyway).
 #[inline]
-fn crossing(u0: f32, v0: f32, u1: f32, v1: f32, py: f32) -> Option<f32> {
-    let ((ua, va), (ub, vb)) = if (v0, u0) <= (v1, u1) {
-        ((u0, v0), (u1, v1))
-    } else {
-        ((u1, v1), (u0, v0))
-    };
-    if !(va <= py && py < vb) {
-        return None;
-    }
-    Some(ua + (py - va) * ((ub - ua) / (vb - va)))
+fn ceil_i(x: f32) -> i32 {
+    let t = x as i32;
+    if (t as f32) < x { t.saturating_add(1) } else { t }
 }
 
 /// Scans one screen triangle into a band (`rows` rows from image row `row0`; planes `1/d` and
@@ -461,8 +530,8 @@ fn scan(s: &ScreenTri, row0: usize, rows: usize, w: usize, inv_d: &mut [f32], tr
         let py = row as f32 + 0.5;
         let mut lo = f32::INFINITY;
         let mut hi = f32::NEG_INFINITY;
-        for (i, j) in [(0, 1), (1, 2), (2, 0)] {
-            if let Some(x) = crossing(s.u[i], s.v[i], s.u[j], s.v[j], py) {
+        for e in &s.edges {
+            if let Some(x) = e.crossing(py) {
                 lo = lo.min(x);
                 hi = hi.max(x);
             }
@@ -471,8 +540,8 @@ fn scan(s: &ScreenTri, row0: usize, rows: usize, w: usize, inv_d: &mut [f32], tr
             continue;
         }
         // Pixel centres u + 0.5 in [lo, hi).
-        let u0 = (lo - 0.5).ceil().max(0.0) as usize;
-        let u1 = ((hi - 0.5).ceil().max(0.0) as usize).min(w);
+        let u0 = ceil_i(lo - 0.5).max(0) as usize;
+        let u1 = (ceil_i(hi - 0.5).max(0) as usize).min(w);
         if u0 >= u1 {
             continue;
         }
