@@ -291,9 +291,10 @@ impl Rasterizer {
     }
 
     /// Turns a scanned band (`1/d` and triangle number + 1 per pixel) into depth, instance ids
-    /// and colour. Along a row, a run of pixels of one flat triangle shares one
-    /// [`Surface`](crate::render::Shading::surface): per pixel only the depth, the two texture
-    /// coordinates and a texel are worked out.
+    /// and colour, row by row: first the depth of every pixel (one pass the compiler
+    /// vectorises), then run by run of pixels of one triangle, which share one lit
+    /// [`Surface`](crate::render::Shading::surface) when the triangle is flat: per pixel only the
+    /// two texture coordinates and a texel are worked out.
     #[allow(clippy::too_many_arguments)] // one band's inputs and its three output slices
     fn shade_band(
         &self,
@@ -308,81 +309,76 @@ impl Rasterizer {
         let (k, rot, o) = (view.k, view.rot, view.origin);
         let col = [rot[0][0], rot[1][0], rot[2][0]];
         let (inv_fx, cx) = (1.0 / k.fx, k.cx);
+        let (range, miss) = (view.max_range_m, view.miss_depth_m);
         for (r, ((rgb_row, depth_row), inst_row)) in rgb
             .chunks_exact_mut(3 * w)
             .zip(depth.chunks_exact_mut(w))
             .zip(inst.chunks_exact_mut(w))
             .enumerate()
         {
+            // Depth; pixels nothing covers within the range become misses (number 0).
+            for (d, id) in depth_row.iter_mut().zip(inst_row.iter_mut()) {
+                let hit = *id != 0 && *d * range >= 1.0;
+                *d = if hit { 1.0 / *d } else { miss };
+                *id = if hit { *id } else { 0 };
+            }
             let y = k.ray_dir(0, (row0 + r) as u32).y;
             let row = [0, 1, 2].map(|i| rot[i][1] * y - rot[i][2]);
-            // The triangle of the last pixel (number + 1; 0: none), its instance, and its
-            // surface when it is flat.
-            let mut cached = 0u32;
-            let mut instance = 0u32;
-            let mut tri = None;
-            let mut surface = None;
-            for (u, ((px, d), id)) in rgb_row
-                .chunks_exact_mut(3)
-                .zip(depth_row.iter_mut())
-                .zip(inst_row.iter_mut())
-                .enumerate()
-            {
-                let inv = *d;
-                let number = *id;
-                if number == 0 || inv * view.max_range_m < 1.0 {
-                    *d = view.miss_depth_m;
-                    *id = 0;
-                    px.copy_from_slice(&[0, 0, 0]);
+            let dir_at = |u: usize| {
+                let x = (u as f32 + 0.5 - cx) * inv_fx;
+                [0, 1, 2].map(|i| col[i] * x + row[i])
+            };
+            let mut start = 0;
+            while start < w {
+                let number = inst_row[start];
+                let end = start
+                    + inst_row[start..]
+                        .iter()
+                        .take_while(|&&n| n == number)
+                        .count();
+                let px = &mut rgb_row[3 * start..3 * end];
+                let (ds, ids) = (&depth_row[start..end], &mut inst_row[start..end]);
+                if number == 0 {
+                    px.fill(0);
+                    start = end;
                     continue;
                 }
-                let toi = 1.0 / inv;
-                let x = (u as f32 + 0.5 - cx) * inv_fx;
-                let dir = [
-                    col[0] * x + row[0],
-                    col[1] * x + row[1],
-                    col[2] * x + row[2],
-                ];
-                if number != cached {
-                    cached = number;
-                    let t = &self.tris[number as usize - 1];
-                    instance = t.instance.0;
-                    surface = match t.normal {
-                        Normal::Flat(n) => {
-                            Some(shading.surface(t.rgb, t.material, facing(n, &dir)))
-                        }
-                        Normal::Radial(_) => None,
-                    };
-                    tri = Some(t);
-                }
-                *d = toi;
-                *id = instance;
-                let colour = match (&surface, tri) {
-                    (Some(s), _) => {
+                let t = &self.tris[number as usize - 1];
+                ids.fill(t.instance.0);
+                match t.normal {
+                    Normal::Flat(n) => {
+                        let s = shading.surface(t.rgb, t.material, facing(n, &dir_at(start)));
                         let (ia, ib) = s.axes();
-                        s.color_ab(o[ia] + toi * dir[ia], o[ib] + toi * dir[ib])
+                        let (ca, cb) = (col[ia] * inv_fx, col[ib] * inv_fx);
+                        let (ra, rb) = (
+                            row[ia] + col[ia] * (0.5 - cx) * inv_fx,
+                            row[ib] + col[ib] * (0.5 - cx) * inv_fx,
+                        );
+                        for (i, (c, &toi)) in px.chunks_exact_mut(3).zip(ds).enumerate() {
+                            let u = (start + i) as f32;
+                            let (da, db) = (ca * u + ra, cb * u + rb);
+                            c.copy_from_slice(&s.color_ab(o[ia] + toi * da, o[ib] + toi * db));
+                        }
                     }
-                    (None, Some(t)) => {
-                        let point = [0, 1, 2].map(|i| o[i] + toi * dir[i]);
-                        let n = match t.normal {
-                            Normal::Radial([ax, az]) => {
-                                let (dx, dz) = (point[0] - ax, point[2] - az);
-                                let len = (dx * dx + dz * dz).sqrt();
-                                if len > 1e-9 {
-                                    [dx / len, 0.0, dz / len]
-                                } else {
-                                    t.plane_n
-                                }
-                            }
-                            Normal::Flat(n) => n,
-                        };
-                        shading
-                            .surface(t.rgb, t.material, facing(n, &dir))
-                            .color(point[0], point[1], point[2])
+                    Normal::Radial([ax, az]) => {
+                        for (i, (c, &toi)) in px.chunks_exact_mut(3).zip(ds).enumerate() {
+                            let dir = dir_at(start + i);
+                            let p = [0, 1, 2].map(|j| o[j] + toi * dir[j]);
+                            let (dx, dz) = (p[0] - ax, p[2] - az);
+                            let len = (dx * dx + dz * dz).sqrt();
+                            let n = if len > 1e-9 {
+                                [dx / len, 0.0, dz / len]
+                            } else {
+                                t.plane_n
+                            };
+                            let colour = shading
+                                .surface(t.rgb, t.material, facing(n, &dir))
+                                .color(p[0], p[1], p[2]);
+                            c.copy_from_slice(&colour);
+                        }
                     }
-                    (None, None) => [0, 0, 0],
-                };
-                px.copy_from_slice(&colour);
+                }
+                start = end;
             }
         }
     }
@@ -517,7 +513,11 @@ fn to_camera_dir(n: &[f32; 3], view: &View<'_>) -> [f32; 3] {
 #[inline]
 fn ceil_i(x: f32) -> i32 {
     let t = x as i32;
-    if (t as f32) < x { t.saturating_add(1) } else { t }
+    if (t as f32) < x {
+        t.saturating_add(1)
+    } else {
+        t
+    }
 }
 
 /// Scans one screen triangle into a band (`rows` rows from image row `row0`; planes `1/d` and
@@ -549,12 +549,13 @@ fn scan(s: &ScreenTri, row0: usize, rows: usize, w: usize, inv_d: &mut [f32], tr
         let row_c = s.b * py + s.c;
         let zs = &mut inv_d[base + u0..base + u1];
         let ts = &mut tri[base + u0..base + u1];
+        // Branch-free, so that the compiler vectorises the depth test.
+        let u_c = u0 as f32 + 0.5;
         for (n, (z, t)) in zs.iter_mut().zip(ts.iter_mut()).enumerate() {
-            let inv = s.a * ((u0 + n) as f32 + 0.5) + row_c;
-            if inv > *z {
-                *z = inv;
-                *t = id;
-            }
+            let inv = s.a * (u_c + n as f32) + row_c;
+            let nearer = inv > *z;
+            *z = if nearer { inv } else { *z };
+            *t = if nearer { id } else { *t };
         }
     }
 }
