@@ -50,7 +50,13 @@ fn main() {
     let cfg = ScopeConfig::default();
     let seed = 7;
     let scene = generate(seed, &cfg.scene, &cfg.agent).expect("the default house generates");
-    let renderer = Renderer::new(&scene, &cfg.render);
+    // Each renderer named explicitly: the configured default is not the baseline.
+    let ray_cfg = scope_core::config::RenderConfig {
+        renderer: scope_core::config::RendererKind::Raycast,
+        ..cfg.render.clone()
+    };
+    let renderer = Renderer::new(&scene, &ray_cfg);
+    assert!(!renderer.rasterizes(), "the baseline ray casts");
     let raster_cfg = scope_core::config::RenderConfig {
         renderer: scope_core::config::RendererKind::Raster,
         ..cfg.render.clone()
