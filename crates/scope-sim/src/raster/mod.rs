@@ -106,7 +106,7 @@ impl Edge {
     #[inline]
     fn crossing(&self, py: f32) -> Option<f32> {
         (self.v_top <= py && py < self.v_bottom)
-            .then(|| self.u_top + (py - self.v_top) * self.slope)
+            .then_some(self.u_top + (py - self.v_top) * self.slope)
     }
 }
 
