@@ -44,12 +44,27 @@ struct Counting;
 
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
 static BYTES: AtomicU64 = AtomicU64::new(0);
+/// Allocations of at least [`LARGE_AT`] bytes (a frame's depth plane), and the largest one.
+static LARGE: AtomicU64 = AtomicU64::new(0);
+static LARGEST: AtomicU64 = AtomicU64::new(0);
+static LARGE_AT: AtomicU64 = AtomicU64::new(u64::MAX);
+
+/// Counts an allocation of `size` bytes as large when it is.
+#[inline]
+fn note_size(size: usize) {
+    let size = size as u64;
+    if size >= LARGE_AT.load(Ordering::Relaxed) {
+        LARGE.fetch_add(1, Ordering::Relaxed);
+        LARGEST.fetch_max(size, Ordering::Relaxed);
+    }
+}
 
 // SAFETY: forwards to the system allocator unchanged; only counts.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         ALLOCS.fetch_add(1, Ordering::Relaxed);
         BYTES.fetch_add(layout.size() as u64, Ordering::Relaxed);
+        note_size(layout.size());
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -63,6 +78,9 @@ unsafe impl GlobalAlloc for Counting {
             new_size.saturating_sub(layout.size()) as u64,
             Ordering::Relaxed,
         );
+        if new_size > layout.size() {
+            note_size(new_size);
+        }
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -181,6 +199,8 @@ struct Profile {
     bytes: u64,
     phases: BTreeMap<&'static str, Totals>,
     store_ms_per_episode: f64,
+    /// Allocations of a depth plane or more over the run, the largest (bytes), the threshold.
+    large: (u64, u64, u64),
 }
 
 fn profile(
@@ -213,6 +233,11 @@ fn profile(
         prefix: format!("scopestep_{}_{size}_{renderer:?}", std::process::id()),
     };
     layer.totals.lock().unwrap().clear();
+    // A frame's depth plane (4 bytes a pixel): the size a per-step frame copy would have.
+    let large_at = 4 * u64::from(size) * u64::from(size);
+    LARGE_AT.store(large_at, Ordering::Relaxed);
+    LARGE.store(0, Ordering::Relaxed);
+    LARGEST.store(0, Ordering::Relaxed);
     let (a0, b0) = (
         ALLOCS.load(Ordering::Relaxed),
         BYTES.load(Ordering::Relaxed),
@@ -232,6 +257,12 @@ fn profile(
         ALLOCS.load(Ordering::Relaxed) - a0,
         BYTES.load(Ordering::Relaxed) - b0,
     );
+    let large = (
+        LARGE.load(Ordering::Relaxed),
+        LARGEST.load(Ordering::Relaxed),
+        large_at,
+    );
+    LARGE_AT.store(u64::MAX, Ordering::Relaxed);
     let _ = scope_runtime::transport::remove_leftovers(&plan.prefix);
     let phases = layer.totals.lock().unwrap().clone();
     let steps: u64 = out.episodes.iter().map(|e| u64::from(e.steps)).sum();
@@ -246,6 +277,7 @@ fn profile(
         bytes,
         phases,
         store_ms_per_episode,
+        large,
     }
 }
 
@@ -308,6 +340,16 @@ fn print(p: &Profile) {
     println!(
         "  {:<16} {:>10.2}            per episode (one SQLite transaction), not per step",
         "store write", p.store_ms_per_episode
+    );
+    let (large, largest, at) = p.large;
+    println!(
+        "  allocations of a depth plane or more (>= {:.2} MB) over the run's {} steps, episode \
+         set-up included: {}, largest {:.2} MB (target: none per step, {})",
+        at as f64 / 1e6,
+        p.steps,
+        large,
+        largest as f64 / 1e6,
+        if large == 0 { "met" } else { "NOT met" }
     );
 }
 
