@@ -37,7 +37,9 @@
 //! Occupancy ([`FreeSpaceMap::occupancy`]): a cell is navigable when its voxel at
 //! `occupancy_height_m` (~0.2 m) above the floor is free and its floor voxel (just below the
 //! floor surface) is not; the island is the 4-connected set of navigable cells containing the
-//! agent.
+//! agent. The navigable and explored layers are kept between calls and re-read only over the
+//! cells integration and moves touched since (`volume/layers.rs`); the island is grown afresh,
+//! over the island only, because a change anywhere can join or cut it.
 //!
 //! The map grows by itself (in x and z) when a frame could reach beyond it, so its cost follows
 //! what the agent has seen, not the house.
@@ -50,6 +52,7 @@ use scope_core::{PinholeIntrinsics, Point3, Pose, Vec3};
 use std::collections::VecDeque;
 use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::{Mutex, PoisonError};
 
 /// Bit of a column word that marks the cell explored (layers use bits 0..63).
 const EXPLORED: u64 = 1 << 63;
@@ -130,6 +133,9 @@ pub struct FreeSpaceMap {
     /// One word per cell: bit `l` set = voxel `l` of the column free (unset = unknown/occupied),
     /// bit 63 = the cell is explored. A column fits one cache-friendly word (≤ 63 layers).
     columns: Vec<AtomicU64>,
+    /// The navigable and explored layers as of the last [`FreeSpaceMap::occupancy`], with the
+    /// cells changed since (behind a mutex so that `occupancy` can take `&self`; uncontended).
+    derived: Mutex<DerivedLayers>,
 }
 
 impl Clone for FreeSpaceMap {
@@ -147,6 +153,8 @@ impl Clone for FreeSpaceMap {
                 .iter()
                 .map(|a| AtomicU64::new(a.load(Relaxed)))
                 .collect(),
+            // A clone computes its layers afresh.
+            derived: Mutex::default(),
         }
     }
 }
@@ -204,6 +212,7 @@ impl FreeSpaceMap {
             floor_layer: layer_of(cfg.floor_slice_height_m, cfg).min(layers - 1),
             nav_layer: layer_of(cfg.occupancy_height_m, cfg).min(layers - 1),
             columns: (0..window.len()).map(|_| AtomicU64::new(0)).collect(),
+            derived: Mutex::default(),
         };
         map.carve_start_disc(start);
         Ok(map)
@@ -221,6 +230,21 @@ impl FreeSpaceMap {
                 self.columns[i].fetch_or(bits, Relaxed);
             }
         }
+    }
+
+    /// The derived layers, for a caller that holds the map mutably (no locking).
+    fn derived_mut(&mut self) -> &mut DerivedLayers {
+        self.derived
+            .get_mut()
+            .unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Records that the cells over the floor rectangle `[min_x, max_x] × [min_z, max_z]`
+    /// (metres) may have changed.
+    fn touch_xz(&mut self, min_x: f32, min_z: f32, max_x: f32, max_z: f32) {
+        let v = self.cfg.voxel_m;
+        let (lo, hi) = (Cell::of_xz(min_x, min_z, v), Cell::of_xz(max_x, max_z, v));
+        self.derived_mut().touch(lo, hi);
     }
 
     /// Cells whose centre lies within `r` metres (horizontally) of `p`.
@@ -368,6 +392,7 @@ impl FreeSpaceMap {
         );
         self.window = window;
         self.columns = columns;
+        self.derived_mut().invalidate();
         Ok(())
     }
 
@@ -421,6 +446,7 @@ impl FreeSpaceMap {
         .norm();
         let reach = self.cfg.max_range_m * corner + self.cfg.voxel_m;
         self.ensure_covers(o.x - reach, o.z - reach, o.x + reach, o.z + reach)?;
+        self.touch_xz(o.x - reach, o.z - reach, o.x + reach, o.z + reach);
 
         let stride = self.ray_stride(k) as usize;
         let rows = h.div_ceil(stride);
@@ -505,6 +531,8 @@ impl FreeSpaceMap {
     /// After a move: navigable cells within `move_explored_radius_m` of the agent's position
     /// (habitat frame, on the floor) become explored.
     pub fn mark_explored_near(&mut self, agent: &Point3) {
+        let r = self.cfg.move_explored_radius_m + self.cfg.voxel_m;
+        self.touch_xz(agent.x - r, agent.z - r, agent.x + r, agent.z + r);
         for c in self.cells_within(agent, self.cfg.move_explored_radius_m) {
             if self.is_navigable(c)
                 && let Some(i) = self.window.index(c)
@@ -520,12 +548,12 @@ impl FreeSpaceMap {
     pub fn occupancy(&self, agent: &Point3) -> OccupancyGrid {
         let n = self.window.len();
         let (nav_bit, floor_bit) = (1u64 << self.nav_layer, 1u64 << self.floor_layer);
-        let words: Vec<u64> = self.columns.iter().map(|c| c.load(Relaxed)).collect();
-        let navigable: Vec<bool> = words
-            .iter()
-            .map(|w| w & nav_bit != 0 && w & floor_bit == 0)
-            .collect();
-        let explored: Vec<bool> = words.iter().map(|w| w & EXPLORED != 0).collect();
+        let mut derived = self.derived.lock().unwrap_or_else(PoisonError::into_inner);
+        let recomputed = derived.refresh(&self.window, &self.columns, nav_bit, floor_bit, EXPLORED);
+        tracing::trace!(recomputed, cells = n, "occupancy layers refreshed");
+        let navigable = derived.navigable.clone();
+        let explored = derived.explored.clone();
+        drop(derived);
         let mut island = vec![false; n];
         let here = self.window.cell_of(agent);
         let seed = if crate::grid::get(&self.window, &navigable, here) {
@@ -564,7 +592,9 @@ impl FreeSpaceMap {
     }
 }
 
+mod layers;
 mod march;
+use layers::DerivedLayers;
 use march::{MAX_LEVEL, MarchCtx};
 
 #[cfg(test)]

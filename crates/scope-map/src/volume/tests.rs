@@ -318,3 +318,40 @@ proptest! {
         prop_assert_eq!(m1.free_voxels(), m.free_voxels());
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(16))]
+    /// A walk of frames and moves through a room larger than the first window (so the map
+    /// grows): after every step the occupancy from the kept layers, refreshed over the touched
+    /// cells only, equals the occupancy computed afresh from every column.
+    #[test]
+    fn kept_layers_equal_layers_computed_afresh(
+        walk in proptest::collection::vec((-3.5f32..3.5, -3.5f32..3.5, -3.1f32..3.1), 1..6),
+    ) {
+        let (cfg, mut m) = fresh(Point3::origin());
+        let room = ([-4.0, 4.0], [-4.0, 4.0], 2.6);
+        let k = PinholeIntrinsics::from_hfov(48, 48, 120.0).unwrap();
+        for (x, z, yaw) in walk {
+            let agent = Point3::new(x, 0.0, z);
+            let pose = camera_pose(&agent, yaw, cfg.agent.camera_height_m, -0.5);
+            let depth = box_room_depth(&k, &pose, room);
+            m.integrate(&depth, &k, &pose).unwrap();
+            let kept = m.occupancy(&agent);
+            prop_assert_eq!(&kept, &m.clone().occupancy(&agent));
+            m.mark_explored_near(&agent);
+            let kept = m.occupancy(&agent);
+            prop_assert_eq!(&kept, &m.clone().occupancy(&agent));
+        }
+    }
+}
+
+#[test]
+fn an_occupancy_with_nothing_new_recomputes_nothing() {
+    let (_, m) = fresh(Point3::origin());
+    let a = m.occupancy(&Point3::origin());
+    let b = m.occupancy(&Point3::origin());
+    assert_eq!(a, b);
+    let mut d = m.derived.lock().unwrap();
+    let w = *m.window();
+    assert_eq!(d.refresh(&w, &m.columns, 1, 2, EXPLORED), 0);
+}
