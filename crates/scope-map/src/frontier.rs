@@ -31,6 +31,10 @@ use std::collections::{HashSet, VecDeque};
 use std::f32::consts::TAU;
 use std::sync::Arc;
 
+mod counts;
+use counts::UnexploredCounts;
+pub use counts::unexplored_counts;
+
 /// The stable id of a tracked frontier, unique within an episode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(transparent)]
@@ -92,35 +96,6 @@ fn unexplored_neighbours(occ: &OccupancyGrid, c: Cell) -> u32 {
         .iter()
         .filter(|n| !occ.is_explored(**n))
         .count() as u32
-}
-
-/// Unexplored-neighbour count (0–8) of every cell of `occ`, row-major; cells outside the window
-/// count as unexplored. One pass over the window.
-pub fn unexplored_counts(occ: &OccupancyGrid) -> Vec<u8> {
-    let (w, d) = (occ.window.width, occ.window.depth);
-    // Padded unexplored mask: one cell of border, all unexplored.
-    let pw = w + 2;
-    let mut pad = vec![1u8; pw * (d + 2)];
-    for z in 0..d {
-        for x in 0..w {
-            pad[(z + 1) * pw + x + 1] = u8::from(!occ.explored[z * w + x]);
-        }
-    }
-    let mut out = vec![0u8; w * d];
-    for z in 0..d {
-        let (r0, r1, r2) = (z * pw, (z + 1) * pw, (z + 2) * pw);
-        for x in 0..w {
-            out[z * w + x] = pad[r0 + x]
-                + pad[r0 + x + 1]
-                + pad[r0 + x + 2]
-                + pad[r1 + x]
-                + pad[r1 + x + 2]
-                + pad[r2 + x]
-                + pad[r2 + x + 1]
-                + pad[r2 + x + 2];
-        }
-    }
-    out
 }
 
 /// The frontier-cell mask of `occ` (row-major over its window).
@@ -420,6 +395,8 @@ pub struct FrontierTracker {
     cfg: FrontierConfig,
     next_id: u32,
     frontiers: Vec<Frontier>,
+    /// Unexplored-neighbour counts, kept from grid to grid.
+    counts: UnexploredCounts,
 }
 
 impl FrontierTracker {
@@ -429,6 +406,7 @@ impl FrontierTracker {
             cfg: cfg.clone(),
             next_id: 0,
             frontiers: Vec::new(),
+            counts: UnexploredCounts::default(),
         }
     }
 
@@ -456,8 +434,8 @@ impl FrontierTracker {
     /// Re-extracts the frontiers of `occ` seen from `agent` at step `step` and matches them with
     /// the tracked ones.
     pub fn update(&mut self, occ: &OccupancyGrid, agent: &Point3, step: u32) -> FrontierUpdate {
-        let counts = unexplored_counts(occ);
-        let regions = regions_from_counts(occ, &counts, agent, &self.cfg);
+        let counts = self.counts.update(occ);
+        let regions = regions_from_counts(occ, counts, agent, &self.cfg);
         let old = std::mem::take(&mut self.frontiers);
         let mut old_used = vec![false; old.len()];
         let mut new_used = vec![false; regions.len()];
@@ -549,7 +527,7 @@ impl FrontierTracker {
             let id = FrontierId(self.next_id);
             self.next_id += 1;
             let centroid = centroid(&r, occ.window.cell_m, occ.floor_y);
-            let nav_point = navigation_point(occ, &clearance, &counts, &r, agent, &self.cfg);
+            let nav_point = navigation_point(occ, &clearance, counts, &r, agent, &self.cfg);
             let yaw_rad = yaw_towards(agent, &centroid);
             update.added.push(id);
             update.snapshot_requests.push(FrontierViewRequest {
