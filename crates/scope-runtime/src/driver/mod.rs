@@ -144,9 +144,16 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
         }
     };
     let mut world_healthy = true;
+    let setup = std::time::Instant::now();
     match start_actors(&spec, &world, &ctx, &fault) {
         Err(e) => record.status = EpisodeStatus::Failed(e.to_string()),
         Ok((actors, inbox)) => {
+            tracing::debug!(
+                episode = spec.index,
+                setup_ms = setup.elapsed().as_secs_f64() * 1e3,
+                since_start_ms = started.elapsed().as_secs_f64() * 1e3,
+                "episode actors started"
+            );
             let mut d = Driver {
                 spec: &spec,
                 ctx: &ctx,
