@@ -7,9 +7,10 @@
 //! - [`shapes`]: how each object and structural element is built from primitives (shared by the
 //!   renderer, the navigable grid and the glTF exporter).
 //! - [`raycast`]: the parry3d world (a top-level BVH over primitives) that rays are cast into.
-//! - [`render`]: the renderer (RGB with Lambert shading and procedural textures, planar depth,
-//!   instance ids) writing into caller-provided buffers, in parallel with rayon: ray cast, or
-//!   rasterized by [`raster`] (`render.renderer`).
+//! - [`render`]: the renderer (RGB with Lambert shading and procedural textures precomputed
+//!   once per process into tiling tables, planar depth, instance ids) writing into
+//!   caller-provided buffers, in parallel with rayon: ray cast, or rasterized by [`raster`]
+//!   (`render.renderer`, the default).
 //! - [`raster`]: the scene's triangles projected and scan converted, shaded as the ray caster
 //!   shades.
 //! - [`nav`]: the navigable grid (5 cm), geodesic distances, shortest paths, moving in hops.
