@@ -266,20 +266,7 @@ fn pngs_are_written_and_errors_name_the_path() {
 
 #[test]
 fn every_material_is_textured() {
-    for m in [
-        Material::Wood,
-        Material::Metal,
-        Material::Fabric,
-        Material::Leather,
-        Material::Ceramic,
-        Material::Glass,
-        Material::Plastic,
-        Material::Stone,
-        Material::Paper,
-        Material::Plaster,
-        Material::Tile,
-        Material::Carpet,
-    ] {
+    for m in Material::ALL {
         let vals: Vec<f32> = (0..200)
             .map(|i| {
                 let x = i as f32 * 0.0137;

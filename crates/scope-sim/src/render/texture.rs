@@ -21,7 +21,7 @@ pub const TEXELS: usize = 512;
 /// The side of one texel (metres).
 pub const TEXEL_M: f32 = PERIOD_M / TEXELS as f32;
 /// How many materials there are (the tables' count).
-const MATERIALS: usize = 12;
+const MATERIALS: usize = Material::ALL.len();
 
 /// `x.round().clamp(0.0, 255.0) as u8` for `x ≥ 0`, without a libm call.
 #[inline]
@@ -200,21 +200,7 @@ impl TextureBank {
 
 /// The material with table index `m` (the declaration order of [`Material`]).
 fn material_of(m: usize) -> Material {
-    const ALL: [Material; MATERIALS] = [
-        Material::Wood,
-        Material::Metal,
-        Material::Fabric,
-        Material::Leather,
-        Material::Ceramic,
-        Material::Glass,
-        Material::Plastic,
-        Material::Stone,
-        Material::Paper,
-        Material::Plaster,
-        Material::Tile,
-        Material::Carpet,
-    ];
-    ALL[m % MATERIALS]
+    Material::ALL[m % MATERIALS]
 }
 
 /// The index into a texture table of the texel holding texture point `(a, b)` (metres, above

@@ -197,6 +197,22 @@ pub enum Material {
 }
 
 impl Material {
+    /// Every material, in declaration order (`m as usize` indexes it).
+    pub const ALL: [Material; 12] = [
+        Material::Wood,
+        Material::Metal,
+        Material::Fabric,
+        Material::Leather,
+        Material::Ceramic,
+        Material::Glass,
+        Material::Plastic,
+        Material::Stone,
+        Material::Paper,
+        Material::Plaster,
+        Material::Tile,
+        Material::Carpet,
+    ];
+
     /// The material's name as a noun (`wood`, `tile`...), for answers ("Wood").
     pub fn noun(self) -> &'static str {
         match self {
