@@ -44,18 +44,23 @@ struct Counting;
 
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
 static BYTES: AtomicU64 = AtomicU64::new(0);
-/// Allocations of at least [`LARGE_AT`] bytes (a frame's depth plane), and the largest one.
-static LARGE: AtomicU64 = AtomicU64::new(0);
+/// Allocations of exactly a frame plane's size (see [`PIXELS`]), and the largest allocation.
+static PLANES: AtomicU64 = AtomicU64::new(0);
 static LARGEST: AtomicU64 = AtomicU64::new(0);
-static LARGE_AT: AtomicU64 = AtomicU64::new(u64::MAX);
+/// Pixels of the views being profiled: a plane is 3 (RGB) or 4 (RGBA, depth, instance) bytes a
+/// pixel. 0: not counting.
+static PIXELS: AtomicU64 = AtomicU64::new(0);
 
-/// Counts an allocation of `size` bytes as large when it is.
+/// Counts an allocation of `size` bytes when it is a frame plane's size.
 #[inline]
 fn note_size(size: usize) {
-    let size = size as u64;
-    if size >= LARGE_AT.load(Ordering::Relaxed) {
-        LARGE.fetch_add(1, Ordering::Relaxed);
-        LARGEST.fetch_max(size, Ordering::Relaxed);
+    let (size, n) = (size as u64, PIXELS.load(Ordering::Relaxed));
+    if n == 0 {
+        return;
+    }
+    LARGEST.fetch_max(size, Ordering::Relaxed);
+    if size == 3 * n || size == 4 * n {
+        PLANES.fetch_add(1, Ordering::Relaxed);
     }
 }
 
@@ -199,8 +204,8 @@ struct Profile {
     bytes: u64,
     phases: BTreeMap<&'static str, Totals>,
     store_ms_per_episode: f64,
-    /// Allocations of a depth plane or more over the run, the largest (bytes), the threshold.
-    large: (u64, u64, u64),
+    /// Allocations of a frame plane's size over the run, and the largest allocation (bytes).
+    large: (u64, u64),
 }
 
 fn profile(
@@ -233,10 +238,9 @@ fn profile(
         prefix: format!("scopestep_{}_{size}_{renderer:?}", std::process::id()),
     };
     layer.totals.lock().unwrap().clear();
-    // A frame's depth plane (4 bytes a pixel): the size a per-step frame copy would have.
-    let large_at = 4 * u64::from(size) * u64::from(size);
-    LARGE_AT.store(large_at, Ordering::Relaxed);
-    LARGE.store(0, Ordering::Relaxed);
+    // Frame copies: allocations the size of one of a view's planes.
+    PIXELS.store(u64::from(size) * u64::from(size), Ordering::Relaxed);
+    PLANES.store(0, Ordering::Relaxed);
     LARGEST.store(0, Ordering::Relaxed);
     let (a0, b0) = (
         ALLOCS.load(Ordering::Relaxed),
@@ -258,11 +262,10 @@ fn profile(
         BYTES.load(Ordering::Relaxed) - b0,
     );
     let large = (
-        LARGE.load(Ordering::Relaxed),
+        PLANES.load(Ordering::Relaxed),
         LARGEST.load(Ordering::Relaxed),
-        large_at,
     );
-    LARGE_AT.store(u64::MAX, Ordering::Relaxed);
+    PIXELS.store(0, Ordering::Relaxed);
     let _ = scope_runtime::transport::remove_leftovers(&plan.prefix);
     let phases = layer.totals.lock().unwrap().clone();
     let steps: u64 = out.episodes.iter().map(|e| u64::from(e.steps)).sum();
@@ -341,15 +344,14 @@ fn print(p: &Profile) {
         "  {:<16} {:>10.2}            per episode (one SQLite transaction), not per step",
         "store write", p.store_ms_per_episode
     );
-    let (large, largest, at) = p.large;
+    let (planes, largest) = p.large;
     println!(
-        "  allocations of a depth plane or more (>= {:.2} MB) over the run's {} steps, episode \
-         set-up included: {}, largest {:.2} MB (target: none per step, {})",
-        at as f64 / 1e6,
+        "  allocations of a frame plane's size (RGB, RGBA, depth or instance) over the run's {} \
+         steps, episode set-up included: {} ({:.1} per step); the largest allocation {:.2} MB",
         p.steps,
-        large,
+        planes,
+        planes as f64 / steps,
         largest as f64 / 1e6,
-        if large == 0 { "met" } else { "NOT met" }
     );
 }
 
@@ -388,16 +390,23 @@ fn main() {
                 .unwrap_or(f64::NAN)
         };
         let (ray, raster) = (cpu("caster"), cpu("rasterizer"));
+        let planes: u64 = all
+            .iter()
+            .filter(|p| p.label.starts_with(size))
+            .map(|p| p.large.0)
+            .sum();
         println!(
             "{size}²: CPU per step {ray:.0} ms ray cast, {raster:.0} ms rasterized (x{:.1}){}",
             ray / raster,
             if size == "1280" {
                 format!(
-                    "; target ≤ 150 ms at 1280²: {}",
-                    if raster <= 150.0 { "met" } else { "NOT met" }
+                    "; target ≤ 150 ms at 1280²: {}; frame-plane allocations {planes} \
+                     (target: none per step): {}",
+                    if raster <= 150.0 { "met" } else { "NOT met" },
+                    if planes == 0 { "met" } else { "NOT met" }
                 )
             } else {
-                String::new()
+                format!("; frame-plane allocations {planes}")
             }
         );
     }
