@@ -25,7 +25,9 @@
 //!    ways; a run of one flat triangle's pixels shares one lit surface, so a pixel costs its
 //!    depth, two texture coordinates and a texel.
 //!
-//! The triangle list and band bins live in a per-thread scratch reused from view to view.
+//! Before set-up, whole parts are culled by their bounding spheres against the near plane, the
+//! range and the image's four side planes. The triangle list and band bins live in a per-thread
+//! scratch reused from view to view.
 //!
 //! Back faces are culled per part: from outside a convex part its back faces lie behind its
 //! front faces, so they are skipped; from inside one (within the near plane's distance), as with
@@ -66,8 +68,6 @@ struct Tri {
     plane_n: [f32; 3],
     /// The plane's normal pointing out of the (convex) part.
     outward: [f32; 3],
-    /// Index of the part it bounds.
-    part: u32,
     normal: Normal,
     instance: InstanceId,
     rgb: [u8; 3],
@@ -133,8 +133,6 @@ struct Scratch {
     screen: Vec<ScreenTri>,
     /// Per band, the screen triangles that may cover it.
     bins: Vec<Vec<u32>>,
-    /// Per part, whether the camera is inside it (then its back faces may be seen).
-    inside: Vec<bool>,
 }
 
 thread_local! {
@@ -160,15 +158,28 @@ pub(crate) struct View<'a> {
 #[derive(Clone, Debug, Default)]
 pub struct Rasterizer {
     tris: Vec<Tri>,
-    /// The solids the triangles bound, by part index.
-    solids: Vec<Primitive>,
+    /// Per part: its solid, bounding sphere and triangles.
+    parts: Vec<PartBounds>,
+}
+
+/// A part as the per-view culling sees it.
+#[derive(Clone, Debug)]
+struct PartBounds {
+    solid: Primitive,
+    /// Bounding sphere: centre (metres, habitat frame) and radius (metres).
+    centre: [f32; 3],
+    radius: f32,
+    /// Its triangles (indices into the triangle list).
+    tris: std::ops::Range<u32>,
 }
 
 impl Rasterizer {
     /// Triangulates `parts`; cylinders become prisms over `cylinder_segments` sides (at least 3).
     pub fn from_parts(parts: &[Part], cylinder_segments: u32) -> Self {
         let mut tris = Vec::new();
-        for (part_index, part) in parts.iter().enumerate() {
+        let mut bounds = Vec::with_capacity(parts.len());
+        for part in parts {
+            let first = tris.len() as u32;
             let mut mesh = TriMesh::default();
             let axis = match part.primitive {
                 Primitive::Box {
@@ -212,17 +223,32 @@ impl Rasterizer {
                     p,
                     plane_n,
                     outward,
-                    part: part_index as u32,
                     normal,
                     instance: part.instance,
                     rgb: part.rgb,
                     material: part.material,
                 });
             }
+            let radius = match part.primitive {
+                Primitive::Box {
+                    half_extents: e, ..
+                } => (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt(),
+                Primitive::Cylinder {
+                    half_height,
+                    radius,
+                    ..
+                } => (half_height * half_height + radius * radius).sqrt(),
+            };
+            bounds.push(PartBounds {
+                solid: part.primitive,
+                centre: part.primitive.center(),
+                radius,
+                tris: first..tris.len() as u32,
+            });
         }
         Self {
             tris,
-            solids: parts.iter().map(|p| p.primitive).collect(),
+            parts: bounds,
         }
     }
 
@@ -239,21 +265,21 @@ impl Rasterizer {
         // This thread's scratch, taken out for the view (a render nested in this one, run by
         // rayon on the same thread while it waits, finds an empty one and allocates its own).
         let mut scratch = SCRATCH.take();
-        let Scratch {
-            screen,
-            bins,
-            inside,
-        } = &mut scratch;
-        inside.clear();
-        inside.extend(self.solids.iter().map(|s| s.contains(view.origin, NEAR_M)));
+        let Scratch { screen, bins } = &mut scratch;
         screen.clear();
-        screen.extend(
-            self.tris
-                .iter()
-                .enumerate()
-                .filter(|(_, t)| inside[t.part as usize] || !faces_away(t, &view.origin))
-                .flat_map(|(i, t)| project(t, i as u32, view)),
-        );
+        let planes = frustum_planes(k);
+        for part in &self.parts {
+            if !part_in_view(part, &planes, view) {
+                continue;
+            }
+            let inside = part.solid.contains(view.origin, NEAR_M);
+            for i in part.tris.clone() {
+                let t = &self.tris[i as usize];
+                if inside || !faces_away(t, &view.origin) {
+                    screen.extend(project(t, i, view));
+                }
+            }
+        }
         let bands = h.div_ceil(BAND_ROWS);
         bins.resize_with(bands, Vec::new);
         bins.iter_mut().for_each(Vec::clear);
@@ -382,6 +408,37 @@ impl Rasterizer {
             }
         }
     }
+}
+
+/// The unit normals, in camera coordinates (x right, y up, looking along −z), of the four
+/// planes through the camera that bound what lands in the image: a point `q` projects inside
+/// the image (`0 ≤ u ≤ width`, `0 ≤ v ≤ height`) exactly when `n·q ≥ 0` for all four.
+fn frustum_planes(k: &PinholeIntrinsics) -> [[f32; 3]; 4] {
+    let (w, h) = (k.width as f32, k.height as f32);
+    [
+        [k.fx, 0.0, -k.cx],
+        [-k.fx, 0.0, -(w - k.cx)],
+        [0.0, -k.fy, -k.cy],
+        [0.0, k.fy, k.cy - h],
+    ]
+    .map(|n| {
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        n.map(|c| c / len)
+    })
+}
+
+/// Whether any of `part` may be drawn in `view`: its bounding sphere is not wholly behind the
+/// near plane, beyond the range, or outside one of the image's side planes. Conservative: a
+/// part it keeps may still cover no pixel.
+#[inline]
+fn part_in_view(part: &PartBounds, planes: &[[f32; 3]; 4], view: &View<'_>) -> bool {
+    let c = to_camera(&part.centre, view);
+    let (d, r) = (-c[2], part.radius);
+    d + r >= NEAR_M
+        && d - r <= view.max_range_m
+        && planes
+            .iter()
+            .all(|n| n[0] * c[0] + n[1] * c[1] + n[2] * c[2] >= -r)
 }
 
 /// Whether a camera at `origin` sees the back of triangle `t` (is on the inner side of its

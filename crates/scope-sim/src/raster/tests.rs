@@ -197,3 +197,30 @@ fn twenty_poses_in_generated_houses_agree_with_the_ray_caster() {
     assert!(worst_depth >= 0.995, "depth within 1 cm on {worst_depth}");
     assert!(worst_id >= 0.99, "same instance on {worst_id}");
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+    /// A point in front of the camera projects inside the image exactly when it is on the inner
+    /// side of all four frustum planes (away from the image border, where rounding decides).
+    #[test]
+    fn frustum_planes_bound_the_image(
+        x in -6.0f32..6.0, y in -6.0f32..6.0, d in 0.05f32..5.0, hfov in 40.0f32..150.0,
+        w in 8u32..200, h in 8u32..200,
+    ) {
+        let k = PinholeIntrinsics::from_hfov(w, h, hfov).unwrap();
+        let q = [x, y, -d];
+        let (u, v) = (k.cx + k.fx * x / d, k.cy - k.fy * y / d);
+        let margin = 1e-3 * (w.max(h) as f32);
+        let inside = u >= margin && u <= w as f32 - margin && v >= margin && v <= h as f32 - margin;
+        let outside = u < -margin || u > w as f32 + margin || v < -margin || v > h as f32 + margin;
+        let all = super::frustum_planes(&k)
+            .iter()
+            .all(|n| n[0] * q[0] + n[1] * q[1] + n[2] * q[2] >= 0.0);
+        if inside {
+            prop_assert!(all, "({u}, {v}) is in the image");
+        }
+        if outside {
+            prop_assert!(!all, "({u}, {v}) is outside the image");
+        }
+    }
+}
