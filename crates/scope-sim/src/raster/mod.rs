@@ -30,10 +30,11 @@
 //! scratch reused from view to view.
 //!
 //! Back faces are culled per part: from outside a convex part its back faces lie behind its
-//! front faces, so they are skipped; from inside one (within the near plane's distance), as with
-//! the ray caster (whose shapes report where a ray leaves them when it starts inside), the
-//! nearest surface along the pixel's ray is seen, whichever way it faces. Surfaces farther than `max_range_m` are misses, as are pixels nothing covers: the
-//! miss depth, instance 0, black.
+//! front faces, so they are skipped; from inside one (or within the near plane's distance of
+//! it), as with the ray caster (whose shapes report where a ray leaves them when it starts
+//! inside), the nearest surface along the pixel's ray is seen, whichever way it faces. Surfaces
+//! farther than `max_range_m` are misses, as are pixels nothing covers: the miss depth,
+//! instance 0, black.
 
 use crate::gltf_io::mesh::TriMesh;
 use crate::render::Shading;
