@@ -37,7 +37,7 @@
 //! instance 0, black.
 
 use crate::gltf_io::mesh::TriMesh;
-use crate::render::Shading;
+use crate::render::{Shading, texel};
 use crate::scene::Material;
 use crate::shapes::{Part, Primitive};
 use rayon::prelude::*;
@@ -345,8 +345,9 @@ impl Rasterizer {
         {
             // Depth; pixels nothing covers within the range become misses (number 0).
             for (d, id) in depth_row.iter_mut().zip(inst_row.iter_mut()) {
-                let hit = *id != 0 && *d * range >= 1.0;
-                *d = if hit { 1.0 / *d } else { miss };
+                let inv = *d;
+                let hit = (*id != 0) & (inv * range >= 1.0);
+                *d = if hit { 1.0 / inv } else { miss };
                 *id = if hit { *id } else { 0 };
             }
             let y = k.ray_dir(0, (row0 + r) as u32).y;
@@ -381,10 +382,22 @@ impl Rasterizer {
                             row[ia] + col[ia] * (0.5 - cx) * inv_fx,
                             row[ib] + col[ib] * (0.5 - cx) * inv_fx,
                         );
-                        for (i, (c, &toi)) in px.chunks_exact_mut(3).zip(ds).enumerate() {
-                            let u = (start + i) as f32;
-                            let (da, db) = (ca * u + ra, cb * u + rb);
-                            c.copy_from_slice(&s.color_ab(o[ia] + toi * da, o[ib] + toi * db));
+                        // In batches: the texel of every pixel first (a loop that
+                        // vectorises), then the colours.
+                        const BATCH: usize = 64;
+                        let mut texels = [0usize; BATCH];
+                        for (b, (pxs, tois)) in
+                            px.chunks_mut(3 * BATCH).zip(ds.chunks(BATCH)).enumerate()
+                        {
+                            let u0 = (start + b * BATCH) as f32;
+                            for (j, (t, &toi)) in (0i32..).zip(texels.iter_mut().zip(tois)) {
+                                let u = u0 + j as f32;
+                                let (da, db) = (ca * u + ra, cb * u + rb);
+                                *t = texel(o[ia] + toi * da, o[ib] + toi * db);
+                            }
+                            for (c, &t) in pxs.chunks_exact_mut(3).zip(&texels) {
+                                c.copy_from_slice(&s.color_at(t));
+                            }
                         }
                     }
                     Normal::Radial([ax, az]) => {
@@ -607,9 +620,10 @@ fn scan(s: &ScreenTri, row0: usize, rows: usize, w: usize, inv_d: &mut [f32], tr
         let row_c = s.b * py + s.c;
         let zs = &mut inv_d[base + u0..base + u1];
         let ts = &mut tri[base + u0..base + u1];
-        // Branch-free, so that the compiler vectorises the depth test.
+        // Branch-free, with the column counted in `i32` (whose conversion to `f32` has a vector
+        // instruction), so that the compiler vectorises the depth test.
         let u_c = u0 as f32 + 0.5;
-        for (n, (z, t)) in zs.iter_mut().zip(ts.iter_mut()).enumerate() {
+        for (n, (z, t)) in (0i32..).zip(zs.iter_mut().zip(ts.iter_mut())) {
             let inv = s.a * (u_c + n as f32) + row_c;
             let nearer = inv > *z;
             *z = if nearer { inv } else { *z };

@@ -221,6 +221,7 @@ mod texture;
 
 pub use png::{instance_color, save_depth_png, save_instance_png, save_rgb_png};
 pub(crate) use shading::Shading;
+pub(crate) use texture::texel;
 
 #[cfg(test)]
 pub(crate) mod tests;

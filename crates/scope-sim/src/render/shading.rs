@@ -100,7 +100,13 @@ impl Surface<'_> {
     /// The colour at the surface point whose texture coordinates are `(a, b)` (metres).
     #[inline]
     pub(crate) fn color_ab(&self, a: f32, b: f32) -> [u8; 3] {
-        let f = self.factor[self.table[texel(a, b)] as usize];
+        self.color_at(texel(a, b))
+    }
+
+    /// The colour of texel `t` (an index from [`texel`]).
+    #[inline]
+    pub(crate) fn color_at(&self, t: usize) -> [u8; 3] {
+        let f = self.factor[self.table[t & (self.table.len() - 1)] as usize];
         self.lit.map(|c| to_byte(c * f))
     }
 

@@ -178,9 +178,9 @@ impl TextureBank {
                     let material = material_of(m);
                     let mut table = vec![0u8; TEXELS * TEXELS];
                     for (j, row) in table.chunks_exact_mut(TEXELS).enumerate() {
-                        let b = (j as f32 + 0.5) * TEXEL_M;
+                        let b = j as f32 * TEXEL_M;
                         for (i, q) in row.iter_mut().enumerate() {
-                            let a = (i as f32 + 0.5) * TEXEL_M;
+                            let a = i as f32 * TEXEL_M;
                             *q = round_u8((pattern(material, a, b) + 1.0) * 127.5);
                         }
                     }
@@ -203,23 +203,29 @@ fn material_of(m: usize) -> Material {
     Material::ALL[m % MATERIALS]
 }
 
-/// The index into a texture table of the texel holding texture point `(a, b)` (metres, above
-/// −4096 m: a shift of 2²⁰ texels keeps the value positive, so a truncating cast floors it; the
-/// cast saturates, so any input gives a valid index).
+/// `1.5 · 2²³`: added to a float of magnitude below 2²², it leaves the nearest integer in the low
+/// bits of the sum's mantissa (two's complement for negative values), so `(x + MAGIC).to_bits()`
+/// rounds without a conversion instruction (and a loop of it vectorises).
+const MAGIC: f32 = 12_582_912.0;
+
+/// The index into a texture table of the texel nearest to texture point `(a, b)` (metres,
+/// within ±16 km; outside, some valid index): texel `(i, j)` covers
+/// `[(i − ½)·TEXEL_M, (i + ½)·TEXEL_M)` modulo the period, and likewise along `b`.
 #[inline]
-pub(super) fn texel(a: f32, b: f32) -> usize {
+pub(crate) fn texel(a: f32, b: f32) -> usize {
     const MASK: u32 = TEXELS as u32 - 1;
-    const SHIFT: f32 = 1_048_576.0;
+    const ROW_BITS: u32 = TEXELS.trailing_zeros();
     let per_m = TEXELS as f32 / PERIOD_M;
-    let i = ((a * per_m + SHIFT) as u32) & MASK;
-    let j = ((b * per_m + SHIFT) as u32) & MASK;
-    (j as usize) * TEXELS + i as usize
+    let i = (a * per_m + MAGIC).to_bits() & MASK;
+    let j = (b * per_m + MAGIC).to_bits() & MASK;
+    ((j << ROW_BITS) | i) as usize
 }
 
-/// `x` rounded to the nearest byte value (saturating at 0 and 255) in one cast.
+/// `x` (at least 0) rounded to the nearest byte value, 255 at most, without a conversion
+/// instruction (see [`MAGIC`]).
 #[inline]
 pub(super) fn to_byte(x: f32) -> u8 {
-    (x + 0.5) as u8
+    (x.min(255.0) + MAGIC).to_bits() as u8
 }
 
 /// Which two world axes (`(a, b)` indices into a point) a surface with normal `n` is textured
@@ -279,6 +285,24 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// The conversion-free rounding agrees with rounding half to even, saturating at 255.
+        #[test]
+        fn to_byte_rounds_to_the_nearest_byte(x in 0.0f32..400.0) {
+            proptest::prop_assert_eq!(to_byte(x), x.min(255.0).round_ties_even() as u8);
+        }
+
+        /// The texel of a point is its nearest texel centre, modulo the period.
+        #[test]
+        fn texel_is_the_nearest_centre(a in -900.0f32..900.0, b in -900.0f32..900.0) {
+            let per_m = TEXELS as f32 / PERIOD_M;
+            let n = TEXELS as i64;
+            let i = ((a * per_m).round_ties_even() as i64).rem_euclid(n) as usize;
+            let j = ((b * per_m).round_ties_even() as i64).rem_euclid(n) as usize;
+            proptest::prop_assert_eq!(texel(a, b), j * TEXELS + i);
+        }
+    }
+
     #[test]
     fn a_texel_is_found_for_any_point_and_wraps_with_the_period() {
         for &(a, b) in &[(0.0, 0.0), (-0.001, 0.5), (1.999, -7.3), (123.4, -56.7)] {
@@ -286,6 +310,8 @@ mod tests {
             assert!(t < TEXELS * TEXELS);
             assert_eq!(t, texel(a + PERIOD_M, b - PERIOD_M));
         }
-        assert_eq!(texel(0.5 * TEXEL_M, 1.5 * TEXEL_M), TEXELS);
+        assert_eq!(texel(0.4 * TEXEL_M, 1.4 * TEXEL_M), TEXELS);
+        assert_eq!(texel(-0.4 * TEXEL_M, 0.0), 0);
+        assert_eq!(texel(-0.6 * TEXEL_M, 0.0), TEXELS - 1);
     }
 }
