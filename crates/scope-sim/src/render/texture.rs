@@ -10,7 +10,6 @@
 //! pixel.
 
 use crate::scene::Material;
-use rayon::prelude::*;
 use std::f32::consts::{PI, TAU};
 use std::sync::OnceLock;
 
@@ -168,25 +167,23 @@ pub(super) struct TextureBank {
 }
 
 impl TextureBank {
-    /// The process's bank, built on first use (in parallel; about 3 MB).
+    /// The process's bank, built on first use (about 3 MB). The tables are filled on plain
+    /// scoped threads, one per material, not on rayon: a rayon thread waiting for its tasks may
+    /// run an unrelated one, and if that one built a renderer it would re-enter this
+    /// initialisation on the same thread and deadlock.
     pub(super) fn get() -> &'static TextureBank {
         static BANK: OnceLock<TextureBank> = OnceLock::new();
         BANK.get_or_init(|| {
-            let tables = (0..MATERIALS)
-                .into_par_iter()
-                .map(|m| {
-                    let material = material_of(m);
-                    let mut table = vec![0u8; TEXELS * TEXELS];
-                    for (j, row) in table.chunks_exact_mut(TEXELS).enumerate() {
-                        let b = j as f32 * TEXEL_M;
-                        for (i, q) in row.iter_mut().enumerate() {
-                            let a = i as f32 * TEXEL_M;
-                            *q = round_u8((pattern(material, a, b) + 1.0) * 127.5);
-                        }
-                    }
-                    table
-                })
-                .collect();
+            let tables = std::thread::scope(|scope| {
+                let workers: Vec<_> = (0..MATERIALS)
+                    .map(|m| scope.spawn(move || table_of(material_of(m))))
+                    .collect();
+                workers
+                    .into_iter()
+                    .zip(0..MATERIALS)
+                    .map(|(w, m)| w.join().unwrap_or_else(|_| table_of(material_of(m))))
+                    .collect()
+            });
             TextureBank { tables }
         })
     }
@@ -196,6 +193,19 @@ impl TextureBank {
     pub(super) fn table(&self, material: Material) -> &[u8] {
         &self.tables[material as usize]
     }
+}
+
+/// The table of one material: its pattern at texel centres, quantised to bytes.
+fn table_of(material: Material) -> Vec<u8> {
+    let mut table = vec![0u8; TEXELS * TEXELS];
+    for (j, row) in table.chunks_exact_mut(TEXELS).enumerate() {
+        let b = j as f32 * TEXEL_M;
+        for (i, q) in row.iter_mut().enumerate() {
+            let a = i as f32 * TEXEL_M;
+            *q = round_u8((pattern(material, a, b) + 1.0) * 127.5);
+        }
+    }
+    table
 }
 
 /// The material with table index `m` (the declaration order of [`Material`]).
