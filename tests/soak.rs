@@ -26,7 +26,8 @@ const KILLS: usize = 6;
 const SUBMITTERS: usize = 5;
 /// `daemon.max_running_runs` of the soak.
 const MAX_RUNNING: usize = 3;
-/// Runs finished by the last daemon process before its first RSS sample.
+/// Runs submitted to the last daemon process and finished (with any it resumed) before its first
+/// RSS sample.
 const WARM_RUNS: usize = 10;
 
 /// The daemon's settings: tiny runs, several at once.
@@ -207,6 +208,10 @@ fn killed_cancelled_and_resumed_runs_record_every_episode_exactly_once() {
     let pid = d.pid();
     let finished_at_start: BTreeSet<String> =
         runs_with_status(&d.addr, "finished").into_iter().collect();
+    // The chaos may leave fewer than WARM_RUNS runs to resume (all finished or cancelled, the
+    // more so the faster episodes run), so the last daemon gets WARM_RUNS runs of its own to
+    // finish before its first RSS sample.
+    runs.extend(burst(&d.addr, WARM_RUNS, &mut plans));
     wait_for(
         Duration::from_secs(300),
         "the last daemon's first finished runs",
