@@ -445,8 +445,9 @@ impl FreeSpaceMap {
         )
         .norm();
         let reach = self.cfg.max_range_m * corner + self.cfg.voxel_m;
-        self.ensure_covers(o.x - reach, o.z - reach, o.x + reach, o.z + reach)?;
-        self.touch_xz(o.x - reach, o.z - reach, o.x + reach, o.z + reach);
+        let reached = (o.x - reach, o.z - reach, o.x + reach, o.z + reach);
+        self.ensure_covers(reached.0, reached.1, reached.2, reached.3)?;
+        self.touch_xz(reached.0, reached.1, reached.2, reached.3);
 
         let stride = self.ray_stride(k) as usize;
         let rows = h.div_ceil(stride);

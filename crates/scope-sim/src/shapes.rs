@@ -38,13 +38,6 @@ pub enum Primitive {
 }
 
 impl Primitive {
-    /// The centre of the solid (metres, habitat frame).
-    pub fn center(&self) -> [f32; 3] {
-        match *self {
-            Primitive::Box { center, .. } | Primitive::Cylinder { center, .. } => center,
-        }
-    }
-
     /// The world-aligned bounding box `(min, max)` (metres).
     pub fn aabb(&self) -> ([f32; 3], [f32; 3]) {
         let (c, h) = match *self {

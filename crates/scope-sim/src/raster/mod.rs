@@ -181,6 +181,13 @@ impl Rasterizer {
         let mut bounds = Vec::with_capacity(parts.len());
         for part in parts {
             let first = tris.len() as u32;
+            // The part's box: its centre is the solid's, its half diagonal a bounding radius.
+            let (lo, hi) = part.primitive.aabb();
+            let centre = [0, 1, 2].map(|i| (lo[i] + hi[i]) / 2.0);
+            let radius = (0..3)
+                .map(|i| (hi[i] - lo[i]) * (hi[i] - lo[i]) / 4.0)
+                .sum::<f32>()
+                .sqrt();
             let mut mesh = TriMesh::default();
             let axis = match part.primitive {
                 Primitive::Box {
@@ -210,7 +217,6 @@ impl Rasterizer {
                     _ => Normal::Flat(n),
                 };
                 // Convex parts: the plane faces out when it faces away from the centre.
-                let centre = part.primitive.center();
                 let centroid = [0, 1, 2].map(|i| (p[0][i] + p[1][i] + p[2][i]) / 3.0);
                 let out = (0..3)
                     .map(|i| plane_n[i] * (centroid[i] - centre[i]))
@@ -230,19 +236,9 @@ impl Rasterizer {
                     material: part.material,
                 });
             }
-            let radius = match part.primitive {
-                Primitive::Box {
-                    half_extents: e, ..
-                } => (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt(),
-                Primitive::Cylinder {
-                    half_height,
-                    radius,
-                    ..
-                } => (half_height * half_height + radius * radius).sqrt(),
-            };
             bounds.push(PartBounds {
                 solid: part.primitive,
-                centre: part.primitive.center(),
+                centre,
                 radius,
                 tris: first..tris.len() as u32,
             });

@@ -180,8 +180,7 @@ impl TextureBank {
                     .collect();
                 workers
                     .into_iter()
-                    .zip(0..MATERIALS)
-                    .map(|(w, m)| w.join().unwrap_or_else(|_| table_of(material_of(m))))
+                    .map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
                     .collect()
             });
             TextureBank { tables }
