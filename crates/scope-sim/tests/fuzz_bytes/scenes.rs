@@ -83,9 +83,7 @@ fn regression_a_huge_object_made_building_the_world_take_minutes() {
     for size in [1e30, 1e6, 1e3] {
         let mut v = base.clone();
         v["objects"][0]["size"][0] = Value::from(size);
-        let t = Instant::now();
         let e = SceneSpec::from_json(&v.to_string(), "huge.json").unwrap_err();
-        assert!(t.elapsed().as_secs_f64() < 1.0);
         let shown = e.to_string();
         assert!(
             matches!(&e, SceneError::Invalid { field, .. } if field == "objects[0]"),
@@ -96,16 +94,28 @@ fn regression_a_huge_object_made_building_the_world_take_minutes() {
             "{shown}"
         );
     }
-    // A house as wide as the limit allows still builds its world quickly or says why not.
+    // A house as wide as the limit allows still builds its world, and its 800 m object adds
+    // parts at most linearly with its width (the count, not the time, is what grew; counted, as
+    // a time limit would be noise on a shared machine).
     let mut v = base.clone();
     v["bounds"]["max"][0] = Value::from(900.0);
     v["objects"][0]["size"][0] = Value::from(800.0);
     v["objects"][0]["center"][0] = Value::from(450.0);
     v["objects"][0]["yaw_rad"] = Value::from(0.0);
     let scene = SceneSpec::from_json(&v.to_string(), "wide.json").unwrap();
-    let t = Instant::now();
-    let _ = SimWorld::new(scene, &ScopeConfig::default());
-    assert!(t.elapsed() < CASE_TIME_LIMIT, "{:?}", t.elapsed());
+    let base_parts = SimWorld::new(
+        SceneSpec::from_json(&base.to_string(), "base.json").unwrap(),
+        &ScopeConfig::default(),
+    )
+    .map(|w| w.renderer().world().len());
+    let wide_parts =
+        SimWorld::new(scene, &ScopeConfig::default()).map(|w| w.renderer().world().len());
+    let (base_parts, wide_parts) = (base_parts.unwrap(), wide_parts.unwrap());
+    assert!(
+        wide_parts - base_parts <= 2 * 800,
+        "an 800 m object made {} parts (base house {base_parts})",
+        wide_parts - base_parts
+    );
 }
 
 /// Regression: a scene file with an infinite (1e39 read as f32) or negative wall height, floor

@@ -73,11 +73,10 @@ impl Tally {
     }
 }
 
-/// The most one input may take (a debug build on a loaded 2-core machine takes far less).
-const CASE_TIME_LIMIT: Duration = Duration::from_secs(5);
-
-/// Runs `check` on `cases` inputs drawn from `strategy` (each within [`CASE_TIME_LIMIT`]) and
-/// prints the tally, the time and the slowest input's time.
+/// Runs `check` on `cases` inputs drawn from `strategy` and prints the tally, the time and the
+/// slowest input's time. The times are printed, never asserted: the machines are shared, and a
+/// slow input once tripped a per-input limit on a loaded one (proptest then shrank it for most
+/// of an hour). Inputs are kept small enough by their strategies instead.
 fn fuzz<S>(name: &str, cases: u32, strategy: S, check: impl Fn(S::Value, &Tally) -> TestCaseResult)
 where
     S: Strategy,
@@ -93,13 +92,7 @@ where
     let result = runner.run(&strategy, |v| {
         let t = Instant::now();
         check(v, &tally)?;
-        let took = t.elapsed();
-        slowest.set(slowest.get().max(took));
-        // Proptest shrinks a slow input like any failing one and reports it.
-        prop_assert!(
-            took <= CASE_TIME_LIMIT,
-            "one input took {took:?} (limit {CASE_TIME_LIMIT:?})"
-        );
+        slowest.set(slowest.get().max(t.elapsed()));
         Ok(())
     });
     let secs = start.elapsed().as_secs_f64();

@@ -178,6 +178,39 @@ fn grown_times(times: usize, bytes: usize) -> usize {
     times.min(MAX_GROWN_BYTES / bytes.max(1)).max(1)
 }
 
+/// Pre-order indices of the nodes `pick` accepts, found in one walk.
+fn indices(v: &Value, pick: &dyn Fn(&Value) -> bool, next: &mut usize, out: &mut Vec<usize>) {
+    if pick(v) {
+        out.push(*next);
+    }
+    *next += 1;
+    match v {
+        Value::Array(a) => a.iter().for_each(|c| indices(c, pick, next, out)),
+        Value::Object(o) => o.values().for_each(|c| indices(c, pick, next, out)),
+        _ => {}
+    }
+}
+
+/// Edits the first node `pick` accepts at or after pre-order index `nth % n` (wrapping round),
+/// if there is one. One walk to find it and one to edit it: re-walking the document from the
+/// root for every candidate made a grown body's edits quadratic (minutes for one input).
+fn edit_first(
+    v: &mut Value,
+    nth: usize,
+    pick: &dyn Fn(&Value) -> bool,
+    f: &mut dyn FnMut(&mut Value),
+) {
+    let n = count_nodes(v);
+    let mut found = Vec::new();
+    indices(v, pick, &mut 0, &mut found);
+    let from = nth % n;
+    let chosen = found.iter().find(|&&i| i >= from).or(found.first());
+    if let Some(&i) = chosen {
+        let mut at = i;
+        visit(v, &mut at, f);
+    }
+}
+
 fn edit_json(v: &mut Value, e: &JsonEdit) {
     let n = count_nodes(v);
     match e {
@@ -188,39 +221,23 @@ fn edit_json(v: &mut Value, e: &JsonEdit) {
             remove(v, &mut (nth % n.saturating_sub(1).max(1)));
         }
         JsonEdit::Extra { nth, key } => {
-            // The first object at or after the chosen node.
-            let mut done = false;
-            for k in 0..n {
-                visit(v, &mut ((nth + k) % n), &mut |node| {
-                    if let Value::Object(o) = node {
-                        o.insert(key.clone(), Value::from(1));
-                        done = true;
-                    }
-                });
-                if done {
-                    break;
+            edit_first(v, *nth, &Value::is_object, &mut |node| {
+                if let Value::Object(o) = node {
+                    o.insert(key.clone(), Value::from(1));
                 }
-            }
+            });
         }
         JsonEdit::Grow { nth, times } => {
-            let mut done = false;
-            for k in 0..n {
-                visit(v, &mut ((nth + k) % n), &mut |node| {
-                    let bytes = serde_json::to_string(&*node).map_or(usize::MAX, |t| t.len());
-                    if let Value::Array(a) = node
-                        && !a.is_empty()
-                    {
-                        let copy = a.clone();
-                        for _ in 1..grown_times(*times, bytes) {
-                            a.extend(copy.iter().cloned());
-                        }
-                        done = true;
+            let non_empty = |node: &Value| node.as_array().is_some_and(|a| !a.is_empty());
+            edit_first(v, *nth, &non_empty, &mut |node| {
+                let bytes = serde_json::to_string(&*node).map_or(usize::MAX, |t| t.len());
+                if let Value::Array(a) = node {
+                    let copy = a.clone();
+                    for _ in 1..grown_times(*times, bytes) {
+                        a.extend(copy.iter().cloned());
                     }
-                });
-                if done {
-                    break;
                 }
-            }
+            });
         }
     }
 }
