@@ -1,24 +1,39 @@
 //! Agent benchmarks (crate `scope-agent`): a potential-graph update for 10 frontiers on a
 //! 40 × 40 m map, and a GOAT decision prompt build with 20 snapshots and 10 frontiers (target
-//! ≤ 1 ms each). The figures are printed first (with the ratio to the target), then the
-//! criterion benchmarks run. Run with `cargo bench --bench agent`.
+//! ≤ 1 ms each); and a whole step through the agent's actors (graph memory, estimator, policy,
+//! validator: `scope_runtime::actors::agent`) against the same step through the in-driver path
+//! (the four machines composed in one `scope_agent::Agent`, its calls made by the driver's
+//! task), both through the same gateway and zero-latency surrogate, measured in the same run
+//! (target: ≤ 100 µs of added time per step). The figures are printed first (with the ratio to
+//! the target), then the criterion benchmarks run. Run with `cargo bench --bench agent`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a bench fails loudly on a broken setup
 
 use criterion::Criterion;
+use futures_util::StreamExt as _;
+use futures_util::stream::FuturesUnordered;
 use scope_agent::graph::{PotentialGraph, Potentials};
 use scope_agent::policy::{
     FrontierInput, MemoryObjectView, MemorySnapshot, filter_snapshots, frontier_view,
     snapshot_views,
 };
+use scope_agent::step::{Agent, Need, StepInput, Task};
 use scope_core::InstanceId;
+use scope_core::ScopeConfig;
 use scope_core::config::VlmImageFormat;
 use scope_core::config::{GraphConfig, PolicyConfig};
 use scope_map::FrontierId;
+use scope_runtime::actors::agent::{AgentActors, AgentSetup, StepRequest};
+use scope_runtime::actors::vlm::VlmCaller;
+use scope_runtime::driver::NoProgress;
+use scope_runtime::messages::RenderFrontier;
+use scope_runtime::supervise::{ActorError, FaultPlan};
+use scope_vlm::Gateway;
 use scope_vlm::encode::ImageEncoder;
 use scope_vlm::prompt::{DecisionGoatPrompt, Goal, PromptSet};
 use scope_vlm::{Image, ImageId, Sampling};
 use std::hint::black_box;
 use std::sync::Arc;
+use std::time::Duration;
 use std::time::Instant;
 
 fn frontiers() -> Vec<([f32; 2], Potentials)> {
@@ -154,7 +169,184 @@ fn time_per_iter(mut f: impl FnMut(), iters: u32) -> f64 {
     t.elapsed().as_secs_f64() / f64::from(iters)
 }
 
+/// A render target for the step bench's estimator: every frontier has its snapshot, so it is
+/// never asked (and says so if it is).
+struct NoRenders;
+
+impl actix::Actor for NoRenders {
+    type Context = actix::Context<Self>;
+}
+
+impl actix::Handler<RenderFrontier> for NoRenders {
+    type Result = Result<(), ActorError>;
+
+    fn handle(&mut self, _msg: RenderFrontier, _ctx: &mut Self::Context) -> Self::Result {
+        Err(ActorError::Agent("the step bench renders nothing".into()))
+    }
+}
+
+/// Step `s`'s inputs: 20 snapshots and 10 frontiers new at this step (so each gets its
+/// potential call), all with snapshots.
+fn step_input(s: u32, snaps: &[MemorySnapshot], fronts: &[FrontierInput]) -> StepInput {
+    StepInput {
+        agent_xz: [s as f32 * 0.5, 0.0],
+        agent_yaw_rad: 0.0,
+        forward: Some(Arc::new(Image::reference(ImageId(1)))),
+        snapshots: snaps.to_vec(),
+        frontiers: fronts
+            .iter()
+            .map(|f| FrontierInput {
+                id: FrontierId(f.id.0 + 100 * s),
+                ..f.clone()
+            })
+            .collect(),
+    }
+}
+
+/// Seconds per step of `steps` steps through the in-driver path: the composed agent, with the
+/// driver's task making every call of a step that is ready through the gateway at once.
+async fn in_driver_steps(
+    cfg: &ScopeConfig,
+    prompts: &Arc<PromptSet>,
+    gateway: &Gateway,
+    (snaps, fronts): &(Vec<MemorySnapshot>, Vec<FrontierInput>),
+    steps: u32,
+) -> (f64, u32) {
+    let mut agent = Agent::new(
+        &cfg.method,
+        prompts.clone(),
+        Sampling::navigation(&cfg.vlm),
+        Task::Goat(Goal::object("bed")),
+    );
+    let mut calls = 0;
+    let t = Instant::now();
+    for s in 0..steps {
+        agent.start_step(step_input(s, snaps, fronts)).unwrap();
+        let mut inflight = FuturesUnordered::new();
+        loop {
+            while let Some(n) = agent.poll_need() {
+                let Need::Vlm { id, request } = n else {
+                    panic!("the step bench renders nothing")
+                };
+                inflight.push(async move {
+                    let r = gateway.call(&request).await;
+                    (
+                        id,
+                        r.map(|a| a.response.text.clone())
+                            .map_err(|e| e.to_string()),
+                    )
+                });
+            }
+            if agent.poll_outcome().is_some() {
+                break;
+            }
+            let (id, text) = inflight.next().await.expect("a step without outcome waits");
+            calls += 1;
+            agent.handle_vlm(f64::from(s), id, text).unwrap();
+        }
+    }
+    (t.elapsed().as_secs_f64() / f64::from(steps), calls)
+}
+
+/// Seconds per step of `steps` steps through the agent's actors, as the episode driver runs
+/// them (each actor on its own arbiter of `arbiters`).
+async fn actor_steps(
+    cfg: &ScopeConfig,
+    prompts: &Arc<PromptSet>,
+    gateway: &Arc<Gateway>,
+    (snaps, fronts): &(Vec<MemorySnapshot>, Vec<FrontierInput>),
+    steps: u32,
+    arbiters: &[actix::ArbiterHandle],
+) -> (f64, u32) {
+    use actix::Actor as _;
+    let render = NoRenders.start().recipient();
+    let agent = AgentActors::start(
+        AgentSetup {
+            method: cfg.method.clone(),
+            prompts: prompts.clone(),
+            sampling: Sampling::navigation(&cfg.vlm),
+            caller: VlmCaller::new(
+                gateway.clone(),
+                FaultPlan::for_episode(&cfg.runtime.fault, 0),
+                Arc::new(NoProgress),
+            ),
+            render,
+            serial: false,
+        },
+        |k| arbiters[k % arbiters.len()].clone(),
+    );
+    agent.new_subtask(&Task::Goat(Goal::object("bed")));
+    let (_tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let mut calls = 0;
+    let t = Instant::now();
+    for s in 0..steps {
+        let (_, recs) = agent
+            .decide(
+                StepRequest {
+                    parent: tracing::Span::none(),
+                    step: s,
+                    now_s: f64::from(s),
+                    input: step_input(s, snaps, fronts),
+                    render_poses: Vec::new(),
+                },
+                &mut rx,
+                Duration::from_secs(60),
+            )
+            .await
+            .unwrap();
+        calls += recs.len() as u32;
+    }
+    let per = t.elapsed().as_secs_f64() / f64::from(steps);
+    agent.stop();
+    (per, calls)
+}
+
+/// The step through the actors against the in-driver path, interleaved rounds, median of each.
+fn step_overhead() {
+    let mut cfg = ScopeConfig::default();
+    cfg.vlm.surrogate.time_scale = 0.0;
+    cfg.vlm.gateway.requests_per_minute = 0;
+    cfg.vlm.gateway.tokens_per_minute = 0;
+    let prompts = Arc::new(PromptSet::embedded().unwrap());
+    let inputs = prompt_inputs();
+    let steps = 40;
+    let system = actix::System::new();
+    let (mut driver_s, mut actor_s, mut calls) = (Vec::new(), Vec::new(), (0, 0));
+    system.block_on(async {
+        let gateway = Arc::new(Gateway::from_config(&cfg.vlm).unwrap());
+        let arbiters: Vec<actix::Arbiter> = (0..2).map(|_| actix::Arbiter::new()).collect();
+        let handles: Vec<actix::ArbiterHandle> =
+            arbiters.iter().map(actix::Arbiter::handle).collect();
+        for _ in 0..7 {
+            let (d, cd) = in_driver_steps(&cfg, &prompts, &gateway, &inputs, steps).await;
+            let (a, ca) = actor_steps(&cfg, &prompts, &gateway, &inputs, steps, &handles).await;
+            driver_s.push(d);
+            actor_s.push(a);
+            calls = (cd, ca);
+        }
+        for a in &arbiters {
+            a.stop();
+        }
+    });
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (d, a) = (median(&mut driver_s), median(&mut actor_s));
+    let added_us = (a - d) * 1e6;
+    println!(
+        "agent step, 10 new frontiers, 20 snapshots, zero-latency surrogate ({} / {} calls per {steps} steps): through the actors {:.0} us, in-driver path {:.0} us -> {:+.0} us added per step (target <= 100 us): {}",
+        calls.1,
+        calls.0,
+        a * 1e6,
+        d * 1e6,
+        added_us,
+        if added_us <= 100.0 { "met" } else { "NOT met" }
+    );
+}
+
 fn main() {
+    step_overhead();
     let fs = frontiers();
     let cfg = GraphConfig::default();
     let mut g = PotentialGraph::new(&cfg, (1.0, 5.0));

@@ -207,7 +207,10 @@ fn chrome_trace_holds_the_span_tree_of_a_run() {
         "actor.env",
         "actor.perception",
         "actor.frontiers",
-        "actor.vlm",
+        "actor.potential",
+        "actor.graph",
+        "actor.policy",
+        "actor.validator",
     ] {
         assert!(
             contained(&evs, "step", |e| in_step(e) && e.name == actor) >= 1,

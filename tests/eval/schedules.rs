@@ -35,6 +35,45 @@ fn serial_and_concurrent_schedules_give_identical_results_and_leave_shm_clean() 
     for k in ["overall", "by_goal", "subtasks", "steps", "finished"] {
         assert_eq!(sa[k], sb[k], "summary field {k}");
     }
+    // The VLM transcript too: every episode's exchanges in the same order, with the same
+    // answers and images, although the concurrent run had its calls in flight together and
+    // they returned in whatever order (latencies and timings aside).
+    let transcript = |out: &Path| {
+        let store = scope_eval::store::Store::open(db_of(out)).unwrap();
+        let run = store.list_runs().unwrap().remove(0);
+        (0..2)
+            .map(|ep| {
+                store
+                    .exchanges(&run.run_id, ep)
+                    .unwrap()
+                    .into_iter()
+                    .map(|x| {
+                        (
+                            x.seq,
+                            x.kind,
+                            x.status,
+                            x.response_text,
+                            x.image_hashes,
+                            x.prompt_tokens,
+                        )
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect::<Vec<_>>()
+    };
+    let (xa, xb) = (transcript(&a), transcript(&b));
+    assert!(
+        xa.iter().all(|e| e.len() > 3),
+        "each episode has exchanges: {:?}",
+        xa.iter().map(Vec::len).collect::<Vec<_>>()
+    );
+    let kinds: std::collections::BTreeSet<&str> =
+        xa.iter().flatten().map(|x| x.1.as_str()).collect();
+    assert!(
+        kinds.contains("potential") && kinds.contains("decision-goat"),
+        "the transcript has several call kinds: {kinds:?}"
+    );
+    assert_eq!(xa, xb, "same seed, different schedule: same VLM transcript");
     assert!(sa["vlm"]["calls"]["potential"].as_u64().unwrap() > 0);
     assert!(a.join("config.toml").exists());
     assert!(

@@ -127,6 +127,11 @@ impl PotentialGraph {
         &self.cfg
     }
 
+    /// An empty graph with the same settings.
+    pub fn cleared(&self) -> Self {
+        Self::new(&self.cfg, self.score_range)
+    }
+
     /// The cell containing the floor point `(x, z)` (metres, habitat frame).
     pub fn cell_of(&self, x: f32, z: f32) -> NodeCell {
         NodeCell {

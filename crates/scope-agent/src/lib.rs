@@ -11,10 +11,15 @@
 //! - [`potential`]: the potential estimator (§6): request, rating mapping, aggregation, cache
 //!   per (frontier, goal) or per frontier (`reference_cache`).
 //! - [`policy`]: prefilter, snapshot filtering, frontier views (image or text) (§8).
-//! - [`validator`]: the CONFIRM / REJECT bookkeeping (§9).
-//! - [`step`]: one step of an episode as a quinn-style state machine — `start_step`, then
-//!   `poll_need` (renders, VLM calls) / `handle_render` / `handle_vlm(now, id, answer)` /
-//!   `poll_outcome`. No clock, no threads, no network.
+//! - [`validator`]: the CONFIRM / REJECT bookkeeping (§9) and the [`validator::Validator`]
+//!   state machine that owns it.
+//! - [`graph_memory`], [`estimator`], [`policy::Policy`], [`validator::Validator`]: the four
+//!   sans-IO state machines that own SCOPE's state, one owner each — the graph, the estimate
+//!   cache and potential calls, the decision attempts, the verdicts — each with the
+//!   `poll_*` / `handle_*` shape; the runtime runs each in its own actor.
+//! - [`step`]: one step of an episode through all four composed in one object ([`Agent`]) —
+//!   `start_step`, then `poll_need` (renders, VLM calls) / `handle_render` /
+//!   `handle_vlm(now, id, answer)` / `poll_outcome`. No clock, no threads, no network.
 //! - [`variants`]: the evaluation's variants (§11) as files in `config/variants/`.
 //!
 //! ## Variants
@@ -47,7 +52,9 @@
 //! microseconds.
 #![warn(missing_docs)]
 
+pub mod estimator;
 pub mod graph;
+pub mod graph_memory;
 pub mod policy;
 pub mod potential;
 pub mod step;

@@ -8,12 +8,16 @@
 //! not current, so each handler opens its `actor.*` span under the carried one.
 
 use crate::supervise::ActorError;
+use scope_agent::graph_memory::Estimate;
 use scope_agent::policy::{DetectedClass, MemorySnapshot};
+use scope_agent::step::{CallId, StepInput, StepReport, Task};
+use scope_agent::validator::{ValidationCase, ValidatorReply};
 use scope_core::world::MoveOutcome;
 use scope_core::{InstanceId, PinholeIntrinsics, Point3, Pose};
 use scope_map::FrontierId;
 use scope_sim::episodes::ImageGoal;
-use scope_vlm::{CallKind, Image, VlmRequest};
+use scope_vlm::{CallKind, Image};
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 // ---- driver → env ---------------------------------------------------------------------------
@@ -135,18 +139,187 @@ pub struct Moved {
     pub position: Point3,
 }
 
-// ---- driver → potential / policy / validator ------------------------------------------------
+// ---- driver → graph memory / potential / policy / validator ---------------------------------
 
-/// One VLM call through the gateway.
+/// The next subtask's goal (to graph memory, the estimator, the policy and the validator).
+#[derive(Clone, Debug, actix::Message)]
+#[rtype(result = "()")]
+pub struct NewSubtask {
+    /// The task.
+    pub task: Task,
+}
+
+/// A step begins (to graph memory): a visit at the agent's position, and the step's frontiers
+/// with their floor positions `(x, z)` (metres, habitat frame).
 #[derive(Debug, actix::Message)]
-#[rtype(result = "CallOutcome")]
-pub struct Ask {
+#[rtype(result = "()")]
+pub struct GraphBegin {
     /// The driver's span the handler's `actor.*` span nests under.
     pub parent: tracing::Span,
-    /// The step (fault injection).
+    /// The step.
     pub step: u32,
-    /// The request.
-    pub request: Box<VlmRequest>,
+    /// The agent's floor position `(x, z)`.
+    pub agent_xz: [f32; 2],
+    /// The step's frontiers and their floor positions.
+    pub frontiers: Vec<(FrontierId, [f32; 2])>,
+}
+
+/// The graph's values at floor points `(x, z)` (metres, habitat frame), and its scalar layer
+/// when asked, for the live map and the decision records.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "GraphView")]
+pub struct ViewGraph {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
+    /// Where the values are wanted.
+    pub points: Vec<[f32; 2]>,
+    /// Whether the scalar layer is wanted too.
+    pub layer: bool,
+}
+
+/// The reply to [`ViewGraph`].
+#[derive(Clone, Debug, Default)]
+pub struct GraphView {
+    /// The policy value at each point, in order.
+    pub values: Vec<f32>,
+    /// The node values as a dense grid (when asked and the graph has nodes).
+    pub layer: Option<scope_agent::graph::GraphLayer>,
+}
+
+/// Start a step's estimate phase (to the potential estimator): `frontiers` with their
+/// snapshots, and the camera pose to render each one without a snapshot from. Replied to when
+/// the phase is settled — every estimate handed to graph memory and its phase closed — with the
+/// phase's calls.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<Vec<CallRecord>, ActorError>")]
+pub struct EstimateStep {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+    /// The step's frontiers and their snapshots, if rendered.
+    pub frontiers: Vec<(FrontierId, Option<Arc<Image>>)>,
+    /// Camera poses `world_from_camera` for the frontiers without a snapshot.
+    pub render_poses: Vec<(FrontierId, Pose)>,
+}
+
+/// A frontier snapshot the driver received during the estimate phase (to the estimator and
+/// the policy).
+#[derive(Clone, Debug, actix::Message)]
+#[rtype(result = "()")]
+pub struct FrontierRendered {
+    /// The step.
+    pub step: u32,
+    /// The frontier.
+    pub frontier: FrontierId,
+    /// Its image (`None`: it could not be made).
+    pub image: Option<Arc<Image>>,
+    /// What the agent's detector found in it.
+    pub detected: Vec<DetectedClass>,
+}
+
+/// Start a step's decision (to the policy). Replied to with the step's report and the calls
+/// of its decision chain (the validator's included) once it is decided.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<PolicyReport, ActorError>")]
+pub struct PolicyStart {
+    /// The driver's span the handler's `actor.*` span nests under.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+    /// Virtual time of the step (seconds), stamped on the decision records.
+    pub now_s: f64,
+    /// The step's inputs.
+    pub input: StepInput,
+    /// Hold the policy's calls until [`EstimatesClosed`] (the `serial` schedule: one call at a
+    /// time, the estimate phase first).
+    pub hold: bool,
+}
+
+/// The step's report from the policy, with its calls.
+#[derive(Debug)]
+pub struct PolicyReport {
+    /// The decision and its records.
+    pub report: StepReport,
+    /// The prefilter, decision and validation calls.
+    pub calls: Vec<CallRecord>,
+}
+
+/// The step's estimate phase is closed (to the policy): it asks graph memory for its values.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "()")]
+pub struct EstimatesClosed {
+    /// The step.
+    pub step: u32,
+}
+
+/// A step begins (to the validator): rejection counts and notes start over.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "()")]
+pub struct ValidatorBegin {
+    /// The step.
+    pub step: u32,
+}
+
+// ---- estimator → graph memory; policy → graph memory / validator ----------------------------
+
+/// One estimate of the step (to graph memory, from the estimator, in any order).
+#[derive(Debug, actix::Message)]
+#[rtype(result = "()")]
+pub struct GraphEstimate {
+    /// The estimator's step span.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+    /// The estimate.
+    pub estimate: Estimate,
+}
+
+/// The step's estimate phase is over (to graph memory, from the estimator after its last
+/// estimate): the estimates are applied in ascending frontier-id order.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "()")]
+pub struct GraphClose {
+    /// The estimator's step span.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+}
+
+/// The values the policy shows next to the step's frontiers (to graph memory, from the
+/// policy, after the phase is closed).
+#[derive(Debug, actix::Message)]
+#[rtype(result = "BTreeMap<FrontierId, Option<f32>>")]
+pub struct GraphValues {
+    /// The policy's step span.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+}
+
+/// A choice to validate (to the validator, from the policy). Replied to with the verdict and
+/// the validate call, if one was made.
+#[derive(Debug, actix::Message)]
+#[rtype(result = "Result<(ValidatorReply, Option<CallRecord>), ActorError>")]
+pub struct ValidateChoice {
+    /// The policy's step span.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+    /// The choice.
+    pub case: Box<ValidationCase>,
+}
+
+/// One VLM call as an actor made it: its place in the step's order, what came back, and the
+/// content hashes of the images it sent.
+#[derive(Clone, Debug)]
+pub struct CallRecord {
+    /// The call's id.
+    pub id: CallId,
+    /// What came back.
+    pub outcome: CallOutcome,
+    /// Hex content hashes of the request's images, in order.
+    pub image_hashes: Vec<String>,
 }
 
 /// What a VLM call came back with.

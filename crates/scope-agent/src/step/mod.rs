@@ -1,8 +1,12 @@
 //! One step of an episode as a sans-IO state machine (quinn-style, STYLE.md).
 //!
-//! [`Agent`] holds what persists across the steps of a subtask (the potential graph, the
-//! estimate cache, the rejection counts). [`Agent::start_step`] takes the step's inputs; then the
-//! driver loops: [`Agent::poll_need`] says what the step needs next (a frontier render or a VLM
+//! [`Agent`] composes the four machines that own SCOPE's state — [`GraphMemory`] (the potential
+//! graph), [`Estimator`] (potential calls and the estimate cache), [`Policy`] (prefilter,
+//! decision, attempts) and [`Validator`] (verdicts, rejection counts, notes) — in one object,
+//! with the step barrier between them done by plain calls: the in-driver path, used by tests
+//! and as the baseline of `cargo bench --bench agent`. The runtime runs the same four machines
+//! in actors of their own (`scope_runtime::actors`), with the same barrier done by messages.
+//! [`Agent::start_step`] takes the step's inputs; then the driver loops: [`Agent::poll_need`] says what the step needs next (a frontier render or a VLM
 //! call, each with an id), [`Agent::handle_render`] / [`Agent::handle_vlm`] feed the answers back
 //! in any order, and [`Agent::poll_outcome`] yields the decision once there is one. Nothing here
 //! reads a clock, spawns or touches the network; `now_s` (virtual seconds) only stamps records.
@@ -14,6 +18,8 @@
 //!    All of these are in flight at once; each estimate is cached as it arrives and applied to
 //!    the graph before the decision in ascending frontier-id order (graph updates do not
 //!    commute, and the arrival order depends on the schedule: this keeps runs deterministic).
+//!    The phase closes when the estimator has nothing left to wait for; graph memory then
+//!    applies the step's estimates and hands the policy its values.
 //! 2. **Decide**: the decision prompt (prefiltered snapshots, frontiers with their values). A
 //!    malformed or out-of-range answer costs one attempt and is re-asked with the parser's note.
 //! 3. **Validate** (snapshot-object choices only): CONFIRM acts; REJECT re-consults the policy
@@ -26,10 +32,7 @@
 //! The nearest-frontier baseline skips 1, offers only the nearest frontier (as "keep exploring")
 //! and calls the VLM only when there are snapshots to recognise the goal in.
 
-mod decide;
-mod estimate;
 mod types;
-mod validate;
 
 #[cfg(test)]
 mod tests;
@@ -39,75 +42,31 @@ pub use types::{
     StepOutcome, StepReport, Task,
 };
 
+use crate::estimator::Estimator;
 use crate::graph::PotentialGraph;
-use crate::policy::ShownSnapshot;
-use crate::potential::{GoalKey, PotentialCache, fallback, potential_request};
-use crate::validator::Reconsideration;
-use scope_core::config::PrefilterFallback;
-use scope_core::config::{ExplorationKind, MethodConfig};
+use crate::graph_memory::GraphMemory;
+use crate::policy::{Policy, PolicyNeed};
+use crate::potential::PotentialCache;
+use crate::validator::Validator;
+use scope_core::config::MethodConfig;
 use scope_map::FrontierId;
-use scope_vlm::parse::parse_prefilter;
-use scope_vlm::prompt::{Goal, PromptSet};
-use scope_vlm::{CallKind, Image, Sampling, VlmRequest};
-use std::collections::{BTreeMap, BTreeSet};
+use scope_vlm::prompt::PromptSet;
+use scope_vlm::{CallKind, Image, Sampling};
+use std::collections::VecDeque;
 use std::sync::Arc;
 
-#[derive(Debug)]
-enum Pending {
-    Render(FrontierId),
-    Potential {
-        frontier: FrontierId,
-        attempt: u32,
-        request: VlmRequest,
-    },
-    Prefilter {
-        classes: Vec<String>,
-    },
-    Decision {
-        request: VlmRequest,
-    },
-    Validate {
-        choice: RecordedChoice,
-        confidence: Option<f32>,
-        reason: String,
-    },
-}
-
-#[derive(Debug)]
-struct StepState {
-    input: StepInput,
-    queue: Vec<Need>,
-    pending: BTreeMap<CallId, Pending>,
-    kept_classes: Option<Vec<String>>,
-    shown: Vec<ShownSnapshot>,
-    shown_frontiers: Vec<FrontierId>,
-    attempts: u32,
-    note: Option<String>,
-    decisions: Vec<DecisionRecord>,
-    vlm_calls: u32,
-    deciding: bool,
-    outcome: Option<StepOutcome>,
-    /// Estimates that arrived this step, applied to the graph in frontier-id order before the
-    /// decision (graph updates do not commute; arrival order depends on the schedule).
-    arrived: BTreeMap<FrontierId, ([f32; 2], crate::graph::Potentials)>,
-}
-
-/// The agent of one subtask (see the module doc).
+/// The agent of one episode's subtasks: the four machines and the barrier between them (see
+/// the module doc).
 #[derive(Debug)]
 pub struct Agent {
-    cfg: MethodConfig,
-    prompts: Arc<PromptSet>,
-    sampling: Sampling,
-    task: Task,
-    goal_key: GoalKey,
-    graph: PotentialGraph,
-    cache: PotentialCache,
-    latest: BTreeMap<FrontierId, f32>,
-    /// Frontiers whose estimate the graph already holds (each reaches a graph once).
-    in_graph: BTreeSet<FrontierId>,
-    recon: Reconsideration,
-    next_id: u64,
-    step: Option<StepState>,
+    graph: GraphMemory,
+    estimator: Estimator,
+    policy: Policy,
+    validator: Validator,
+    /// Needs of the step not handed out yet, in the order the machines raised them.
+    queue: VecDeque<Need>,
+    /// Calls of the step made by the estimator and the validator (the policy counts its own).
+    other_calls: u32,
 }
 
 impl Agent {
@@ -118,74 +77,40 @@ impl Agent {
         sampling: Sampling,
         task: Task,
     ) -> Self {
-        let goal_key = match &task {
-            Task::Goat(g) => GoalKey::of(g),
-            Task::Eqa(q) => GoalKey::question(&q.question),
-        };
         Self {
-            cfg: cfg.clone(),
-            prompts,
-            sampling,
-            task,
-            goal_key,
-            graph: PotentialGraph::new(
-                &cfg.graph,
-                (cfg.potential.score_min, cfg.potential.score_max),
-            ),
-            cache: PotentialCache::new(cfg.potential.reference_cache),
-            latest: BTreeMap::new(),
-            in_graph: BTreeSet::new(),
-            recon: Reconsideration::new(&cfg.validator),
-            next_id: 0,
-            step: None,
+            graph: GraphMemory::new(cfg),
+            estimator: Estimator::new(cfg, prompts.clone(), sampling.clone(), &task),
+            validator: Validator::new(cfg, prompts.clone(), sampling.clone(), task.clone()),
+            policy: Policy::new(cfg, prompts, sampling, task),
+            queue: VecDeque::new(),
+            other_calls: 0,
         }
     }
 
-    /// Switches to the next subtask's goal: fresh rejection counts; the estimate cache persists.
-    /// By default the graph is rebuilt for the new goal (its estimates are the goal's own); with
-    /// `reference_cache` the estimates answer for every goal, and one graph (values, visits,
-    /// update events) lives for the whole episode, as in the reference.
+    /// Switches to the next subtask's goal: fresh rejection counts; the estimate cache persists;
+    /// graph memory starts over unless `reference_cache` keeps it (see
+    /// [`GraphMemory::new_subtask`]).
     pub fn new_subtask(&mut self, task: Task) {
-        let cache = std::mem::take(&mut self.cache);
-        let prompts = self.prompts.clone();
-        let kept = self.cfg.potential.reference_cache.then(|| {
-            (
-                self.graph.clone(),
-                std::mem::take(&mut self.in_graph),
-                std::mem::take(&mut self.latest),
-            )
-        });
-        *self = Self::new(&self.cfg, prompts, self.sampling.clone(), task);
-        self.cache = cache;
-        if let Some((graph, in_graph, latest)) = kept {
-            self.graph = graph;
-            self.in_graph = in_graph;
-            self.latest = latest;
-        }
+        self.graph.new_subtask();
+        self.estimator.new_subtask(&task);
+        self.validator.new_subtask(task.clone());
+        self.policy.new_subtask(task);
+        self.queue.clear();
     }
 
     /// The potential graph.
     pub fn graph(&self) -> &PotentialGraph {
+        self.graph.graph()
+    }
+
+    /// Graph memory.
+    pub fn graph_memory(&self) -> &GraphMemory {
         &self.graph
     }
 
     /// The estimate cache.
     pub fn cache(&self) -> &PotentialCache {
-        &self.cache
-    }
-
-    fn id(&mut self) -> CallId {
-        self.next_id += 1;
-        CallId(self.next_id)
-    }
-
-    /// The goal used for potentials (A-EQA: the question itself, which `prompts/potential.j2`
-    /// words as the goal).
-    fn goal(&self) -> Goal {
-        match &self.task {
-            Task::Goat(g) => g.clone(),
-            Task::Eqa(q) => Goal::question(&q.question),
-        }
+        self.estimator.cache()
     }
 
     /// Starts a step. A step still running is abandoned.
@@ -193,82 +118,71 @@ impl Agent {
     /// # Errors
     /// [`AgentError::Prompt`] when a request cannot be rendered.
     pub fn start_step(&mut self, input: StepInput) -> Result<(), AgentError> {
-        self.recon.begin_step();
-        if self.cfg.graph.enabled {
-            self.graph.visit(input.agent_xz[0], input.agent_xz[1]);
-        }
-        let ids: Vec<FrontierId> = input.frontiers.iter().map(|f| f.id).collect();
-        self.latest.retain(|k, _| ids.contains(k));
-        self.step = Some(StepState {
-            input,
-            queue: Vec::new(),
-            pending: BTreeMap::new(),
-            kept_classes: None,
-            shown: Vec::new(),
-            shown_frontiers: Vec::new(),
-            attempts: 0,
-            note: None,
-            decisions: Vec::new(),
-            vlm_calls: 0,
-            deciding: false,
-            outcome: None,
-            arrived: BTreeMap::new(),
-        });
-        let vlm_exploration = self.cfg.exploration == ExplorationKind::Vlm;
-        if vlm_exploration && self.cfg.potential.enabled {
-            self.request_estimates()?;
-        }
-        if vlm_exploration && self.cfg.policy.prefilter {
-            self.request_prefilter()?;
-        }
-        self.maybe_decide()
+        self.queue.clear();
+        self.other_calls = 0;
+        self.validator.begin_step();
+        let positions: Vec<(FrontierId, [f32; 2])> = input
+            .frontiers
+            .iter()
+            .map(|f| (f.id, f.position_xz))
+            .collect();
+        self.graph.begin_step(input.agent_xz, &positions);
+        let images: Vec<(FrontierId, Option<Arc<Image>>)> = input
+            .frontiers
+            .iter()
+            .map(|f| (f.id, f.image.clone()))
+            .collect();
+        self.estimator.start_step(&images)?;
+        self.policy.start_step(input)?;
+        self.pump(0.0)
     }
 
-    fn step_ref(&self) -> &StepState {
-        match &self.step {
-            Some(s) => s,
-            None => unreachable!("step_ref is only called while a step runs"),
+    /// Moves what each machine produced to the one that takes it, until nothing moves: needs to
+    /// the queue, estimates to graph memory, the closed phase's values to the policy, choices to
+    /// the validator and its replies back.
+    fn pump(&mut self, now_s: f64) -> Result<(), AgentError> {
+        loop {
+            while let Some(n) = self.estimator.poll_need() {
+                self.other_calls += u32::from(matches!(n, Need::Vlm { .. }));
+                self.queue.push_back(n);
+            }
+            while let Some(e) = self.estimator.poll_estimate() {
+                self.graph.handle_estimate(e);
+            }
+            if self.estimator.is_settled() && !self.graph.is_closed() {
+                self.graph.handle_close();
+                self.policy.handle_values(self.graph.values())?;
+            }
+            while let Some(n) = self.policy.poll_need() {
+                match n {
+                    PolicyNeed::Vlm { id, request } => {
+                        self.queue.push_back(Need::Vlm { id, request })
+                    }
+                    PolicyNeed::Validate(case) => self.validator.handle_case(*case)?,
+                }
+            }
+            while let Some(n) = self.validator.poll_need() {
+                self.other_calls += 1;
+                self.queue.push_back(n);
+            }
+            match self.validator.poll_reply() {
+                Some(r) => self.policy.handle_verdict(now_s, r)?,
+                None => return Ok(()),
+            }
         }
-    }
-
-    fn step_mut(&mut self) -> &mut StepState {
-        match &mut self.step {
-            Some(s) => s,
-            None => unreachable!("step_mut is only called while a step runs"),
-        }
-    }
-
-    fn push_vlm(&mut self, pending: Pending, request: VlmRequest) {
-        let id = self.id();
-        let st = self.step_mut();
-        st.vlm_calls += 1;
-        st.pending.insert(id, pending);
-        st.queue.push(Need::Vlm {
-            id,
-            request: Box::new(request),
-        });
     }
 
     /// The next thing the step needs, if any (drain until `None`).
     pub fn poll_need(&mut self) -> Option<Need> {
-        let st = self.step.as_mut()?;
-        if st.queue.is_empty() {
-            None
-        } else {
-            Some(st.queue.remove(0))
-        }
+        self.queue.pop_front()
     }
 
     /// The step's report, once decided (taken: a second call returns `None`).
     pub fn poll_outcome(&mut self) -> Option<StepReport> {
-        let st = self.step.as_mut()?;
-        let outcome = st.outcome.take()?;
-        let st = self.step.take()?;
-        Some(StepReport {
-            outcome,
-            decisions: st.decisions,
-            vlm_calls: st.vlm_calls,
-        })
+        let mut rep = self.policy.poll_outcome()?;
+        rep.vlm_calls += self.other_calls;
+        self.queue.clear();
+        Some(rep)
     }
 
     /// Hands over a rendered frontier snapshot and what the agent's detector found in it
@@ -282,35 +196,19 @@ impl Agent {
         image: Option<Arc<Image>>,
         detected: Vec<crate::policy::DetectedClass>,
     ) -> Result<(), AgentError> {
-        let Some(st) = self.step.as_mut() else {
+        let CallId::Render(frontier) = id else {
             return Ok(());
         };
-        let Some(Pending::Render(fid)) = st.pending.remove(&id) else {
+        if !self.estimator.owns(id) {
             return Ok(());
-        };
-        if let Some(f) = st.input.frontiers.iter_mut().find(|f| f.id == fid) {
-            f.image = image.clone();
-            f.detected = detected;
         }
-        match image {
-            Some(img) => {
-                let req =
-                    potential_request(&self.prompts, &self.goal(), &img, self.sampling.clone())?;
-                self.push_vlm(
-                    Pending::Potential {
-                        frontier: fid,
-                        attempt: 1,
-                        request: req.clone(),
-                    },
-                    req,
-                );
-            }
-            None => self.apply_estimate(fid, fallback(&self.cfg.potential)),
-        }
-        self.maybe_decide()
+        self.estimator.handle_render(id, image.as_ref())?;
+        self.policy.handle_render(frontier, image, detected);
+        self.pump(0.0)
     }
 
-    /// Hands over a VLM answer (`Err`: the call failed for good, with its message).
+    /// Hands over a VLM answer (`Err`: the call failed for good, with its message); `now_s`
+    /// (virtual seconds) stamps the decision records.
     ///
     /// # Errors
     /// [`AgentError::Prompt`] when a follow-up request cannot be rendered.
@@ -320,55 +218,25 @@ impl Agent {
         id: CallId,
         answer: Result<String, String>,
     ) -> Result<(), AgentError> {
-        let Some(st) = self.step.as_mut() else {
-            return Ok(());
-        };
-        let Some(p) = st.pending.remove(&id) else {
-            return Ok(());
-        };
-        match p {
-            Pending::Render(_) => {}
-            Pending::Potential {
-                frontier,
-                attempt,
-                request,
-            } => self.handle_potential(frontier, attempt, request, answer),
-            Pending::Prefilter { classes } => {
-                let top_k = self.cfg.policy.prefilter_top_k as usize;
-                let kept = match answer {
-                    // An unusable answer keeps everything, as before.
-                    Ok(t) => parse_prefilter(&t, &classes, top_k).ok(),
-                    Err(_) => match self.cfg.policy.prefilter_on_failure {
-                        PrefilterFallback::All => None,
-                        // `classes` is sorted: the reference's first k alphabetically.
-                        PrefilterFallback::FirstK => {
-                            Some(classes.iter().take(top_k).cloned().collect())
-                        }
-                    },
-                };
-                self.step_mut().kept_classes = kept;
-            }
-            Pending::Decision { request } => return self.handle_decision(now_s, request, answer),
-            Pending::Validate {
-                choice,
-                confidence,
-                reason,
-            } => return self.handle_verdict(now_s, choice, confidence, reason, answer),
+        match id {
+            CallId::Render(_) => return Ok(()),
+            CallId::Potential { .. } => self.estimator.handle_vlm(id, answer),
+            CallId::Chain(_) if self.validator.owns(id) => self
+                .validator
+                .handle_vlm(id, answer.as_deref().map_err(String::as_str)),
+            CallId::Prefilter | CallId::Chain(_) => self.policy.handle_vlm(now_s, id, answer)?,
         }
-        self.maybe_decide()
+        self.pump(now_s)
     }
 
     /// The call kind of a pending VLM call (`None` for renders and unknown ids).
     pub fn pending_kind(&self, id: CallId) -> Option<CallKind> {
-        self.step.as_ref()?.pending.get(&id).and_then(|p| match p {
-            Pending::Render(_) => None,
-            Pending::Potential { .. } => Some(CallKind::Potential),
-            Pending::Prefilter { .. } => Some(CallKind::Prefilter),
-            Pending::Decision { .. } => Some(match self.task {
-                Task::Goat(_) => CallKind::DecisionGoat,
-                Task::Eqa(_) => CallKind::DecisionEqa,
-            }),
-            Pending::Validate { .. } => Some(CallKind::Validate),
-        })
+        match id {
+            CallId::Render(_) => None,
+            CallId::Potential { .. } => self.estimator.owns(id).then_some(CallKind::Potential),
+            CallId::Chain(_) if self.validator.owns(id) => Some(CallKind::Validate),
+            CallId::Prefilter => self.policy.owns(id).then_some(CallKind::Prefilter),
+            CallId::Chain(_) => self.policy.owns(id).then(|| self.policy.decision_kind()),
+        }
     }
 }

@@ -3,8 +3,10 @@
 use super::*;
 use crate::policy::{FrontierInput, MemoryObjectView, MemorySnapshot};
 use scope_core::InstanceId;
-use scope_vlm::ImageId;
+use scope_core::config::{ExplorationKind, PrefilterFallback};
 use scope_vlm::parse::Verdict;
+use scope_vlm::prompt::Goal;
+use scope_vlm::{ImageId, VlmRequest};
 
 fn img(id: u64) -> Arc<Image> {
     Arc::new(Image::reference(ImageId(id)))
@@ -674,7 +676,7 @@ fn a_cache_hit_in_a_fresh_graph_feeds_it() {
     });
     let cache = a.cache().clone();
     let mut b = agent(&cfg);
-    b.cache = cache;
+    b.estimator.replace_cache(cache);
     let (_, log) = run(&cfg, &mut b, input(1, true), |k, _, _| {
         Ok(match k {
             CallKind::Potential => POT.into(),

@@ -29,6 +29,17 @@ pub enum Task {
     Eqa(EqaTask),
 }
 
+impl Task {
+    /// The goal the prefilter and potential prompts name (A-EQA: the question itself, which
+    /// `prompts/potential.j2` words as the goal).
+    pub fn goal(&self) -> Goal {
+        match self {
+            Task::Goat(g) => g.clone(),
+            Task::Eqa(q) => Goal::question(&q.question),
+        }
+    }
+}
+
 /// An A-EQA question.
 #[derive(Clone, Debug)]
 pub struct EqaTask {
@@ -40,9 +51,28 @@ pub struct EqaTask {
     pub grounding_instances: Vec<InstanceId>,
 }
 
-/// The id of one call or render a step asked for.
+/// The id of one call or render a step asked for. It is also the call's place in the step's
+/// canonical order — renders, then potential calls by frontier and attempt, then the prefilter,
+/// then the decision chain (decisions and validations in turn) — which does not depend on
+/// which call returned first, so a step's exchanges are recorded in the same order under any
+/// schedule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct CallId(pub u64);
+pub enum CallId {
+    /// The render of a frontier's snapshot (estimate phase; not a VLM call).
+    Render(FrontierId),
+    /// A potential call of a frontier (estimate phase).
+    Potential {
+        /// The frontier.
+        frontier: FrontierId,
+        /// The attempt, from 1 (a malformed answer is re-asked).
+        attempt: u32,
+    },
+    /// The class prefilter (estimate phase).
+    Prefilter,
+    /// The n-th call of the step's decision chain, from 0: decision and validation calls get
+    /// consecutive numbers in the order the policy makes them.
+    Chain(u32),
+}
 
 /// What a step needs from the driver.
 #[derive(Debug)]

@@ -1,27 +1,42 @@
-//! The actors of one episode (DESIGN.md "Actors"). Each is a thin wrapper: it receives, calls
-//! scope-sim / scope-map / scope-vlm code (CPU work on the blocking pool), and sends.
+//! The actors of one episode (DESIGN.md "Actors"). Each is thin: it receives, calls
+//! scope-sim / scope-map / scope-vlm / scope-agent code (CPU work on the blocking pool), and
+//! sends.
 //!
 //! - [`env::EnvActor`] — the simulator: renders into loaned iceoryx2 samples, moves the agent.
 //! - [`perception::PerceptionActor`] — depth integration, detection, object memory, the
 //!   occupancy grid (published over iceoryx2), planning on the agent's map.
 //! - [`frontiers::FrontierActor`] — frontier tracking and frontier snapshot images.
-//! - [`vlm::PotentialEstimator`], [`vlm::PolicyActor`], [`vlm::ValidatorActor`] — the VLM calls.
+//! - [`estimator::PotentialEstimator`] — owns the potential estimator (`scope_agent::estimator`):
+//!   one call per new frontier, all in flight at once, each estimate sent to graph memory as it
+//!   is known.
+//! - [`graph::GraphMemoryActor`] — owns the potential graph (`scope_agent::graph_memory`).
+//! - [`policy::PolicyActor`] — owns the policy (`scope_agent::policy::Policy`): prefilter,
+//!   decision, attempts; asks graph memory for the values it shows.
+//! - [`validator::ValidatorActor`] — owns the validator (`scope_agent::validator::Validator`).
 //!
-//! GraphMemory is not a separate actor: the potential graph lives in the episode driver's
-//! sans-IO [`scope_agent::Agent`] together with the policy's prompt building and the
-//! reconsideration state. Its updates must be applied in a canonical order before each decision
-//! (determinism), and the policy reads it synchronously when it builds the prompt (~15 µs); an
-//! actor hop would add a round trip per estimate and overlap nothing.
+//! The step barrier: the driver opens a step at graph memory and the validator, starts the
+//! estimator's phase and the policy's decision, and forwards frontier snapshots to both. The
+//! estimator closes graph memory's phase after its last estimate (one sender, so the mailbox
+//! keeps the order; graph memory applies the estimates in ascending frontier-id order) and only
+//! then replies; the driver then tells the policy, which asks graph memory for its values and
+//! decides. So the values a decision sees do not depend on which call returned first.
 //!
 //! Tracing: every handler runs in an `actor.<name>` info span (field `kind` = the message) whose
 //! parent is the driver's span carried in the message ([`crate::messages`]), so the trace reads
 //! episode → subtask → step → actor handler → `vlm.call` although handlers run on other
 //! arbiters. The stream loops of perception and frontiers have no message to carry a span; they
-//! read the driver's current step from a shared [`StepSpan`] slot instead.
+//! read the driver's current step from a shared [`StepSpan`] slot instead. The agent's actors
+//! open `actor.potential`, `actor.graph`, `actor.policy` and `actor.validator` spans (a VLM
+//! call's span is its actor's, with the call kind).
 
+pub mod agent;
 pub mod env;
+pub mod estimator;
 pub mod frontiers;
+pub mod graph;
 pub mod perception;
+pub mod policy;
+pub mod validator;
 pub mod vlm;
 
 use crate::supervise::{ActorError, blocking};

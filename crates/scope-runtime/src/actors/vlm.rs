@@ -1,90 +1,80 @@
-//! The actors that talk to the VLM: PotentialEstimator (one call per new frontier, all in flight
-//! at once), Policy (class prefilter and decision calls) and Validator (CONFIRM / REJECT). They
-//! share one shape — a call through the process-wide gateway — and differ by role, so they are
-//! one generic actor with a role marker. Handlers return a non-atomic future: the mailbox keeps
-//! answering while many calls are in flight (DESIGN.md: `AtomicResponse` would serialise them).
-//! Each call runs in an `actor.vlm` span (under the driver's step span carried in the message),
-//! which encloses the gateway's `vlm.call` span.
+//! How the actors that own a VLM-calling machine make their calls: the potential estimator,
+//! the policy and the validator share one [`VlmCaller`] shape — a call through the process-wide
+//! gateway, in an `actor.<name>` span under the step that caused it (enclosing the gateway's
+//! `vlm.call`), reported to the progress sink as it starts and ends, with a panic inside it
+//! caught and returned (it fails the episode, never the arbiter). Calls run as futures beside
+//! the actor's mailbox, so many can be in flight while the actor keeps answering.
 
-use crate::messages::{Ask, CallOutcome, Stop};
-use crate::supervise::{FaultPlan, panic_message};
-use actix::prelude::*;
+use crate::driver::{Progress, ProgressEvent};
+use crate::messages::{CallOutcome, CallRecord};
+use crate::supervise::{ActorError, FaultPlan, panic_message};
 use futures_util::FutureExt as _;
-use scope_vlm::Gateway;
-use std::marker::PhantomData;
+use scope_agent::step::CallId;
+use scope_vlm::{Gateway, VlmRequest};
+use std::future::Future;
 use std::sync::Arc;
 use tracing::Instrument as _;
 
-/// A role of a VLM-calling actor.
-pub trait Role: Unpin + 'static {
-    /// The actor's name (`potential`, `policy`, `validator`).
-    const NAME: &'static str;
-}
-
-/// Potential estimation.
-#[derive(Debug)]
-pub struct PotentialRole;
-impl Role for PotentialRole {
-    const NAME: &'static str = "potential";
-}
-
-/// Prefilter and decision.
-#[derive(Debug)]
-pub struct PolicyRole;
-impl Role for PolicyRole {
-    const NAME: &'static str = "policy";
-}
-
-/// Self-reconsideration.
-#[derive(Debug)]
-pub struct ValidatorRole;
-impl Role for ValidatorRole {
-    const NAME: &'static str = "validator";
-}
-
-/// A VLM-calling actor of one episode.
-#[derive(Debug)]
-pub struct VlmActor<R: Role> {
+/// What a VLM-calling actor needs to make its calls.
+#[derive(Clone, Debug)]
+pub struct VlmCaller {
     gateway: Arc<Gateway>,
     fault: FaultPlan,
-    role: PhantomData<R>,
+    progress: Arc<dyn Progress>,
 }
 
-/// The PotentialEstimator actor.
-pub type PotentialEstimator = VlmActor<PotentialRole>;
-/// The Policy actor.
-pub type PolicyActor = VlmActor<PolicyRole>;
-/// The Validator actor.
-pub type ValidatorActor = VlmActor<ValidatorRole>;
-
-impl<R: Role> VlmActor<R> {
-    /// An actor calling through `gateway`.
-    pub fn new(gateway: Arc<Gateway>, fault: FaultPlan) -> Self {
+impl VlmCaller {
+    /// A caller through `gateway`, with the episode's fault plan and progress sink.
+    pub fn new(gateway: Arc<Gateway>, fault: FaultPlan, progress: Arc<dyn Progress>) -> Self {
         Self {
             gateway,
             fault,
-            role: PhantomData,
+            progress,
         }
     }
-}
 
-impl<R: Role> Actor for VlmActor<R> {
-    type Context = Context<Self>;
-}
-
-impl<R: Role> Handler<Ask> for VlmActor<R> {
-    type Result = ResponseFuture<CallOutcome>;
-
-    fn handle(&mut self, msg: Ask, _ctx: &mut Context<Self>) -> Self::Result {
+    /// Makes call `id` of step `step` for actor `actor` (`potential`, `policy`, `validator`)
+    /// in a span under `parent`; the future never fails (a failed call is an `Err` text, a
+    /// panic is [`CallOutcome::panic`]).
+    pub fn call(
+        &self,
+        actor: &'static str,
+        parent: &tracing::Span,
+        step: u32,
+        id: CallId,
+        request: Box<VlmRequest>,
+    ) -> impl Future<Output = CallRecord> + Send + 'static {
         let gateway = self.gateway.clone();
         let fault = self.fault.clone();
-        let kind = msg.request.kind;
-        let span = tracing::info_span!(parent: &msg.parent, "actor.vlm", kind = kind.as_str(),
-            role = R::NAME, step = msg.step);
+        let progress = self.progress.clone();
+        let kind = request.kind;
+        let image_hashes: Vec<String> = request
+            .parts
+            .iter()
+            .filter_map(|p| match p {
+                scope_vlm::Part::Image(img) => Some(
+                    img.content_digest()
+                        .iter()
+                        .map(|b| format!("{b:02x}"))
+                        .collect(),
+                ),
+                scope_vlm::Part::Text(_) => None,
+            })
+            .collect();
+        let span = match actor {
+            "potential" => {
+                tracing::info_span!(parent: parent, "actor.potential", kind = kind.as_str(), step)
+            }
+            "validator" => {
+                tracing::info_span!(parent: parent, "actor.validator", kind = kind.as_str(), step)
+            }
+            _ => tracing::info_span!(parent: parent, "actor.policy", kind = kind.as_str(), step),
+        };
+        progress.event(ProgressEvent::CallStarted(kind));
         let fut = async move {
-            fault.check(R::NAME, msg.step);
+            fault.check(actor, step);
             let started = tokio::time::Instant::now();
-            match gateway.call(&msg.request).await {
+            match gateway.call(&request).await {
                 Ok(a) => CallOutcome {
                     kind,
                     text: Ok(a.response.text.clone()),
@@ -106,33 +96,44 @@ impl<R: Role> Handler<Ask> for VlmActor<R> {
             }
         }
         .instrument(span);
-        Box::pin(
-            std::panic::AssertUnwindSafe(fut)
-                .catch_unwind()
-                .map(move |r| match r {
-                    Ok(o) => o,
-                    Err(p) => CallOutcome {
+        std::panic::AssertUnwindSafe(fut)
+            .catch_unwind()
+            .map(move |r| {
+                let outcome = r.unwrap_or_else(|p| CallOutcome {
+                    kind,
+                    text: Err("the actor panicked".to_owned()),
+                    prompt_tokens: 0,
+                    completion_tokens: 0,
+                    cost_usd: 0.0,
+                    latency_s: 0.0,
+                    panic: Some(panic_message(&*p)),
+                });
+                if outcome.panic.is_none() {
+                    progress.event(ProgressEvent::CallFinished {
                         kind,
-                        text: Err("the actor panicked".to_owned()),
-                        prompt_tokens: 0,
-                        completion_tokens: 0,
-                        cost_usd: 0.0,
-                        latency_s: 0.0,
-                        panic: Some(format!(
-                            "actor {} panicked: {}",
-                            R::NAME,
-                            panic_message(&*p)
-                        )),
-                    },
-                }),
-        )
+                        tokens: u64::from(outcome.prompt_tokens)
+                            + u64::from(outcome.completion_tokens),
+                        cost_usd: outcome.cost_usd,
+                        latency_s: outcome.latency_s,
+                        failed: outcome.text.is_err(),
+                    });
+                }
+                CallRecord {
+                    id,
+                    outcome,
+                    image_hashes,
+                }
+            })
     }
 }
 
-impl<R: Role> Handler<Stop> for VlmActor<R> {
-    type Result = ();
-
-    fn handle(&mut self, _msg: Stop, ctx: &mut Context<Self>) {
-        ctx.stop();
-    }
+/// The episode failure a call's panic is, if it panicked.
+pub(crate) fn panicked(actor: &'static str, rec: &CallRecord) -> Option<ActorError> {
+    rec.outcome
+        .panic
+        .as_ref()
+        .map(|message| ActorError::Panicked {
+            actor,
+            message: message.clone(),
+        })
 }

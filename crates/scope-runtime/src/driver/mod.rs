@@ -27,13 +27,13 @@ use crate::spec::EpisodeSpec;
 use crate::supervise::{ActorError, FaultPlan};
 use crate::transport::TransportNode;
 use actix::prelude::*;
-use scope_agent::step::Agent;
+use scope_agent::step::CallId;
 use scope_core::Point3;
 use scope_core::config::ScopeConfig;
 use scope_core::world::World;
 use scope_map::FrontierId;
 use scope_vlm::prompt::PromptSet;
-use scope_vlm::{CallKind, Gateway, Sampling};
+use scope_vlm::{CallKind, Gateway};
 use setup::{Actors, start_actors};
 use std::collections::BTreeSet;
 use std::sync::Arc;
@@ -106,6 +106,9 @@ pub struct EpisodeContext {
     pub seed: u64,
     /// Progress sink.
     pub progress: Arc<dyn Progress>,
+    /// Turns for an episode's start-up (`runtime.starting_episodes`; `None`: no limit): held
+    /// from acquiring the world until the first VLM call goes out.
+    pub starting: Option<Arc<tokio::sync::Semaphore>>,
 }
 
 /// Runs one episode to its end and returns its record; an actor failure or panic ends the
@@ -134,6 +137,11 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
         exchanges: Vec::new(),
     };
     let span = tracing::info_span!("episode", index = spec.index, id = %spec.id);
+    // A closed semaphore (never closed here) would only mean no turn is needed.
+    let start_turn = match &ctx.starting {
+        Some(s) => s.clone().acquire_owned().await.ok(),
+        None => None,
+    };
     let world = match acquire_world(&mut spec).instrument(span.clone()).await {
         Ok(w) => w,
         Err(e) => {
@@ -146,7 +154,10 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
     let mut world_healthy = true;
     let setup = std::time::Instant::now();
     match start_actors(&spec, &world, &ctx, &fault) {
-        Err(e) => record.status = EpisodeStatus::Failed(e.to_string()),
+        Err(e) => {
+            drop(start_turn);
+            record.status = EpisodeStatus::Failed(e.to_string());
+        }
         Ok((actors, inbox)) => {
             tracing::debug!(
                 episode = spec.index,
@@ -168,6 +179,7 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
                 exchanges: Vec::new(),
                 usage: VlmUsage::default(),
                 area_m2: world.navigable_area_m2(),
+                start_turn,
             };
             let result = d.run(&mut record).instrument(span).await;
             record.map_bytes = d.map_bytes;
@@ -236,11 +248,15 @@ struct Driver<'a> {
     given_up: BTreeSet<FrontierId>,
     fault: FaultPlan,
     map_bytes: usize,
-    /// VLM exchanges keyed by (step, call id), numbered when the episode ends.
-    exchanges: Vec<((u32, u64), ExchangeRecord)>,
+    /// VLM exchanges keyed by (step, call id) — the step's canonical order — numbered when
+    /// the episode ends.
+    exchanges: Vec<((u32, CallId), ExchangeRecord)>,
     usage: VlmUsage,
     /// Navigable floor area of the episode's world (m²), for GOAT step budgets.
     area_m2: f32,
+    /// The episode's start-up turn ([`EpisodeContext::starting`]), given back when its first
+    /// VLM call goes out (or when the driver ends without one).
+    start_turn: Option<tokio::sync::OwnedSemaphorePermit>,
 }
 
 impl Driver<'_> {
@@ -275,25 +291,11 @@ impl Driver<'_> {
     }
 
     async fn run(&mut self, record: &mut EpisodeRecord) -> Result<(), ActorError> {
-        let mut agent: Option<Agent> = None;
         for sub in &self.spec.subtasks {
             let span = tracing::info_span!("subtask", index = sub.index, kind = sub.kind.as_str());
             let task = self.task_of(sub).instrument(span.clone()).await?;
-            match &mut agent {
-                Some(a) => a.new_subtask(task),
-                None => {
-                    agent = Some(Agent::new(
-                        &self.cfg().method,
-                        self.ctx.prompts.clone(),
-                        Sampling::navigation(&self.cfg().vlm),
-                        task,
-                    ));
-                }
-            }
-            let Some(a) = agent.as_mut() else {
-                continue;
-            };
-            let rec = self.run_subtask(a, sub).instrument(span).await?;
+            self.actors.agent.new_subtask(&task);
+            let rec = self.run_subtask(sub).instrument(span).await?;
             let success = match rec.success {
                 Some(true) => "true",
                 Some(false) => "false",

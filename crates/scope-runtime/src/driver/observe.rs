@@ -1,13 +1,13 @@
 //! What the agent sees: the camera views of a step, the observation gathered from perception
-//! and frontiers, and the live map handed to the progress sink.
+//! and frontiers, and graph memory's view of the step (decision records, the live map handed
+//! to the progress sink).
 
 use super::setup::gone;
 use super::{Driver, ProgressEvent};
-use crate::messages::{DriverEvent, FrontierInfo, Observe};
+use crate::messages::{DriverEvent, FrontierInfo, Observe, ViewGraph};
 use crate::spec::{SubtaskGoal, SubtaskSpec};
 use crate::supervise::ActorError;
 use scope_agent::policy::MemorySnapshot;
-use scope_agent::step::Agent;
 use scope_core::frame::AgentState;
 use scope_core::{PinholeIntrinsics, Point3};
 use scope_vlm::Image;
@@ -116,54 +116,97 @@ impl Driver<'_> {
         })
     }
 
-    /// Hands the live map of this step to the progress sink (when the step carried a grid).
-    pub(super) fn publish_map(
+    /// Graph memory's view of this step, in one ask: its values at the step's frontiers
+    /// (`(id, value)`, for the decision records) and, when the step carried a live grid, the
+    /// live map drawn with its values and scalar layer, handed to the progress sink.
+    pub(super) async fn graph_view(
         &self,
-        agent: &Agent,
         obs: &Observation,
         sub: &SubtaskSpec,
         traj: &[[f32; 3]],
-    ) -> Option<Arc<crate::live::LiveMap>> {
-        let grid = obs.live.clone()?;
-        scope_core::phase::phase("live_map", || self.build_map(agent, grid, sub, traj))
+    ) -> Result<(Vec<(u32, f32)>, Option<Arc<crate::live::LiveMap>>), ActorError> {
+        let live = obs.live.clone();
+        let mut points: Vec<[f32; 2]> = obs
+            .frontiers
+            .iter()
+            .map(|f| [f.nav_point.x, f.nav_point.z])
+            .collect();
+        if let Some(grid) = &live {
+            points.extend(
+                grid.frontiers
+                    .iter()
+                    .map(|f| [f.nav_point.x, f.nav_point.z]),
+            );
+        }
+        let view = self
+            .actors
+            .agent
+            .graph
+            .send(ViewGraph {
+                parent: tracing::Span::current(),
+                points,
+                layer: live.is_some(),
+            })
+            .await
+            .map_err(gone("graph"))?;
+        let n = obs.frontiers.len();
+        let shown = obs
+            .frontiers
+            .iter()
+            .zip(&view.values)
+            .map(|(f, v)| (f.id.0, *v))
+            .collect();
+        let map = live.map(|grid| {
+            scope_core::phase::phase("live_map", || {
+                self.build_map(
+                    grid,
+                    &view.values[n.min(view.values.len())..],
+                    view.layer,
+                    sub,
+                    traj,
+                )
+            })
+        });
+        Ok((shown, map))
     }
 
-    /// The live map of this step over `grid`, handed to the progress sink.
+    /// The live map of this step over `grid` (with graph memory's `values` at its frontiers and
+    /// its scalar `layer`), handed to the progress sink.
     fn build_map(
         &self,
-        agent: &Agent,
         grid: Arc<crate::live::LiveGrid>,
+        values: &[f32],
+        layer: Option<scope_agent::graph::GraphLayer>,
         sub: &SubtaskSpec,
         traj: &[[f32; 3]],
-    ) -> Option<Arc<crate::live::LiveMap>> {
-        let graph = agent.graph();
+    ) -> Arc<crate::live::LiveMap> {
         let frontiers = grid
             .frontiers
             .iter()
-            .map(|f| crate::live::LiveFrontier {
+            .zip(values)
+            .map(|(f, v)| crate::live::LiveFrontier {
                 id: f.id.0,
                 centroid: [f.centroid.x, f.centroid.y, f.centroid.z],
-                value: graph.policy_value(f.nav_point.x, f.nav_point.z),
+                value: *v,
             })
             .collect();
         let goal = match &sub.goal {
             SubtaskGoal::Goat { category, .. } => category.clone(),
             SubtaskGoal::Question { question, .. } => question.clone(),
         };
-        let map = crate::live::LiveMap {
+        let map = Arc::new(crate::live::LiveMap {
             episode: self.spec.index,
             step: self.step,
             subtask: sub.index as u32,
             goal,
             grid,
             frontiers,
-            layer: graph.scalar_layer(),
+            layer,
             trajectory: traj.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect(),
             agent: self.pos,
             goal_points: sub.view_points.clone(),
-        };
-        let map = Arc::new(map);
+        });
         self.ctx.progress.event(ProgressEvent::Map(map.clone()));
-        Some(map)
+        map
     }
 }

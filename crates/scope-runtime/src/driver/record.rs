@@ -9,7 +9,7 @@ impl Driver<'_> {
     /// Logs a VLM exchange under (step, call id); it is numbered when the episode ends.
     pub(super) fn record_exchange(&mut self, id: CallId, out: &CallOutcome, hashes: Vec<String>) {
         self.exchanges.push((
-            (self.step, id.0),
+            (self.step, id),
             ExchangeRecord {
                 seq: 0,
                 kind: out.kind.as_str().to_owned(),

@@ -3,15 +3,18 @@
 
 use super::EpisodeContext;
 use crate::actors::StepSpan;
+use crate::actors::agent::{AgentActors, AgentSetup};
 use crate::actors::env::EnvActor;
 use crate::actors::frontiers::FrontierActor;
 use crate::actors::perception::PerceptionActor;
-use crate::actors::vlm::{PolicyActor, PotentialEstimator, ValidatorActor};
+use crate::actors::vlm::VlmCaller;
 use crate::messages::{DriverEvent, Stop};
 use crate::spec::EpisodeSpec;
 use crate::supervise::{ActorError, FaultPlan};
 use actix::prelude::*;
+use scope_core::config::Schedule;
 use scope_core::world::World;
+use scope_vlm::Sampling;
 use std::sync::Arc;
 use tokio::sync::mpsc::{UnboundedReceiver, unbounded_channel};
 
@@ -19,9 +22,8 @@ pub(super) struct Actors {
     pub(super) env: Addr<EnvActor>,
     pub(super) perception: Addr<PerceptionActor>,
     pub(super) frontiers: Addr<FrontierActor>,
-    pub(super) potential: Addr<PotentialEstimator>,
-    pub(super) policy: Addr<PolicyActor>,
-    pub(super) validator: Addr<ValidatorActor>,
+    /// Graph memory, the potential estimator, the policy and the validator.
+    pub(super) agent: AgentActors,
     /// The current step, for the stream loops of perception and frontiers.
     pub(super) step_span: StepSpan,
 }
@@ -31,9 +33,7 @@ impl Actors {
         self.env.do_send(Stop);
         self.perception.do_send(Stop);
         self.frontiers.do_send(Stop);
-        self.potential.do_send(Stop);
-        self.policy.do_send(Stop);
-        self.validator.do_send(Stop);
+        self.agent.stop();
     }
 }
 
@@ -84,7 +84,7 @@ pub(super) fn start_actors(
         .blob_channel::<crate::wire::OccupancyHeader>(&format!("ep{i}-grids"), max_cells, tc)
         .map_err(transport_err)?;
     let (tx, rx) = unbounded_channel();
-    let arb = |k: usize| ctx.arbiters[(i as usize * 6 + k) % ctx.arbiters.len()].clone();
+    let arb = |k: usize| ctx.arbiters[(i as usize * 7 + k) % ctx.arbiters.len()].clone();
     let seed = ctx.seed ^ id_hash(&spec.id);
     let step_span = StepSpan::default();
     let perception = PerceptionActor::new(
@@ -120,23 +120,23 @@ pub(super) fn start_actors(
         fault.clone(),
         step_span.clone(),
     );
-    let g = ctx.gateway.clone();
+    let env = EnvActor::start_in_arbiter(&arb(0), move |_| env);
+    let agent = AgentActors::start(
+        AgentSetup {
+            method: cfg.method.clone(),
+            prompts: ctx.prompts.clone(),
+            sampling: Sampling::navigation(&cfg.vlm),
+            caller: VlmCaller::new(ctx.gateway.clone(), fault.clone(), ctx.progress.clone()),
+            render: env.clone().recipient(),
+            serial: cfg.runtime.schedule == Schedule::Serial,
+        },
+        |k| arb(3 + k),
+    );
     let actors = Actors {
-        env: EnvActor::start_in_arbiter(&arb(0), move |_| env),
+        env,
         perception: PerceptionActor::start_in_arbiter(&arb(1), move |_| perception),
         frontiers: FrontierActor::start_in_arbiter(&arb(2), move |_| frontiers),
-        potential: {
-            let (g, f) = (g.clone(), fault.clone());
-            PotentialEstimator::start_in_arbiter(&arb(3), move |_| PotentialEstimator::new(g, f))
-        },
-        policy: {
-            let (g, f) = (g.clone(), fault.clone());
-            PolicyActor::start_in_arbiter(&arb(4), move |_| PolicyActor::new(g, f))
-        },
-        validator: {
-            let f = fault.clone();
-            ValidatorActor::start_in_arbiter(&arb(5), move |_| ValidatorActor::new(g, f))
-        },
+        agent,
         step_span,
     };
     Ok((actors, rx))

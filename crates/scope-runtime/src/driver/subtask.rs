@@ -9,7 +9,7 @@ use crate::messages::{Geodesic, Hop, Move, Moved, PlanHop, PlanTarget, RenderGoa
 use crate::record::{SubtaskEnd, SubtaskRecord, VlmUsage};
 use crate::spec::{GoalKindTag, SubtaskGoal, SubtaskSpec};
 use crate::supervise::{ActorError, guarded};
-use scope_agent::step::{Agent, EndReason, EqaTask, StepOutcome, Task};
+use scope_agent::step::{EndReason, EqaTask, StepOutcome, Task};
 use scope_core::frame::yaw_towards;
 use scope_core::{InstanceId, Point3};
 use scope_map::FrontierId;
@@ -127,7 +127,6 @@ impl Driver<'_> {
 
     pub(super) async fn run_subtask(
         &mut self,
-        agent: &mut Agent,
         sub: &SubtaskSpec,
     ) -> Result<SubtaskRecord, ActorError> {
         let cfg = self.ctx.cfg.clone();
@@ -175,19 +174,21 @@ impl Driver<'_> {
             });
             let mut target_object = committed.map(|c| c.0);
             if committed.is_some() || observing.is_some() {
-                last_map = self.publish_map(agent, &obs, sub, &traj).or(last_map);
-            } else {
-                let rep = self
-                    .decide(agent, &obs, &mut usage)
+                let (_, map) = self
+                    .graph_view(&obs, sub, &traj)
                     .instrument(span.clone())
                     .await?;
-                last_map = self.publish_map(agent, &obs, sub, &traj).or(last_map);
-                let graph = agent.graph();
-                let shown: Vec<(u32, f32)> = obs
-                    .frontiers
-                    .iter()
-                    .map(|f| (f.id.0, graph.policy_value(f.nav_point.x, f.nav_point.z)))
-                    .collect();
+                last_map = map.or(last_map);
+            } else {
+                let rep = self
+                    .decide(&obs, &mut usage)
+                    .instrument(span.clone())
+                    .await?;
+                let (shown, map) = self
+                    .graph_view(&obs, sub, &traj)
+                    .instrument(span.clone())
+                    .await?;
+                last_map = map.or(last_map);
                 for d in &rep.decisions {
                     decisions.push(decision_row(self.step, d, &shown));
                 }

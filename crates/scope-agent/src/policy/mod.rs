@@ -1,11 +1,15 @@
 //! The decision policy's pieces (METHOD.md §8): the step's inputs, the class prefilter,
 //! decision prompt assembly and the text description of a frontier (the `scope-no-fimg`
-//! ablation). The attempt loop that drives them is [`crate::step`].
+//! ablation), and the [`Policy`] state machine that drives them (`machine.rs`).
 //!
 //! Prompt order (the templates in `prompts/` enforce it): task and definitions, goal (text,
 //! image), forward view, every snapshot (image, then each object's class and crop), every
 //! frontier (image or text, and its value with two decimals), the answer format with a
 //! confidence 0–100 (our documented addition; the reference asks none).
+
+mod machine;
+
+pub use machine::{Policy, PolicyNeed};
 
 use scope_core::InstanceId;
 use scope_core::config::PolicyConfig;

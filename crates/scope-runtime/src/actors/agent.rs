@@ -1,0 +1,240 @@
+//! The agent's four actors of one episode — graph memory, the potential estimator, the policy
+//! and the validator — started together, and the step barrier between them as messages
+//! ([`AgentActors::decide`]; the order is explained in [`crate::actors`]). The episode driver
+//! and `cargo bench --bench agent` both run steps through this one path.
+
+use super::estimator::PotentialEstimator;
+use super::graph::GraphMemoryActor;
+use super::policy::PolicyActor;
+use super::validator::ValidatorActor;
+use super::vlm::VlmCaller;
+use crate::messages::{
+    CallRecord, DriverEvent, EstimateStep, EstimatesClosed, FrontierRendered, GraphBegin,
+    NewSubtask, PolicyStart, RenderFrontier, Stop, ValidatorBegin,
+};
+use crate::supervise::ActorError;
+use actix::prelude::*;
+use scope_agent::step::{StepInput, StepReport, Task};
+use scope_core::Pose;
+use scope_core::config::MethodConfig;
+use scope_map::FrontierId;
+use scope_vlm::Sampling;
+use scope_vlm::prompt::PromptSet;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc::UnboundedReceiver;
+
+/// What starting the agent's actors takes.
+#[derive(Clone, Debug)]
+pub struct AgentSetup {
+    /// The method.
+    pub method: MethodConfig,
+    /// The prompt templates.
+    pub prompts: Arc<PromptSet>,
+    /// Sampling of the navigation calls.
+    pub sampling: Sampling,
+    /// How the calls are made.
+    pub caller: VlmCaller,
+    /// Where frontier snapshots are rendered (the env actor).
+    pub render: Recipient<RenderFrontier>,
+    /// One call or render at a time, the estimate phase first (the `serial` schedule).
+    pub serial: bool,
+}
+
+/// One step for [`AgentActors::decide`].
+#[derive(Debug)]
+pub struct StepRequest {
+    /// The driver's step span.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+    /// Virtual time of the step (seconds).
+    pub now_s: f64,
+    /// The step's inputs.
+    pub input: StepInput,
+    /// Camera poses `world_from_camera` of the frontiers without a snapshot.
+    pub render_poses: Vec<(FrontierId, Pose)>,
+}
+
+/// The agent's actors of one episode.
+#[derive(Clone, Debug)]
+pub struct AgentActors {
+    /// Graph memory.
+    pub graph: Addr<GraphMemoryActor>,
+    /// The potential estimator.
+    pub potential: Addr<PotentialEstimator>,
+    /// The policy.
+    pub policy: Addr<PolicyActor>,
+    /// The validator.
+    pub validator: Addr<ValidatorActor>,
+    serial: bool,
+}
+
+impl AgentActors {
+    /// Starts the four actors, each on the arbiter `arbiter(k)` gives (k = 0 graph memory,
+    /// 1 estimator, 2 policy, 3 validator).
+    pub fn start(setup: AgentSetup, arbiter: impl Fn(usize) -> ArbiterHandle) -> Self {
+        let AgentSetup {
+            method,
+            prompts,
+            sampling,
+            caller,
+            render,
+            serial,
+        } = setup;
+        let graph = {
+            let g = GraphMemoryActor::new(&method);
+            GraphMemoryActor::start_in_arbiter(&arbiter(0), move |_| g)
+        };
+        let validator = {
+            let v = ValidatorActor::new(&method, prompts.clone(), sampling.clone(), caller.clone());
+            ValidatorActor::start_in_arbiter(&arbiter(3), move |_| v)
+        };
+        let potential = {
+            let p = PotentialEstimator::new(
+                &method,
+                prompts.clone(),
+                sampling.clone(),
+                caller.clone(),
+                graph.clone(),
+                render,
+                serial,
+            );
+            PotentialEstimator::start_in_arbiter(&arbiter(1), move |_| p)
+        };
+        let policy = {
+            let p = PolicyActor::new(
+                &method,
+                prompts,
+                sampling,
+                caller,
+                graph.clone(),
+                validator.clone(),
+                serial,
+            );
+            PolicyActor::start_in_arbiter(&arbiter(2), move |_| p)
+        };
+        Self {
+            graph,
+            potential,
+            policy,
+            validator,
+            serial,
+        }
+    }
+
+    /// Switches all four to the next subtask's goal (their mailboxes take it before the
+    /// subtask's first step).
+    pub fn new_subtask(&self, task: &Task) {
+        self.graph.do_send(NewSubtask { task: task.clone() });
+        self.potential.do_send(NewSubtask { task: task.clone() });
+        self.validator.do_send(NewSubtask { task: task.clone() });
+        self.policy.do_send(NewSubtask { task: task.clone() });
+    }
+
+    /// One step: opened at graph memory and the validator, the estimate phase and the decision
+    /// started, frontier snapshots from `inbox` forwarded to the estimator and the policy, the
+    /// policy told when the estimate phase is settled; returns the report and every call of
+    /// the step. `inbox` waits at most `event_timeout` for anything.
+    ///
+    /// # Errors
+    /// An actor's failure or absence, a failure reported on `inbox`, or the timeout.
+    pub async fn decide(
+        &self,
+        req: StepRequest,
+        inbox: &mut UnboundedReceiver<DriverEvent>,
+        event_timeout: Duration,
+    ) -> Result<(StepReport, Vec<CallRecord>), ActorError> {
+        let StepRequest {
+            parent,
+            step,
+            now_s,
+            input,
+            render_poses,
+        } = req;
+        self.validator.do_send(ValidatorBegin { step });
+        self.graph
+            .send(GraphBegin {
+                parent: parent.clone(),
+                step,
+                agent_xz: input.agent_xz,
+                frontiers: input
+                    .frontiers
+                    .iter()
+                    .map(|f| (f.id, f.position_xz))
+                    .collect(),
+            })
+            .await
+            .map_err(gone("graph"))?;
+        let estimate = self.potential.send(EstimateStep {
+            parent: parent.clone(),
+            step,
+            frontiers: input
+                .frontiers
+                .iter()
+                .map(|f| (f.id, f.image.clone()))
+                .collect(),
+            render_poses,
+        });
+        let decision = self.policy.send(PolicyStart {
+            parent,
+            step,
+            now_s,
+            input,
+            hold: self.serial,
+        });
+        tokio::pin!(estimate, decision);
+        let mut calls: Vec<CallRecord> = Vec::new();
+        let mut estimating = true;
+        loop {
+            tokio::select! {
+                r = &mut estimate, if estimating => {
+                    calls.extend(r.map_err(gone("potential"))??);
+                    estimating = false;
+                    self.policy.do_send(EstimatesClosed { step });
+                }
+                r = &mut decision => {
+                    let r = r.map_err(gone("policy"))??;
+                    calls.extend(r.calls);
+                    return Ok((r.report, calls));
+                }
+                ev = tokio::time::timeout(event_timeout, inbox.recv()) => match ev {
+                    Ok(Some(DriverEvent::FrontierImage { frontier, image, detected })) => {
+                        let rendered = FrontierRendered { step, frontier, image, detected };
+                        self.potential.do_send(rendered.clone());
+                        self.policy.do_send(rendered);
+                    }
+                    Ok(Some(DriverEvent::Failed(e))) => return Err(e),
+                    Ok(Some(other)) => tracing::debug!(?other, "event ignored while deciding"),
+                    Ok(None) => {
+                        return Err(ActorError::Gone {
+                            actor: "frontiers",
+                            message: "the episode's event stream closed".into(),
+                        })
+                    }
+                    Err(_) => {
+                        return Err(ActorError::Timeout {
+                            what: "a frontier snapshot or the step's decision".into(),
+                            seconds: event_timeout.as_secs_f64(),
+                        })
+                    }
+                },
+            }
+        }
+    }
+
+    /// Stops all four.
+    pub fn stop(&self) {
+        self.graph.do_send(Stop);
+        self.potential.do_send(Stop);
+        self.policy.do_send(Stop);
+        self.validator.do_send(Stop);
+    }
+}
+
+fn gone(actor: &'static str) -> impl FnOnce(MailboxError) -> ActorError {
+    move |e| ActorError::Gone {
+        actor,
+        message: e.to_string(),
+    }
+}
