@@ -204,7 +204,9 @@ fn step_input(s: u32, snaps: &[MemorySnapshot], fronts: &[FrontierInput]) -> Ste
 }
 
 /// Seconds per step of `steps` steps through the in-driver path: the composed agent, with the
-/// driver's task making every call of a step that is ready through the gateway at once.
+/// driver's task making every call of a step that is ready through the gateway at once and
+/// recording what the driver recorded of each (its images' hashes), as the runtime did before
+/// the agent's actors owned their state.
 async fn in_driver_steps(
     cfg: &ScopeConfig,
     prompts: &Arc<PromptSet>,
@@ -228,6 +230,16 @@ async fn in_driver_steps(
                 let Need::Vlm { id, request } = n else {
                     panic!("the step bench renders nothing")
                 };
+                // What the driver recorded of every call it made: the images' content hashes.
+                let hashes: Vec<String> = request
+                    .parts
+                    .iter()
+                    .filter_map(|p| match p {
+                        scope_vlm::Part::Image(img) => Some(img.content_hex()),
+                        scope_vlm::Part::Text(_) => None,
+                    })
+                    .collect();
+                black_box(hashes);
                 inflight.push(async move {
                     let r = gateway.call(&request).await;
                     (
@@ -249,7 +261,7 @@ async fn in_driver_steps(
 }
 
 /// Seconds per step of `steps` steps through the agent's actors, as the episode driver runs
-/// them (each actor on its own arbiter of `arbiters`).
+/// them (all four on one arbiter, the driver on the System's runtime).
 async fn actor_steps(
     cfg: &ScopeConfig,
     prompts: &Arc<PromptSet>,
@@ -273,7 +285,7 @@ async fn actor_steps(
             render,
             serial: false,
         },
-        |k| arbiters[k % arbiters.len()].clone(),
+        |_| arbiters[0].clone(),
     );
     agent.new_subtask(&Task::Goat(Goal::object("bed")));
     let (_tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
@@ -301,7 +313,7 @@ async fn actor_steps(
     (per, calls)
 }
 
-/// The step through the actors against the in-driver path, interleaved rounds, median of each.
+/// The step through the actors against the in-driver path, in alternating rounds.
 fn step_overhead() {
     let mut cfg = ScopeConfig::default();
     cfg.vlm.surrogate.time_scale = 0.0;
@@ -317,7 +329,7 @@ fn step_overhead() {
         let arbiters: Vec<actix::Arbiter> = (0..2).map(|_| actix::Arbiter::new()).collect();
         let handles: Vec<actix::ArbiterHandle> =
             arbiters.iter().map(actix::Arbiter::handle).collect();
-        for _ in 0..7 {
+        for _ in 0..15 {
             let (d, cd) = in_driver_steps(&cfg, &prompts, &gateway, &inputs, steps).await;
             let (a, ca) = actor_steps(&cfg, &prompts, &gateway, &inputs, steps, &handles).await;
             driver_s.push(d);
@@ -332,8 +344,11 @@ fn step_overhead() {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
+    // Rounds alternate the two paths; the added time is the median of the rounds' differences
+    // (a paired measure: a noisy moment on this shared machine hits both of a round's halves).
+    let mut added: Vec<f64> = actor_s.iter().zip(&driver_s).map(|(a, d)| a - d).collect();
+    let added_us = median(&mut added) * 1e6;
     let (d, a) = (median(&mut driver_s), median(&mut actor_s));
-    let added_us = (a - d) * 1e6;
     println!(
         "agent step, 10 new frontiers, 20 snapshots, zero-latency surrogate ({} / {} calls per {steps} steps): through the actors {:.0} us, in-driver path {:.0} us -> {:+.0} us added per step (target <= 100 us): {}",
         calls.1,

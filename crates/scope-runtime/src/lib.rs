@@ -5,8 +5,11 @@
 //! - [`transport`]: iceoryx2 `ipc_threadsafe` publish-subscribe channels for frames, grids and
 //!   images, with `repr(C)` headers, explicit sizing and an `AsyncFd` bridge into tokio;
 //!   [`wire`]: the runtime's own payload headers.
-//! - [`actors`]: Env, Perception, FrontierExtractor, PotentialEstimator, Policy, Validator.
-//! - [`driver`]: the episode driver (subtask state machine around the sans-IO agent).
+//! - [`actors`]: Env, Perception, FrontierExtractor, and the agent's PotentialEstimator,
+//!   GraphMemory, Policy and Validator, each owning one of `scope-agent`'s machines
+//!   ([`actors::agent`] starts those four and holds the step barrier).
+//! - [`driver`]: the episode driver (the subtask state machine: it sequences steps and
+//!   subtasks, the actors decide).
 //! - [`scheduler`]: runs a queue of episodes, serially or concurrently, with supervision.
 //! - [`health`]: the run's VLM health guard (a failing endpoint stops the run as failed).
 //! - [`run_config`]: one run's configuration, resolved for `scope eval` and the daemon alike,

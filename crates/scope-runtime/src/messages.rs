@@ -149,8 +149,9 @@ pub struct NewSubtask {
     pub task: Task,
 }
 
-/// A step begins (to graph memory): a visit at the agent's position, and the step's frontiers
-/// with their floor positions `(x, z)` (metres, habitat frame).
+/// A step begins (to graph memory, from the estimator before anything else of its phase): a
+/// visit at the agent's position, and the step's frontiers with their floor positions `(x, z)`
+/// (metres, habitat frame).
 #[derive(Debug, actix::Message)]
 #[rtype(result = "()")]
 pub struct GraphBegin {
@@ -187,8 +188,9 @@ pub struct GraphView {
 }
 
 /// Start a step's estimate phase (to the potential estimator): `frontiers` with their
-/// snapshots, and the camera pose to render each one without a snapshot from. Replied to when
-/// the phase is settled — every estimate handed to graph memory and its phase closed — with the
+/// snapshots, and the camera pose to render each one without a snapshot from. The estimator
+/// opens the step at graph memory ([`GraphBegin`]) before anything else. Replied to when the
+/// phase is settled — every estimate handed to graph memory and its phase closed — with the
 /// phase's calls.
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<Vec<CallRecord>, ActorError>")]
@@ -197,8 +199,10 @@ pub struct EstimateStep {
     pub parent: tracing::Span,
     /// The step.
     pub step: u32,
-    /// The step's frontiers and their snapshots, if rendered.
-    pub frontiers: Vec<(FrontierId, Option<Arc<Image>>)>,
+    /// The agent's floor position `(x, z)` (metres, habitat frame), for graph memory's visit.
+    pub agent_xz: [f32; 2],
+    /// The step's frontiers, their floor positions `(x, z)` and snapshots, if rendered.
+    pub frontiers: Vec<(FrontierId, [f32; 2], Option<Arc<Image>>)>,
     /// Camera poses `world_from_camera` for the frontiers without a snapshot.
     pub render_poses: Vec<(FrontierId, Pose)>,
 }
@@ -218,8 +222,9 @@ pub struct FrontierRendered {
     pub detected: Vec<DetectedClass>,
 }
 
-/// Start a step's decision (to the policy). Replied to with the step's report and the calls
-/// of its decision chain (the validator's included) once it is decided.
+/// Start a step's decision (to the policy, which first opens the step at the validator:
+/// [`ValidatorBegin`]). Replied to with the step's report and the calls of its decision chain
+/// (the validator's included) once it is decided.
 #[derive(Debug, actix::Message)]
 #[rtype(result = "Result<PolicyReport, ActorError>")]
 pub struct PolicyStart {
@@ -245,15 +250,19 @@ pub struct PolicyReport {
     pub calls: Vec<CallRecord>,
 }
 
-/// The step's estimate phase is closed (to the policy): it asks graph memory for its values.
+/// The step's estimate phase is closed (to the policy, from graph memory once it applied the
+/// step's estimates), with the values the policy shows next to the step's frontiers.
 #[derive(Debug, actix::Message)]
 #[rtype(result = "()")]
 pub struct EstimatesClosed {
     /// The step.
     pub step: u32,
+    /// The value of each of the step's frontiers (none without potentials).
+    pub values: BTreeMap<FrontierId, Option<f32>>,
 }
 
-/// A step begins (to the validator): rejection counts and notes start over.
+/// A step begins (to the validator, from the policy before its first choice): rejection counts
+/// and notes start over.
 #[derive(Debug, actix::Message)]
 #[rtype(result = "()")]
 pub struct ValidatorBegin {
@@ -261,7 +270,7 @@ pub struct ValidatorBegin {
     pub step: u32,
 }
 
-// ---- estimator → graph memory; policy → graph memory / validator ----------------------------
+// ---- estimator → graph memory → policy → validator ------------------------------------------
 
 /// One estimate of the step (to graph memory, from the estimator, in any order).
 #[derive(Debug, actix::Message)]
@@ -276,22 +285,12 @@ pub struct GraphEstimate {
 }
 
 /// The step's estimate phase is over (to graph memory, from the estimator after its last
-/// estimate): the estimates are applied in ascending frontier-id order.
+/// estimate): the estimates are applied in ascending frontier-id order and the policy is sent
+/// its values ([`EstimatesClosed`]).
 #[derive(Debug, actix::Message)]
 #[rtype(result = "()")]
 pub struct GraphClose {
     /// The estimator's step span.
-    pub parent: tracing::Span,
-    /// The step.
-    pub step: u32,
-}
-
-/// The values the policy shows next to the step's frontiers (to graph memory, from the
-/// policy, after the phase is closed).
-#[derive(Debug, actix::Message)]
-#[rtype(result = "BTreeMap<FrontierId, Option<f32>>")]
-pub struct GraphValues {
-    /// The policy's step span.
     pub parent: tracing::Span,
     /// The step.
     pub step: u32,

@@ -206,6 +206,11 @@ impl Image {
         })
     }
 
+    /// [`Image::content_digest`] as 64 lower-case hex digits (how exchanges record images).
+    pub fn content_hex(&self) -> String {
+        hex(self.content_digest())
+    }
+
     /// This image's grounding record.
     pub fn grounding(&self) -> ImageGrounding {
         ImageGrounding {
@@ -426,16 +431,24 @@ pub struct VlmRequest {
     pub grounding: Grounding,
 }
 
+/// `bytes` as lower-case hex digits, two per byte.
+pub fn hex(bytes: &[u8]) -> String {
+    const DIGITS: &[u8; 16] = b"0123456789abcdef";
+    let mut out = String::with_capacity(bytes.len() * 2);
+    for b in bytes {
+        out.push(char::from(DIGITS[usize::from(b >> 4)]));
+        out.push(char::from(DIGITS[usize::from(b & 0xf)]));
+    }
+    out
+}
+
 /// SHA-256 identifying a request: kind, sampling, texts, image contents and grounding.
 #[derive(Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct RequestHash(pub [u8; 32]);
 
 impl fmt::Display for RequestHash {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        for b in &self.0 {
-            write!(f, "{b:02x}")?;
-        }
-        Ok(())
+        f.write_str(&hex(&self.0))
     }
 }
 
@@ -588,6 +601,15 @@ pub struct VlmResponse {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        /// The hex encoder writes what `{:02x}` writes.
+        #[test]
+        fn hex_matches_the_format_macro(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..64)) {
+            let want: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+            proptest::prop_assert_eq!(hex(&bytes), want);
+        }
+    }
 
     fn req(text: &str) -> VlmRequest {
         VlmRequest::text(CallKind::Potential, text)

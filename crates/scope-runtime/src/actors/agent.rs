@@ -9,8 +9,8 @@ use super::policy::PolicyActor;
 use super::validator::ValidatorActor;
 use super::vlm::VlmCaller;
 use crate::messages::{
-    CallRecord, DriverEvent, EstimateStep, EstimatesClosed, FrontierRendered, GraphBegin,
-    NewSubtask, PolicyStart, RenderFrontier, Stop, ValidatorBegin,
+    CallRecord, DriverEvent, EstimateStep, FrontierRendered, NewSubtask, PolicyStart,
+    RenderFrontier, Stop,
 };
 use crate::supervise::ActorError;
 use actix::prelude::*;
@@ -82,37 +82,36 @@ impl AgentActors {
             render,
             serial,
         } = setup;
-        let graph = {
-            let g = GraphMemoryActor::new(&method);
-            GraphMemoryActor::start_in_arbiter(&arbiter(0), move |_| g)
-        };
         let validator = {
             let v = ValidatorActor::new(&method, prompts.clone(), sampling.clone(), caller.clone());
             ValidatorActor::start_in_arbiter(&arbiter(3), move |_| v)
         };
-        let potential = {
-            let p = PotentialEstimator::new(
+        let policy = {
+            let p = PolicyActor::new(
                 &method,
                 prompts.clone(),
                 sampling.clone(),
                 caller.clone(),
-                graph.clone(),
-                render,
+                validator.clone(),
                 serial,
             );
-            PotentialEstimator::start_in_arbiter(&arbiter(1), move |_| p)
+            PolicyActor::start_in_arbiter(&arbiter(2), move |_| p)
         };
-        let policy = {
-            let p = PolicyActor::new(
+        let graph = {
+            let g = GraphMemoryActor::new(&method, policy.clone().recipient());
+            GraphMemoryActor::start_in_arbiter(&arbiter(0), move |_| g)
+        };
+        let potential = {
+            let p = PotentialEstimator::new(
                 &method,
                 prompts,
                 sampling,
                 caller,
                 graph.clone(),
-                validator.clone(),
+                render,
                 serial,
             );
-            PolicyActor::start_in_arbiter(&arbiter(2), move |_| p)
+            PotentialEstimator::start_in_arbiter(&arbiter(1), move |_| p)
         };
         Self {
             graph,
@@ -132,10 +131,11 @@ impl AgentActors {
         self.policy.do_send(NewSubtask { task: task.clone() });
     }
 
-    /// One step: opened at graph memory and the validator, the estimate phase and the decision
-    /// started, frontier snapshots from `inbox` forwarded to the estimator and the policy, the
-    /// policy told when the estimate phase is settled; returns the report and every call of
-    /// the step. `inbox` waits at most `event_timeout` for anything.
+    /// One step: the estimate phase and the decision started (they open the step at graph
+    /// memory and the validator), frontier snapshots from `inbox` forwarded to the estimator and the policy;
+    /// returns the report and every call of the step once both replied (the estimator's reply
+    /// comes first: the policy decides on values graph memory sends it when the estimator
+    /// closed the phase). `inbox` waits at most `event_timeout` for anything.
     ///
     /// # Errors
     /// An actor's failure or absence, a failure reported on `inbox`, or the timeout.
@@ -152,51 +152,46 @@ impl AgentActors {
             input,
             render_poses,
         } = req;
-        self.validator.do_send(ValidatorBegin { step });
-        self.graph
-            .send(GraphBegin {
-                parent: parent.clone(),
-                step,
-                agent_xz: input.agent_xz,
-                frontiers: input
-                    .frontiers
-                    .iter()
-                    .map(|f| (f.id, f.position_xz))
-                    .collect(),
-            })
-            .await
-            .map_err(gone("graph"))?;
-        let estimate = self.potential.send(EstimateStep {
-            parent: parent.clone(),
-            step,
-            frontiers: input
-                .frontiers
-                .iter()
-                .map(|f| (f.id, f.image.clone()))
-                .collect(),
-            render_poses,
-        });
+        // Two messages start the step (the estimator opens it at graph memory, the policy at
+        // the validator). The policy's goes first: graph memory sends the policy its values as
+        // soon as the estimator closes the phase, which may be at once (every estimate a cache
+        // hit), and the policy's mailbox must have the step's start before them.
+        let agent_xz = input.agent_xz;
+        let frontiers = input
+            .frontiers
+            .iter()
+            .map(|f| (f.id, f.position_xz, f.image.clone()))
+            .collect();
         let decision = self.policy.send(PolicyStart {
-            parent,
+            parent: parent.clone(),
             step,
             now_s,
             input,
             hold: self.serial,
         });
+        let estimate = self.potential.send(EstimateStep {
+            parent,
+            step,
+            agent_xz,
+            frontiers,
+            render_poses,
+        });
         tokio::pin!(estimate, decision);
         let mut calls: Vec<CallRecord> = Vec::new();
-        let mut estimating = true;
+        let (mut estimating, mut report) = (true, None);
         loop {
+            if !estimating && let Some(report) = report.take() {
+                return Ok((report, calls));
+            }
             tokio::select! {
                 r = &mut estimate, if estimating => {
                     calls.extend(r.map_err(gone("potential"))??);
                     estimating = false;
-                    self.policy.do_send(EstimatesClosed { step });
                 }
-                r = &mut decision => {
+                r = &mut decision, if report.is_none() => {
                     let r = r.map_err(gone("policy"))??;
                     calls.extend(r.calls);
-                    return Ok((r.report, calls));
+                    report = Some(r.report);
                 }
                 ev = tokio::time::timeout(event_timeout, inbox.recv()) => match ev {
                     Ok(Some(DriverEvent::FrontierImage { frontier, image, detected })) => {

@@ -1,5 +1,6 @@
 //! The PotentialEstimator actor: owns the episode's [`Estimator`] (potential calls and the
-//! estimate cache). For a step ([`EstimateStep`]) it asks the env actor for the snapshots of
+//! estimate cache). For a step ([`EstimateStep`]) it opens the step at graph memory, asks the
+//! env actor for the snapshots of
 //! frontiers that have none (the images come back through the frontier actor's stream, which
 //! the driver forwards as [`FrontierRendered`]), makes the potential calls — all in flight at
 //! once, or one at a time on the `serial` schedule — and hands each estimate to graph memory
@@ -8,12 +9,12 @@
 //!
 //! The machine stays in the actor: calls and renders run as futures beside the mailbox and
 //! come back as messages to the actor itself, which feeds them to the machine and sends what it
-//! produced next ([`PotentialEstimator::pump`]).
+//! produced next (`PotentialEstimator::pump`).
 
 use super::graph::GraphMemoryActor;
 use super::vlm::{VlmCaller, panicked};
 use crate::messages::{
-    CallRecord, EstimateStep, FrontierRendered, GraphClose, GraphEstimate, NewSubtask,
+    CallRecord, EstimateStep, FrontierRendered, GraphBegin, GraphClose, GraphEstimate, NewSubtask,
     RenderFrontier, Stop,
 };
 use crate::supervise::ActorError;
@@ -265,6 +266,13 @@ impl Handler<EstimateStep> for PotentialEstimator {
     fn handle(&mut self, msg: EstimateStep, ctx: &mut Context<Self>) -> Self::Result {
         let span = tracing::info_span!(parent: &msg.parent, "actor.potential", kind = "estimate_step",
             step = msg.step, frontiers = msg.frontiers.len());
+        // Graph memory hears of the step from this one sender, before its estimates.
+        self.graph.do_send(GraphBegin {
+            parent: msg.parent.clone(),
+            step: msg.step,
+            agent_xz: msg.agent_xz,
+            frontiers: msg.frontiers.iter().map(|(id, xz, _)| (*id, *xz)).collect(),
+        });
         let Some(est) = self.estimator.as_mut() else {
             return Box::pin(async {
                 Err(ActorError::Agent(
@@ -272,7 +280,12 @@ impl Handler<EstimateStep> for PotentialEstimator {
                 ))
             });
         };
-        if let Err(e) = span.in_scope(|| est.start_step(&msg.frontiers)) {
+        let images: Vec<_> = msg
+            .frontiers
+            .into_iter()
+            .map(|(id, _, image)| (id, image))
+            .collect();
+        if let Err(e) = span.in_scope(|| est.start_step(&images)) {
             return Box::pin(async move { Err(ActorError::Agent(e.to_string())) });
         }
         // A phase still open is abandoned (its driver has given up on that step).

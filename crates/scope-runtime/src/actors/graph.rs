@@ -1,37 +1,37 @@
 //! The GraphMemory actor: owns the episode's [`GraphMemory`] (the potential graph). The driver
 //! opens each step ([`GraphBegin`]); the potential estimator hands it each estimate as it is
 //! known ([`GraphEstimate`]) and closes the phase after its last one ([`GraphClose`]: the
-//! estimates are applied in ascending frontier-id order); the policy then asks for the values it
-//! shows ([`GraphValues`]); the driver reads values and the scalar layer for the live map and
-//! the decision records ([`ViewGraph`]). The estimator's estimates and its close come from one
-//! sender, so the mailbox keeps their order; the policy asks only after the driver learnt that
-//! the phase is settled, which the estimator says only after sending its close.
+//! estimates are applied in ascending frontier-id order), whereupon it sends the policy the
+//! values it shows ([`EstimatesClosed`]); the driver reads values and the scalar layer for the
+//! live map and the decision records ([`ViewGraph`]). The estimator's estimates and its close
+//! come from one sender, so the mailbox keeps their order.
 //!
 //! Every handler is a few microseconds of plain logic, run on the actor's arbiter in an
 //! `actor.graph` span under the step that caused it.
 
 use crate::messages::{
-    GraphBegin, GraphClose, GraphEstimate, GraphValues, GraphView, NewSubtask, Stop, ViewGraph,
+    EstimatesClosed, GraphBegin, GraphClose, GraphEstimate, GraphView, NewSubtask, Stop, ViewGraph,
 };
 use actix::prelude::*;
 use scope_agent::graph_memory::GraphMemory;
 use scope_core::config::MethodConfig;
-use scope_map::FrontierId;
-use std::collections::BTreeMap;
 
 /// The GraphMemory actor of one episode.
 #[derive(Debug)]
 pub struct GraphMemoryActor {
     cfg: MethodConfig,
     memory: Option<GraphMemory>,
+    policy: Recipient<EstimatesClosed>,
 }
 
 impl GraphMemoryActor {
-    /// An actor for the method `cfg`; its memory starts with the first [`NewSubtask`].
-    pub fn new(cfg: &MethodConfig) -> Self {
+    /// An actor for the method `cfg` that sends `policy` its values when a phase closes; its
+    /// memory starts with the first [`NewSubtask`].
+    pub fn new(cfg: &MethodConfig, policy: Recipient<EstimatesClosed>) -> Self {
         Self {
             cfg: cfg.clone(),
             memory: None,
+            policy,
         }
     }
 
@@ -85,19 +85,13 @@ impl Handler<GraphClose> for GraphMemoryActor {
         let _s = tracing::info_span!(parent: &msg.parent, "actor.graph", kind = "close",
             step = msg.step)
         .entered();
-        self.memory().handle_close();
-    }
-}
-
-impl Handler<GraphValues> for GraphMemoryActor {
-    type Result = MessageResult<GraphValues>;
-
-    fn handle(&mut self, msg: GraphValues, _ctx: &mut Context<Self>) -> Self::Result {
-        let _s = tracing::info_span!(parent: &msg.parent, "actor.graph", kind = "values",
-            step = msg.step)
-        .entered();
-        let values: BTreeMap<FrontierId, Option<f32>> = self.memory().values();
-        MessageResult(values)
+        let memory = self.memory();
+        memory.handle_close();
+        let values = memory.values();
+        self.policy.do_send(EstimatesClosed {
+            step: msg.step,
+            values,
+        });
     }
 }
 

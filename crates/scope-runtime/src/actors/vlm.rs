@@ -52,12 +52,7 @@ impl VlmCaller {
             .parts
             .iter()
             .filter_map(|p| match p {
-                scope_vlm::Part::Image(img) => Some(
-                    img.content_digest()
-                        .iter()
-                        .map(|b| format!("{b:02x}"))
-                        .collect(),
-                ),
+                scope_vlm::Part::Image(img) => Some(img.content_hex()),
                 scope_vlm::Part::Text(_) => None,
             })
             .collect();

@@ -1,7 +1,7 @@
 //! The episode driver: one per episode. It builds the episode's actor graph (channels on the
 //! process's iceoryx2 node, actors spread over the arbiters), runs the subtask state machine —
-//! observe, decide (the sans-IO [`Agent`] says what it needs; the driver dispatches renders and
-//! VLM calls to the actors, all at once or one at a time by schedule), move — checks success
+//! observe, decide (the agent's actors do: [`crate::actors::agent::AgentActors::decide`]; the
+//! driver hands them the step's inputs and records the calls), move — checks success
 //! against the ground truth, and records everything. It then stops the actors, which drops the
 //! episode's iceoryx2 ports.
 //!

@@ -130,7 +130,8 @@ pub(super) fn start_actors(
             render: env.clone().recipient(),
             serial: cfg.runtime.schedule == Schedule::Serial,
         },
-        |k| arb(3 + k),
+        // The four share one arbiter: their messages to each other stay on one thread.
+        |_| arb(3),
     );
     let actors = Actors {
         env,
