@@ -231,14 +231,7 @@ async fn in_driver_steps(
                     panic!("the step bench renders nothing")
                 };
                 // What the driver recorded of every call it made: the images' content hashes.
-                let hashes: Vec<String> = request
-                    .parts
-                    .iter()
-                    .filter_map(|p| match p {
-                        scope_vlm::Part::Image(img) => Some(img.content_hex()),
-                        scope_vlm::Part::Text(_) => None,
-                    })
-                    .collect();
+                let hashes = request.image_hashes();
                 black_box(hashes);
                 inflight.push(async move {
                     let r = gateway.call(&request).await;

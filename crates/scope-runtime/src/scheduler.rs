@@ -257,17 +257,10 @@ pub async fn run_in_system(
             arbiters: Arc::new(arbiters.iter().map(actix::Arbiter::handle).collect()),
             seed: plan.seed,
             progress: guard.clone(),
-            starting: None,
         };
         let parallel = match cfg.runtime.schedule {
             Schedule::Serial => 1,
             Schedule::Concurrent => cfg.runtime.parallel_episodes.max(1) as usize,
-        };
-        let starting = cfg.runtime.starting_episodes as usize;
-        let ctx = EpisodeContext {
-            starting: (starting > 0 && starting < parallel)
-                .then(|| Arc::new(tokio::sync::Semaphore::new(starting))),
-            ..ctx
         };
         let sem = Arc::new(tokio::sync::Semaphore::new(parallel));
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<EpisodeRecord>();

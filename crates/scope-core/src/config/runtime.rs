@@ -23,12 +23,6 @@ pub struct RuntimeConfig {
     pub parallel_episodes: u32,
     /// `"concurrent"` or `"serial"`.
     pub schedule: Schedule,
-    /// Most episodes of a run in their start-up at once: acquiring the world, starting the
-    /// actors and the first step's observation, up to its first VLM call (0 = no limit). Those
-    /// are all CPU and no waiting, so episodes that all start together would otherwise share
-    /// the cores and all reach their first call late; with a limit they start in queue order,
-    /// and each is latency-bound sooner.
-    pub starting_episodes: u32,
     /// actix arbiters (threads) the episodes' actors are spread over (0 = one per core, at
     /// least 2).
     pub arbiters: u32,
@@ -74,7 +68,6 @@ impl Default for RuntimeConfig {
         Self {
             parallel_episodes: 4,
             schedule: Schedule::Concurrent,
-            starting_episodes: 1,
             arbiters: 0,
             success_distance_m: 1.0,
             step_budget_min: 50,

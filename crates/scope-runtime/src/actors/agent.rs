@@ -178,9 +178,11 @@ impl AgentActors {
         });
         tokio::pin!(estimate, decision);
         let mut calls: Vec<CallRecord> = Vec::new();
-        let (mut estimating, mut report) = (true, None);
+        let (mut estimating, mut report): (bool, Option<StepReport>) = (true, None);
         loop {
-            if !estimating && let Some(report) = report.take() {
+            if !estimating && let Some(mut report) = report.take() {
+                // The policy counted its own calls; the step's are all of them.
+                report.vlm_calls = calls.len() as u32;
                 return Ok((report, calls));
             }
             tokio::select! {

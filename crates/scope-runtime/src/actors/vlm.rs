@@ -48,14 +48,7 @@ impl VlmCaller {
         let fault = self.fault.clone();
         let progress = self.progress.clone();
         let kind = request.kind;
-        let image_hashes: Vec<String> = request
-            .parts
-            .iter()
-            .filter_map(|p| match p {
-                scope_vlm::Part::Image(img) => Some(img.content_hex()),
-                scope_vlm::Part::Text(_) => None,
-            })
-            .collect();
+        let image_hashes = request.image_hashes();
         let span = match actor {
             "potential" => {
                 tracing::info_span!(parent: parent, "actor.potential", kind = kind.as_str(), step)

@@ -106,9 +106,6 @@ pub struct EpisodeContext {
     pub seed: u64,
     /// Progress sink.
     pub progress: Arc<dyn Progress>,
-    /// Turns for an episode's start-up (`runtime.starting_episodes`; `None`: no limit): held
-    /// from acquiring the world until the first VLM call goes out.
-    pub starting: Option<Arc<tokio::sync::Semaphore>>,
 }
 
 /// Runs one episode to its end and returns its record; an actor failure or panic ends the
@@ -137,11 +134,6 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
         exchanges: Vec::new(),
     };
     let span = tracing::info_span!("episode", index = spec.index, id = %spec.id);
-    // A closed semaphore (never closed here) would only mean no turn is needed.
-    let start_turn = match &ctx.starting {
-        Some(s) => s.clone().acquire_owned().await.ok(),
-        None => None,
-    };
     let world = match acquire_world(&mut spec).instrument(span.clone()).await {
         Ok(w) => w,
         Err(e) => {
@@ -154,10 +146,7 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
     let mut world_healthy = true;
     let setup = std::time::Instant::now();
     match start_actors(&spec, &world, &ctx, &fault) {
-        Err(e) => {
-            drop(start_turn);
-            record.status = EpisodeStatus::Failed(e.to_string());
-        }
+        Err(e) => record.status = EpisodeStatus::Failed(e.to_string()),
         Ok((actors, inbox)) => {
             tracing::debug!(
                 episode = spec.index,
@@ -179,7 +168,6 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
                 exchanges: Vec::new(),
                 usage: VlmUsage::default(),
                 area_m2: world.navigable_area_m2(),
-                start_turn,
             };
             let result = d.run(&mut record).instrument(span).await;
             record.map_bytes = d.map_bytes;
@@ -254,9 +242,6 @@ struct Driver<'a> {
     usage: VlmUsage,
     /// Navigable floor area of the episode's world (m²), for GOAT step budgets.
     area_m2: f32,
-    /// The episode's start-up turn ([`EpisodeContext::starting`]), given back when its first
-    /// VLM call goes out (or when the driver ends without one).
-    start_turn: Option<tokio::sync::OwnedSemaphorePermit>,
 }
 
 impl Driver<'_> {

@@ -54,8 +54,6 @@ impl Driver<'_> {
                 (f.id, pose)
             })
             .collect();
-        // From here the episode mostly waits for its calls: the next episode may start.
-        drop(self.start_turn.take());
         let (report, calls) = self
             .actors
             .agent
