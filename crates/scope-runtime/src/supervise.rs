@@ -110,6 +110,14 @@ pub fn guarded<T>(actor: &'static str, f: impl FnOnce() -> T) -> Result<T, Actor
     })
 }
 
+/// Maps a closed mailbox of `actor` to [`ActorError::Gone`] (for `send(..).await.map_err`).
+pub fn gone(actor: &'static str) -> impl FnOnce(actix::MailboxError) -> ActorError {
+    move |e| ActorError::Gone {
+        actor,
+        message: e.to_string(),
+    }
+}
+
 /// The injected fault of one episode (see `runtime.fault`).
 #[derive(Clone, Debug, Default)]
 pub struct FaultPlan {

@@ -12,7 +12,7 @@ use crate::messages::{
     CallRecord, DriverEvent, EstimateStep, FrontierRendered, NewSubtask, PolicyStart,
     RenderFrontier, Stop,
 };
-use crate::supervise::ActorError;
+use crate::supervise::{ActorError, gone};
 use actix::prelude::*;
 use scope_agent::step::{StepInput, StepReport, Task};
 use scope_core::Pose;
@@ -226,12 +226,5 @@ impl AgentActors {
         self.potential.do_send(Stop);
         self.policy.do_send(Stop);
         self.validator.do_send(Stop);
-    }
-}
-
-fn gone(actor: &'static str) -> impl FnOnce(MailboxError) -> ActorError {
-    move |e| ActorError::Gone {
-        actor,
-        message: e.to_string(),
     }
 }

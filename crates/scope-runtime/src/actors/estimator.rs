@@ -83,7 +83,6 @@ struct RenderFailed {
 impl PotentialEstimator {
     /// An estimator for the method `cfg` calling through `caller`, rendering through `render`
     /// (the env actor), feeding `graph`; `serial` makes one call or render at a time.
-    #[allow(clippy::too_many_arguments)] // the actor's whole wiring, named at its one caller
     pub fn new(
         cfg: &MethodConfig,
         prompts: Arc<PromptSet>,

@@ -2,11 +2,10 @@
 //! and frontiers, and graph memory's view of the step (decision records, the live map handed
 //! to the progress sink).
 
-use super::setup::gone;
 use super::{Driver, ProgressEvent};
 use crate::messages::{DriverEvent, FrontierInfo, Observe, ViewGraph};
 use crate::spec::{SubtaskGoal, SubtaskSpec};
-use crate::supervise::ActorError;
+use crate::supervise::{ActorError, gone};
 use scope_agent::policy::MemorySnapshot;
 use scope_core::frame::AgentState;
 use scope_core::{PinholeIntrinsics, Point3};

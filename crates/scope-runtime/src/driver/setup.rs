@@ -44,13 +44,6 @@ fn transport_err(e: impl std::fmt::Display) -> ActorError {
     }
 }
 
-pub(super) fn gone(actor: &'static str) -> impl FnOnce(MailboxError) -> ActorError {
-    move |e| ActorError::Gone {
-        actor,
-        message: e.to_string(),
-    }
-}
-
 /// A stable 64-bit hash of an episode id (FNV-1a), for per-episode seeds.
 fn id_hash(s: &str) -> u64 {
     s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {

@@ -4,11 +4,10 @@
 use super::Driver;
 use super::ProgressEvent;
 use super::record::decision_row;
-use super::setup::gone;
 use crate::messages::{Geodesic, Hop, Move, Moved, PlanHop, PlanTarget, RenderGoal};
 use crate::record::{SubtaskEnd, SubtaskRecord, VlmUsage};
 use crate::spec::{GoalKindTag, SubtaskGoal, SubtaskSpec};
-use crate::supervise::{ActorError, guarded};
+use crate::supervise::{ActorError, gone, guarded};
 use scope_agent::step::{EndReason, EqaTask, StepOutcome, Task};
 use scope_core::frame::yaw_towards;
 use scope_core::{InstanceId, Point3};
