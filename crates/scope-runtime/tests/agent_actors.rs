@@ -153,18 +153,20 @@ async fn in_driver(cfg: &ScopeConfig, gateway: &Gateway) -> (StepReport, Vec<(Ca
     }
 }
 
-/// One step through the actors with `fault` and `serial`; returns the result, the calls' peak
-/// in flight and the frontiers the env was asked to render.
-fn through_actors(
-    cfg: &ScopeConfig,
-    serial: bool,
-    fault: FaultPlan,
-) -> (
-    Result<(StepReport, Vec<CallRecord>), ActorError>,
-    i64,
-    Vec<FrontierId>,
-    (StepReport, Vec<(CallId, String)>),
-) {
+/// What one step through the actors gave.
+struct Outcome {
+    /// The step's result.
+    result: Result<(StepReport, Vec<CallRecord>), ActorError>,
+    /// The most calls in flight at once.
+    peak: i64,
+    /// The frontiers the env was asked to render.
+    asked: Vec<FrontierId>,
+    /// The in-driver agent's report and calls for the same step.
+    reference: (StepReport, Vec<(CallId, String)>),
+}
+
+/// One step through the actors with `fault` and `serial`.
+fn through_actors(cfg: &ScopeConfig, serial: bool, fault: FaultPlan) -> Outcome {
     let system = System::new();
     system.block_on(async {
         let gateway = Arc::new(Gateway::from_config(&cfg.vlm).unwrap());
@@ -214,7 +216,12 @@ fn through_actors(
         arbiter.stop();
         let peak = inflight.peak.load(Ordering::SeqCst);
         let asked = asked.lock().unwrap().clone();
-        (out, peak, asked, reference)
+        Outcome {
+            result: out,
+            peak,
+            asked,
+            reference,
+        }
     })
 }
 
@@ -222,9 +229,13 @@ fn through_actors(
 fn a_step_through_the_actors_matches_the_in_driver_agent_under_either_schedule() {
     let cfg = cfg();
     for serial in [false, true] {
-        let (out, peak, asked, (want, want_calls)) =
-            through_actors(&cfg, serial, FaultPlan::default());
-        let (report, mut calls) = out.unwrap();
+        let Outcome {
+            result,
+            peak,
+            asked,
+            reference: (want, want_calls),
+        } = through_actors(&cfg, serial, FaultPlan::default());
+        let (report, mut calls) = result.unwrap();
         assert_eq!(report, want, "serial = {serial}");
         calls.sort_by_key(|c| c.id);
         let got: Vec<(CallId, String)> = calls
@@ -266,8 +277,7 @@ fn a_panic_in_an_actors_call_fails_the_step_naming_the_actor() {
         cfg.runtime.fault.panic_actor = actor.into();
         cfg.runtime.fault.panic_step = 0;
         let fault = FaultPlan::for_episode(&cfg.runtime.fault, 0);
-        let (out, _, _, _) = through_actors(&cfg, false, fault);
-        match out {
+        match through_actors(&cfg, false, fault).result {
             Err(ActorError::Panicked { actor: a, message }) => {
                 assert_eq!(a, actor);
                 assert!(message.contains("injected fault"), "{message}");
