@@ -250,15 +250,13 @@ pub struct PolicyReport {
     pub calls: Vec<CallRecord>,
 }
 
-/// The step's estimate phase is closed (to the policy, from graph memory once it applied the
-/// step's estimates), with the values the policy shows next to the step's frontiers.
+/// The step's estimate phase is closed (to the policy, from the estimator right after it sent
+/// graph memory its close): the policy may ask graph memory for its values ([`GraphValues`]).
 #[derive(Debug, actix::Message)]
 #[rtype(result = "()")]
 pub struct EstimatesClosed {
     /// The step.
     pub step: u32,
-    /// The value of each of the step's frontiers (none without potentials).
-    pub values: BTreeMap<FrontierId, Option<f32>>,
 }
 
 /// A step begins (to the validator, from the policy before its first choice): rejection counts
@@ -285,12 +283,22 @@ pub struct GraphEstimate {
 }
 
 /// The step's estimate phase is over (to graph memory, from the estimator after its last
-/// estimate): the estimates are applied in ascending frontier-id order and the policy is sent
-/// its values ([`EstimatesClosed`]).
+/// estimate): the estimates are applied in ascending frontier-id order.
 #[derive(Debug, actix::Message)]
 #[rtype(result = "()")]
 pub struct GraphClose {
     /// The estimator's step span.
+    pub parent: tracing::Span,
+    /// The step.
+    pub step: u32,
+}
+
+/// The values the policy shows next to the step's frontiers (to graph memory, from the policy
+/// once the phase is closed; none without potentials).
+#[derive(Debug, actix::Message)]
+#[rtype(result = "BTreeMap<FrontierId, Option<f32>>")]
+pub struct GraphValues {
+    /// The policy's step span.
     pub parent: tracing::Span,
     /// The step.
     pub step: u32,

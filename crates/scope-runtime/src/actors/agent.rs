@@ -86,20 +86,21 @@ impl AgentActors {
             let v = ValidatorActor::new(&method, prompts.clone(), sampling.clone(), caller.clone());
             ValidatorActor::start_in_arbiter(&arbiter(3), move |_| v)
         };
+        let graph = {
+            let g = GraphMemoryActor::new(&method);
+            GraphMemoryActor::start_in_arbiter(&arbiter(0), move |_| g)
+        };
         let policy = {
             let p = PolicyActor::new(
                 &method,
                 prompts.clone(),
                 sampling.clone(),
                 caller.clone(),
+                graph.clone(),
                 validator.clone(),
                 serial,
             );
             PolicyActor::start_in_arbiter(&arbiter(2), move |_| p)
-        };
-        let graph = {
-            let g = GraphMemoryActor::new(&method, policy.clone().recipient());
-            GraphMemoryActor::start_in_arbiter(&arbiter(0), move |_| g)
         };
         let potential = {
             let p = PotentialEstimator::new(
@@ -108,6 +109,7 @@ impl AgentActors {
                 sampling,
                 caller,
                 graph.clone(),
+                policy.clone().recipient(),
                 render,
                 serial,
             );
@@ -134,8 +136,8 @@ impl AgentActors {
     /// One step: the estimate phase and the decision started (they open the step at graph
     /// memory and the validator), frontier snapshots from `inbox` forwarded to the estimator and the policy;
     /// returns the report and every call of the step once both replied (the estimator's reply
-    /// comes first: the policy decides on values graph memory sends it when the estimator
-    /// closed the phase). `inbox` waits at most `event_timeout` for anything.
+    /// comes first: the policy decides on graph memory's values, which it asks for when the
+    /// estimator has closed the phase). `inbox` waits at most `event_timeout` for anything.
     ///
     /// # Errors
     /// An actor's failure or absence, a failure reported on `inbox`, or the timeout.
@@ -153,9 +155,9 @@ impl AgentActors {
             render_poses,
         } = req;
         // Two messages start the step (the estimator opens it at graph memory, the policy at
-        // the validator). The policy's goes first: graph memory sends the policy its values as
-        // soon as the estimator closes the phase, which may be at once (every estimate a cache
-        // hit), and the policy's mailbox must have the step's start before them.
+        // the validator). The policy's goes first: the estimator tells the policy that the
+        // phase is closed as soon as it is, which may be at once (every estimate a cache hit),
+        // and the policy's mailbox must have the step's start before that.
         let agent_xz = input.agent_xz;
         let frontiers = input
             .frontiers

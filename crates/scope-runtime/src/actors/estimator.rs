@@ -14,8 +14,8 @@
 use super::graph::GraphMemoryActor;
 use super::vlm::{VlmCaller, panicked};
 use crate::messages::{
-    CallRecord, EstimateStep, FrontierRendered, GraphBegin, GraphClose, GraphEstimate, NewSubtask,
-    RenderFrontier, Stop,
+    CallRecord, EstimateStep, EstimatesClosed, FrontierRendered, GraphBegin, GraphClose,
+    GraphEstimate, NewSubtask, RenderFrontier, Stop,
 };
 use crate::supervise::ActorError;
 use actix::prelude::*;
@@ -58,6 +58,7 @@ pub struct PotentialEstimator {
     estimator: Option<Estimator>,
     caller: VlmCaller,
     graph: Addr<GraphMemoryActor>,
+    policy: Recipient<EstimatesClosed>,
     render: Recipient<RenderFrontier>,
     serial: bool,
     phase: Option<Phase>,
@@ -82,13 +83,16 @@ struct RenderFailed {
 
 impl PotentialEstimator {
     /// An estimator for the method `cfg` calling through `caller`, rendering through `render`
-    /// (the env actor), feeding `graph`; `serial` makes one call or render at a time.
+    /// (the env actor), feeding `graph` and telling `policy` when a phase is closed; `serial`
+    /// makes one call or render at a time.
+    #[allow(clippy::too_many_arguments)] // the actor's whole wiring, named at its one caller
     pub fn new(
         cfg: &MethodConfig,
         prompts: Arc<PromptSet>,
         sampling: Sampling,
         caller: VlmCaller,
         graph: Addr<GraphMemoryActor>,
+        policy: Recipient<EstimatesClosed>,
         render: Recipient<RenderFrontier>,
         serial: bool,
     ) -> Self {
@@ -99,6 +103,7 @@ impl PotentialEstimator {
             estimator: None,
             caller,
             graph,
+            policy,
             render,
             serial,
             phase: None,
@@ -180,14 +185,16 @@ impl PotentialEstimator {
         if !(est.is_settled() && ph.in_flight == 0) {
             return;
         }
-        // The close goes out after the last estimate, from this one sender: graph memory
-        // applies them all before it answers the policy's request for values.
+        // The close goes out after the last estimate, from this one sender, and the policy
+        // hears of it only then: graph memory applies them all before the policy's ask.
+        let step = ph.step;
         let close = GraphClose {
             parent: ph.parent.clone(),
-            step: ph.step,
+            step,
         };
         let calls = std::mem::take(&mut ph.calls);
         self.graph.do_send(close);
+        self.policy.do_send(EstimatesClosed { step });
         self.finish(Ok(calls));
     }
 

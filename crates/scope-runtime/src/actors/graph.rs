@@ -1,16 +1,17 @@
 //! The GraphMemory actor: owns the episode's [`GraphMemory`] (the potential graph). The driver
 //! opens each step ([`GraphBegin`]); the potential estimator hands it each estimate as it is
 //! known ([`GraphEstimate`]) and closes the phase after its last one ([`GraphClose`]: the
-//! estimates are applied in ascending frontier-id order), whereupon it sends the policy the
-//! values it shows ([`EstimatesClosed`]); the driver reads values and the scalar layer for the
-//! live map and the decision records ([`ViewGraph`]). The estimator's estimates and its close
-//! come from one sender, so the mailbox keeps their order.
+//! estimates are applied in ascending frontier-id order); the policy then asks for the values it
+//! shows ([`GraphValues`]); the driver reads values and the scalar layer for the live map and
+//! the decision records ([`ViewGraph`]). The estimator's estimates and its close come from one
+//! sender, so the mailbox keeps their order, and the estimator tells the policy that the phase
+//! is closed only after sending its close, so the policy's ask comes after it.
 //!
 //! Every handler is a few microseconds of plain logic, run on the actor's arbiter in an
 //! `actor.graph` span under the step that caused it.
 
 use crate::messages::{
-    EstimatesClosed, GraphBegin, GraphClose, GraphEstimate, GraphView, NewSubtask, Stop, ViewGraph,
+    GraphBegin, GraphClose, GraphEstimate, GraphValues, GraphView, NewSubtask, Stop, ViewGraph,
 };
 use actix::prelude::*;
 use scope_agent::graph_memory::GraphMemory;
@@ -21,17 +22,14 @@ use scope_core::config::MethodConfig;
 pub struct GraphMemoryActor {
     cfg: MethodConfig,
     memory: Option<GraphMemory>,
-    policy: Recipient<EstimatesClosed>,
 }
 
 impl GraphMemoryActor {
-    /// An actor for the method `cfg` that sends `policy` its values when a phase closes; its
-    /// memory starts with the first [`NewSubtask`].
-    pub fn new(cfg: &MethodConfig, policy: Recipient<EstimatesClosed>) -> Self {
+    /// An actor for the method `cfg`; its memory starts with the first [`NewSubtask`].
+    pub fn new(cfg: &MethodConfig) -> Self {
         Self {
             cfg: cfg.clone(),
             memory: None,
-            policy,
         }
     }
 
@@ -85,13 +83,18 @@ impl Handler<GraphClose> for GraphMemoryActor {
         let _s = tracing::info_span!(parent: &msg.parent, "actor.graph", kind = "close",
             step = msg.step)
         .entered();
-        let memory = self.memory();
-        memory.handle_close();
-        let values = memory.values();
-        self.policy.do_send(EstimatesClosed {
-            step: msg.step,
-            values,
-        });
+        self.memory().handle_close();
+    }
+}
+
+impl Handler<GraphValues> for GraphMemoryActor {
+    type Result = MessageResult<GraphValues>;
+
+    fn handle(&mut self, msg: GraphValues, _ctx: &mut Context<Self>) -> Self::Result {
+        let _s = tracing::info_span!(parent: &msg.parent, "actor.graph", kind = "values",
+            step = msg.step)
+        .entered();
+        MessageResult(self.memory().values())
     }
 }
 

@@ -11,16 +11,17 @@
 //!   is known.
 //! - [`graph::GraphMemoryActor`] — owns the potential graph (`scope_agent::graph_memory`).
 //! - [`policy::PolicyActor`] — owns the policy (`scope_agent::policy::Policy`): prefilter,
-//!   decision, attempts; shows the values graph memory sends it.
+//!   decision, attempts; asks graph memory for the values it shows.
 //! - [`validator::ValidatorActor`] — owns the validator (`scope_agent::validator::Validator`).
 //!
-//! The step barrier: the driver starts the estimator's phase and the policy's decision and
+//! The step barrier: the driver starts the policy's decision and the estimator's phase and
 //! forwards frontier snapshots to both. The estimator opens the step at graph memory, hands it
 //! each estimate and closes the phase after its last one (one sender, so the mailbox keeps the
-//! order); the policy likewise opens the step at the validator before its first choice; graph memory applies the estimates in ascending frontier-id order and
-//! sends the policy its values, and only then does the policy decide. So the values a decision
-//! sees do not depend on which call returned first. The four share one arbiter, so none of
-//! these messages crosses a thread; only the driver's start and the replies do.
+//! order; graph memory applies the estimates in ascending frontier-id order), and only then
+//! tells the policy, which asks graph memory for its values and decides; the policy likewise
+//! opens the step at the validator before its first choice. So the values a decision sees do
+//! not depend on which call returned first. The four share one arbiter, so none of these
+//! messages crosses a thread; only the driver's two starts and the replies do.
 //!
 //! Tracing: every handler runs in an `actor.<name>` info span (field `kind` = the message) whose
 //! parent is the driver's span carried in the message ([`crate::messages`]), so the trace reads

@@ -1,27 +1,30 @@
 //! The Policy actor: owns the episode's [`Policy`] (prefilter, decision prompt, parsing,
 //! attempts). For a step ([`PolicyStart`]) it sends the class prefilter at once (or, on the
-//! `serial` schedule, once the estimate phase is over); when graph memory has applied the
-//! step's estimates it sends the values the policy shows ([`EstimatesClosed`]); the policy then
-//! makes the decision call, hands snapshot choices to the validator actor ([`ValidateChoice`])
+//! `serial` schedule, once the estimate phase is over); when the estimator says the phase is
+//! closed ([`EstimatesClosed`]) it asks graph memory for the values it shows ([`GraphValues`]),
+//! then makes the decision call, hands snapshot choices to the validator actor ([`ValidateChoice`])
 //! and re-decides on a rejection, and replies with the step's report and every call of its
 //! decision chain.
 //!
-//! As in the estimator, the machine stays in the actor; calls and the validator's replies come
-//! back as messages to the actor itself (`PolicyActor::pump`).
+//! As in the estimator, the machine stays in the actor; calls, graph memory's values and the
+//! validator's replies come back as messages to the actor itself (`PolicyActor::pump`).
 
+use super::graph::GraphMemoryActor;
 use super::validator::ValidatorActor;
 use super::vlm::{VlmCaller, panicked};
 use crate::messages::{
-    CallRecord, EstimatesClosed, FrontierRendered, NewSubtask, PolicyReport, PolicyStart, Stop,
-    ValidateChoice, ValidatorBegin,
+    CallRecord, EstimatesClosed, FrontierRendered, GraphValues, NewSubtask, PolicyReport,
+    PolicyStart, Stop, ValidateChoice, ValidatorBegin,
 };
 use crate::supervise::ActorError;
 use actix::prelude::*;
 use scope_agent::policy::{Policy, PolicyNeed};
 use scope_agent::validator::ValidatorReply;
 use scope_core::config::MethodConfig;
+use scope_map::FrontierId;
 use scope_vlm::Sampling;
 use scope_vlm::prompt::PromptSet;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use tokio::sync::oneshot;
 
@@ -49,11 +52,12 @@ pub struct PolicyActor {
     sampling: Sampling,
     policy: Option<Policy>,
     caller: VlmCaller,
+    graph: Addr<GraphMemoryActor>,
     validator: Addr<ValidatorActor>,
     serial: bool,
     phase: Option<Phase>,
-    /// Values for a step the policy has not started yet (kept for its start; the driver sends
-    /// the start first, so this only guards the order).
+    /// The close of a step the policy has not started yet (kept for its start; the driver
+    /// sends the start first, so this only guards the order).
     early: Option<EstimatesClosed>,
 }
 
@@ -65,6 +69,14 @@ struct Answered {
     record: CallRecord,
 }
 
+/// Graph memory's values arrived (to the actor itself).
+#[derive(Message)]
+#[rtype(result = "()")]
+struct Values {
+    step: u32,
+    values: Result<BTreeMap<FrontierId, Option<f32>>, ActorError>,
+}
+
 /// The validator replied (to the actor itself).
 #[derive(Message)]
 #[rtype(result = "()")]
@@ -74,13 +86,14 @@ struct Verdict {
 }
 
 impl PolicyActor {
-    /// A policy for the method `cfg` calling through `caller` and validating through
-    /// `validator`; `serial` makes one call at a time.
+    /// A policy for the method `cfg` calling through `caller`, reading its values from
+    /// `graph` and validating through `validator`; `serial` makes one call at a time.
     pub fn new(
         cfg: &MethodConfig,
         prompts: Arc<PromptSet>,
         sampling: Sampling,
         caller: VlmCaller,
+        graph: Addr<GraphMemoryActor>,
         validator: Addr<ValidatorActor>,
         serial: bool,
     ) -> Self {
@@ -90,6 +103,7 @@ impl PolicyActor {
             sampling,
             policy: None,
             caller,
+            graph,
             validator,
             serial,
             phase: None,
@@ -168,6 +182,24 @@ impl PolicyActor {
         let id = msg.record.id;
         ph.calls.push(msg.record);
         let handled = self.policy.as_mut().map(|p| p.handle_vlm(now_s, id, text));
+        if let Some(Err(e)) = handled {
+            self.finish(Err(ActorError::Agent(e.to_string())));
+            return;
+        }
+        self.pump(ctx);
+    }
+
+    fn values(&mut self, msg: Values, ctx: &mut Context<Self>) {
+        if self.phase_of(msg.step).is_none() {
+            return;
+        }
+        let handled = match msg.values {
+            Ok(v) => self.policy.as_mut().map(|p| p.handle_values(v)),
+            Err(e) => {
+                self.finish(Err(e));
+                return;
+            }
+        };
         if let Some(Err(e)) = handled {
             self.finish(Err(ActorError::Agent(e.to_string())));
             return;
@@ -286,22 +318,28 @@ impl Handler<EstimatesClosed> for PolicyActor {
     type Result = ();
 
     fn handle(&mut self, msg: EstimatesClosed, ctx: &mut Context<Self>) {
-        let Some(ph) = self.phase_of(msg.step) else {
-            if self.phase.as_ref().is_none_or(|p| p.step < msg.step) {
+        let step = msg.step;
+        let Some(ph) = self.phase_of(step) else {
+            if self.phase.as_ref().is_none_or(|p| p.step < step) {
                 self.early = Some(msg);
             }
             return;
         };
         // Serial: the prefilter may go now that the estimate phase is over.
         ph.held = false;
-        let _s = tracing::info_span!(parent: &ph.parent, "actor.policy", kind = "values",
-            step = msg.step)
-        .entered();
-        let handled = self.policy.as_mut().map(|p| p.handle_values(msg.values));
-        if let Some(Err(e)) = handled {
-            self.finish(Err(ActorError::Agent(e.to_string())));
-            return;
-        }
+        let parent = ph.parent.clone();
+        let _s =
+            tracing::info_span!(parent: &parent, "actor.policy", kind = "values", step).entered();
+        let asked = self.graph.send(GraphValues { parent, step });
+        ctx.spawn(
+            actix::fut::wrap_future::<_, Self>(asked).map(move |r, act, ctx| {
+                let values = r.map_err(|e| ActorError::Gone {
+                    actor: "graph",
+                    message: e.to_string(),
+                });
+                act.values(Values { step, values }, ctx);
+            }),
+        );
         self.pump(ctx);
     }
 }
