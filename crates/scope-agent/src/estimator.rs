@@ -236,7 +236,7 @@ impl Estimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use scope_vlm::ImageId;
+    use crate::fixtures::img;
 
     const POT: &str = "Semantic richness: High\nExplorability: Medium\nGoal relevance: High\nScore: 4.5\nReason: bedroom.";
 
@@ -247,10 +247,6 @@ mod tests {
             Sampling::default(),
             &Task::Goat(Goal::object("bed")),
         )
-    }
-
-    fn img(id: u64) -> Arc<Image> {
-        Arc::new(Image::reference(ImageId(id)))
     }
 
     #[test]

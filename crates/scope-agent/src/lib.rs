@@ -52,6 +52,9 @@
 //! microseconds.
 #![warn(missing_docs)]
 
+#[cfg(test)]
+mod fixtures;
+
 pub mod estimator;
 pub mod graph;
 pub mod graph_memory;

@@ -1,47 +1,15 @@
 //! Unit tests of the step state machine.
 
 use super::*;
-use crate::policy::{FrontierInput, MemoryObjectView, MemorySnapshot};
+use crate::fixtures::{img, step_input};
 use scope_core::InstanceId;
 use scope_core::config::{ExplorationKind, PrefilterFallback};
+use scope_vlm::VlmRequest;
 use scope_vlm::parse::Verdict;
 use scope_vlm::prompt::Goal;
-use scope_vlm::{ImageId, VlmRequest};
-
-fn img(id: u64) -> Arc<Image> {
-    Arc::new(Image::reference(ImageId(id)))
-}
 
 fn input(n_frontiers: u32, images: bool) -> StepInput {
-    StepInput {
-        agent_xz: [0.0, 0.0],
-        agent_yaw_rad: 0.0,
-        forward: Some(img(1)),
-        snapshots: vec![MemorySnapshot {
-            view_point_xz: [0.0, 0.0],
-            image: img(10),
-            objects: vec![
-                MemoryObjectView {
-                    instance: InstanceId(7),
-                    class: "bed".into(),
-                    crop: Some(img(11)),
-                },
-                MemoryObjectView {
-                    instance: InstanceId(8),
-                    class: "lamp".into(),
-                    crop: None,
-                },
-            ],
-        }],
-        frontiers: (0..n_frontiers)
-            .map(|i| FrontierInput {
-                id: FrontierId(i),
-                position_xz: [i as f32 * 4.0 + 2.0, -2.0],
-                image: images.then(|| img(100 + u64::from(i))),
-                detected: Vec::new(),
-            })
-            .collect(),
-    }
+    step_input(n_frontiers, images)
 }
 
 /// Runs a step, answering each call from `script(kind, n-th call of that kind)`.

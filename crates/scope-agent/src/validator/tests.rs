@@ -1,6 +1,7 @@
 //! Unit tests of the validator.
 
 use super::*;
+use crate::fixtures::img;
 use crate::policy::MemoryObjectView;
 use crate::step::EqaTask;
 use scope_vlm::{CallKind, ImageId, Part};
@@ -98,10 +99,6 @@ fn unclear_verdict_is_a_setting() {
 
 const REJECT: &str = "REJECT\nReason: not a bed.";
 const CONFIRM: &str = "CONFIRM\nReason: a bed.";
-
-fn img(id: u64) -> Arc<Image> {
-    Arc::new(Image::reference(ImageId(id)))
-}
 
 /// A snapshot with a bed (7) and a dining table (9).
 fn snapshot() -> MemorySnapshot {

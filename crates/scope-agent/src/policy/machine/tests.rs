@@ -1,7 +1,7 @@
 //! Unit tests of the policy machine.
 
 use super::*;
-use crate::policy::{MemoryObjectView, MemorySnapshot};
+use crate::fixtures::step_input;
 use crate::step::EqaTask;
 use scope_core::InstanceId;
 use scope_vlm::ImageId;
@@ -11,41 +11,9 @@ const BED: &str = "Snapshot 0, Object 0\nConfidence: 80\nReason: a bed.";
 const LAMP: &str = "Snapshot 0, Object 1\nConfidence: 40\nReason: lamp";
 const BAD: &str = "I would go to Frontier 9.";
 
-fn img(id: u64) -> Arc<Image> {
-    Arc::new(Image::reference(ImageId(id)))
-}
-
 /// One snapshot (bed 7, lamp 8) and `n` frontiers with images.
 fn input(n: u32) -> StepInput {
-    StepInput {
-        agent_xz: [0.0, 0.0],
-        agent_yaw_rad: 0.0,
-        forward: Some(img(1)),
-        snapshots: vec![MemorySnapshot {
-            view_point_xz: [0.0, 0.0],
-            image: img(10),
-            objects: vec![
-                MemoryObjectView {
-                    instance: InstanceId(7),
-                    class: "bed".into(),
-                    crop: Some(img(11)),
-                },
-                MemoryObjectView {
-                    instance: InstanceId(8),
-                    class: "lamp".into(),
-                    crop: None,
-                },
-            ],
-        }],
-        frontiers: (0..n)
-            .map(|i| FrontierInput {
-                id: FrontierId(i),
-                position_xz: [i as f32 * 4.0 + 2.0, -2.0],
-                image: Some(img(100 + u64::from(i))),
-                detected: Vec::new(),
-            })
-            .collect(),
-    }
+    step_input(n, true)
 }
 
 fn policy_for(cfg: &MethodConfig, task: Task) -> Policy {
