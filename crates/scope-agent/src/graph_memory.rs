@@ -11,7 +11,7 @@
 //! goal) only change its latest P.
 
 use crate::graph::{PotentialGraph, Potentials};
-use scope_core::config::{ExplorationKind, MethodConfig};
+use scope_core::config::MethodConfig;
 use scope_map::FrontierId;
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -53,7 +53,7 @@ impl GraphMemory {
     pub fn new(cfg: &MethodConfig) -> Self {
         Self {
             graph_on: cfg.graph.enabled,
-            potentials_on: cfg.potential.enabled && cfg.exploration == ExplorationKind::Vlm,
+            potentials_on: cfg.potential.enabled,
             reference_cache: cfg.potential.reference_cache,
             graph: PotentialGraph::new(
                 &cfg.graph,

@@ -91,5 +91,5 @@ impl RunRow {
 /// SHA-256 of a configuration's TOML text, lower-case hex (64 characters).
 pub fn config_hash(config_toml: &str) -> String {
     let digest = Sha256::digest(config_toml.as_bytes());
-    digest.iter().map(|b| format!("{b:02x}")).collect()
+    scope_vlm::request::hex(&digest)
 }

@@ -337,5 +337,5 @@ fn make_nonce() -> String {
     h.update(std::process::id().to_le_bytes());
     h.update(n.to_le_bytes());
     let d = h.finalize();
-    d[..8].iter().map(|b| format!("{b:02x}")).collect()
+    crate::request::hex(&d[..8])
 }
