@@ -410,7 +410,7 @@ fn main() {
         let bytes = e
             .encode(&Image::from_rgb(ImageId(9), 360, 360, img.rgb.clone()).unwrap())
             .unwrap()
-            .bytes;
+            .len();
         (s, bytes)
     };
     let (jpeg_s, jpeg_b) = enc(VlmImageFormat::Jpeg);

@@ -2,6 +2,10 @@
 //! publish a [`LiveMap`] (the agent's occupancy grid and frontiers as the FrontierExtractor saw
 //! them, the potential graph's exploration values, the trajectory, the agent and the goal) through
 //! [`crate::driver::ProgressEvent::Map`]. Only produced when `runtime.live_map` is on.
+//!
+//! Every step the driver also publishes a [`StepSight`]: the forward view, the frontiers'
+//! pictures with their values and the step's last decision prompt and answer, for the
+//! dashboard's episode view.
 
 use scope_agent::graph::GraphLayer;
 use scope_core::Point3;
@@ -97,4 +101,48 @@ impl LiveMap {
         );
         encode_png(&img)
     }
+}
+
+/// One frontier of a step as the episode view shows it: its picture and its value.
+#[derive(Clone, Debug)]
+pub struct SightFrontier {
+    /// Stable id.
+    pub id: u32,
+    /// Its snapshot, once rendered.
+    pub image: Option<Arc<scope_vlm::Image>>,
+    /// Graph memory's value at it after the step (the value the policy was shown).
+    pub value: f32,
+}
+
+/// The step's last decision call: the prompt as sent and what came back.
+#[derive(Clone, Debug)]
+pub struct SightDecision {
+    /// Call kind (`decision-goat`, `decision-eqa`).
+    pub kind: String,
+    /// The prompt text with image placeholders.
+    pub prompt: String,
+    /// The images of the prompt, in order (`<image n>` is the `n`-th).
+    pub images: Vec<Arc<scope_vlm::encode::EncodedImage>>,
+    /// The answer text, or `error: <why>`.
+    pub answer: String,
+}
+
+/// What the agent saw and asked at one step, for the dashboard's episode view (published with
+/// [`crate::driver::ProgressEvent::Sight`] every step; images stay raw until a viewer asks).
+#[derive(Clone, Debug)]
+pub struct StepSight {
+    /// Queue index of the episode.
+    pub episode: u32,
+    /// Subtask index.
+    pub subtask: u32,
+    /// Global step of the episode.
+    pub step: u32,
+    /// The goal as text (category, description or question).
+    pub goal: String,
+    /// The forward view of the step.
+    pub view: Option<Arc<scope_vlm::Image>>,
+    /// The step's frontiers with their pictures and values, in id order.
+    pub frontiers: Vec<SightFrontier>,
+    /// The step's last decision call (None at a step that walked to a chosen target).
+    pub decision: Option<SightDecision>,
 }

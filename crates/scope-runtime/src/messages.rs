@@ -317,16 +317,18 @@ pub struct ValidateChoice {
     pub case: Box<ValidationCase>,
 }
 
-/// One VLM call as an actor made it: its place in the step's order, what came back, and the
-/// content hashes of the images it sent.
+/// One VLM call as an actor made it: its place in the step's order, what was sent (its
+/// transcript and cassette key) and what came back.
 #[derive(Clone, Debug)]
 pub struct CallRecord {
     /// The call's id.
     pub id: CallId,
     /// What came back.
     pub outcome: CallOutcome,
-    /// Hex content hashes of the request's images, in order.
-    pub image_hashes: Vec<String>,
+    /// The prompt text with image placeholders and the encoded images the backend received.
+    pub transcript: scope_vlm::transcript::Transcript,
+    /// The request hash (the cassette key).
+    pub request_hash: scope_vlm::request::RequestHash,
 }
 
 /// What a VLM call came back with.

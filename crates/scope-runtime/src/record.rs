@@ -157,12 +157,21 @@ pub struct SubtaskRecord {
     pub agent_map_png: Option<Vec<u8>>,
 }
 
-/// One VLM exchange of an episode: what was asked (kind, images by content hash) and what
-/// came back.
+/// One VLM exchange of an episode — its transcript: what was asked (the prompt text with image
+/// placeholders, the images by hash) and what came back.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ExchangeRecord {
     /// Order within the episode (by step, then by the agent's call id), from 0.
     pub seq: u32,
+    /// Subtask index.
+    #[serde(default)]
+    pub subtask: u32,
+    /// The episode's global step that made the call.
+    #[serde(default)]
+    pub step: u32,
+    /// The call within its step (`potential f3 #1`, `prefilter`, `chain 0`).
+    #[serde(default)]
+    pub call: String,
     /// Call kind (`potential`, `decision-goat`...).
     pub kind: String,
     /// Latency, waits included (seconds).
@@ -175,8 +184,34 @@ pub struct ExchangeRecord {
     pub status: String,
     /// The answer text (empty for a failed call).
     pub response_text: String,
-    /// SHA-256 (hex) of each image sent, in prompt order.
+    /// The prompt as the backend received it: its text parts as sent, the `n`-th image
+    /// replaced by `<image n>` ([`scope_vlm::transcript::prompt_text`]).
+    #[serde(default)]
+    pub prompt_text: String,
+    /// SHA-256 (hex) of each image sent — the encoded file the backend received — in prompt
+    /// order (`<image n>` is the `n`-th).
     pub image_hashes: Vec<String>,
+    /// The request hash (hex): the cassette's key for this exchange.
+    #[serde(default)]
+    pub request_hash: String,
+}
+
+/// What the agent saw at one step, for reports and the episode view: where it stood and, by
+/// content hash (SHA-256 of the stored file), its forward view and its top-down map.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepView {
+    /// Subtask index.
+    pub subtask: u32,
+    /// The episode's global step.
+    pub step: u32,
+    /// Agent floor position (metres, habitat frame `[x, y, z]`).
+    pub position: [f32; 3],
+    /// Agent heading (radians).
+    pub yaw_rad: f32,
+    /// The forward view (JPEG at the VLM image size), when it was stored.
+    pub view: Option<String>,
+    /// The top-down map after the step (PNG), when it was stored.
+    pub map: Option<String>,
 }
 
 /// How an episode ended.
@@ -223,6 +258,13 @@ pub struct EpisodeRecord {
     /// Every VLM exchange, in order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub exchanges: Vec<ExchangeRecord>,
+    /// What the agent saw at every step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub views: Vec<StepView>,
+    /// The images the exchanges and step views name, each once (empty when
+    /// `runtime.transcript_images` is off). Kept in the result store, not in the JSON lines.
+    #[serde(skip)]
+    pub images: Vec<std::sync::Arc<scope_vlm::encode::EncodedImage>>,
 }
 
 impl EpisodeRecord {

@@ -101,6 +101,8 @@ fn failed_record(spec: &EpisodeSpec, reason: String) -> EpisodeRecord {
         wall_s: 0.0,
         map_bytes: 0,
         exchanges: Vec::new(),
+        views: Vec::new(),
+        images: Vec::new(),
     }
 }
 

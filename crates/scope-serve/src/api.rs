@@ -295,6 +295,7 @@ async fn list_episodes(st: Data<AppState>, id: UrlPath<String>) -> HttpResponse 
                 .into_iter()
                 .map(|mut e| {
                     e.exchanges.clear();
+                    e.views.clear();
                     for s in &mut e.subtasks {
                         s.trajectory.clear();
                         s.decisions.clear();

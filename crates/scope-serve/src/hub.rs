@@ -487,6 +487,8 @@ impl Progress for RunSink {
                     LiveEntry { map: m, png: None },
                 );
             }
+            // The episode view (kept by the dashboard's episode page).
+            ProgressEvent::Sight(_) => {}
         }
     }
 }

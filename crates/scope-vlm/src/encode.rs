@@ -1,7 +1,9 @@
 //! Image encoding for the wire: resize to the configured square size, encode as JPEG (quality
 //! from config, q85 default) or PNG (fast level — the default PNG level costs ~30 ms a frame),
-//! base64 into a data URL, and cache the result by image id so an image shown in many prompts
-//! (a memory snapshot across steps) is encoded once.
+//! hash the encoded file (SHA-256: how transcripts and the store name an image), and cache the
+//! result by image id so an image shown in many prompts (a memory snapshot across steps) is
+//! encoded once. The base64 data URL is built on first use only (the HTTP client's), so the
+//! in-process surrogate never pays for it.
 
 use crate::request::{Image, ImageId};
 use base64::Engine as _;
@@ -9,8 +11,9 @@ use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ImageBuffer, ImageEncoder as _, Rgb};
 use scope_core::config::{VlmConfig, VlmImageFormat};
+use sha2::{Digest, Sha256};
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Errors encoding an image.
 #[derive(Debug, thiserror::Error)]
@@ -28,15 +31,69 @@ pub enum EncodeError {
     },
 }
 
-/// One encoded image.
-#[derive(Debug)]
+/// One encoded image file: what a backend receives for an image part.
 pub struct EncodedImage {
-    /// MIME type (`image/jpeg`).
+    /// MIME type (`image/jpeg`, `image/png`).
     pub mime: &'static str,
+    /// The encoded file.
+    pub data: Arc<[u8]>,
+    sha256: [u8; 32],
+    data_url: OnceLock<String>,
+}
+
+impl std::fmt::Debug for EncodedImage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EncodedImage")
+            .field("mime", &self.mime)
+            .field("len", &self.data.len())
+            .field("sha256", &self.hash())
+            .finish()
+    }
+}
+
+/// Two encodings are equal when they are the same file.
+impl PartialEq for EncodedImage {
+    fn eq(&self, other: &Self) -> bool {
+        self.mime == other.mime && self.sha256 == other.sha256
+    }
+}
+
+impl EncodedImage {
+    /// An encoded file of type `mime` (`image/png` for a map the driver drew), hashed.
+    pub fn from_file(mime: &'static str, data: Vec<u8>) -> Self {
+        let sha256 = Sha256::digest(&data).into();
+        Self {
+            mime,
+            data: data.into(),
+            sha256,
+            data_url: OnceLock::new(),
+        }
+    }
+
+    /// SHA-256 of the encoded file, as 64 lower-case hex digits: the image's name in
+    /// transcripts and in the store (and what a server that hashes the bytes it received
+    /// finds).
+    pub fn hash(&self) -> String {
+        crate::request::hex(&self.sha256)
+    }
+
     /// Encoded size (bytes, before base64).
-    pub bytes: usize,
-    /// `data:<mime>;base64,<...>`.
-    pub data_url: String,
+    pub fn len(&self) -> usize {
+        self.data.len()
+    }
+
+    /// Whether the file is empty (never, for an encoder's output).
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    /// `data:<mime>;base64,<...>`, built on first use.
+    pub fn data_url(&self) -> &str {
+        self.data_url.get_or_init(|| {
+            let b64 = base64::engine::general_purpose::STANDARD.encode(&self.data);
+            format!("data:{};base64,{b64}", self.mime)
+        })
+    }
 }
 
 /// Encodes images and caches the encodings by image id.
@@ -91,6 +148,11 @@ impl ImageEncoder {
         Ok(enc)
     }
 
+    /// The encoding of `image` if it is cached (no encoding work).
+    pub fn cached_encoding(&self, image: &Image) -> Option<Arc<EncodedImage>> {
+        self.lock().get(&image.id).cloned()
+    }
+
     /// Number of cached encodings.
     pub fn cached(&self) -> usize {
         self.lock().len()
@@ -139,12 +201,7 @@ impl ImageEncoder {
                 "image/png"
             }
         };
-        let b64 = base64::engine::general_purpose::STANDARD.encode(&out);
-        Ok(EncodedImage {
-            mime,
-            bytes: out.len(),
-            data_url: format!("data:{mime};base64,{b64}"),
-        })
+        Ok(EncodedImage::from_file(mime, out))
     }
 }
 
@@ -173,9 +230,10 @@ mod tests {
         for fmt in [VlmImageFormat::Jpeg, VlmImageFormat::Png] {
             let enc = ImageEncoder::with(fmt, 36, 85, 8);
             let e = enc.encode(&frame(1, 100)).unwrap();
-            let (mime, bytes) = decode_data_url(&e.data_url).unwrap();
+            let (mime, bytes) = decode_data_url(e.data_url()).unwrap();
             assert_eq!(mime, e.mime);
-            assert_eq!(bytes.len(), e.bytes);
+            assert_eq!(&bytes[..], &e.data[..]);
+            assert_eq!(e.hash(), crate::request::hex(&Sha256::digest(&bytes)));
             let back = image::load_from_memory(&bytes).unwrap();
             assert_eq!((back.width(), back.height()), (36, 36));
         }

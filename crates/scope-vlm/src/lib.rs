@@ -11,6 +11,8 @@
 //! - [`backend`]: the [`VlmBackend`] trait and its typed [`BackendError`]s.
 //! - [`surrogate`]: the grounded surrogate VLM (noise profiles, latencies, fault injection).
 //! - [`openai`]: the client for any OpenAI-compatible chat-completions server.
+//! - [`transcript`]: what the VLM saw — prompt text with image placeholders and the encoded
+//!   images, as the client sent them and as a server received them.
 //! - [`wire`]: the chat-completions wire types shared by the client and the server.
 //! - [`server`]: the surrogate as an OpenAI-compatible HTTP server (`scope vlm-sim serve`).
 //! - [`gateway`]: the process-wide gateway (concurrency, RPM/TPM buckets, retries, breaker,
@@ -31,6 +33,7 @@ pub mod request;
 #[cfg(feature = "io")]
 pub mod server;
 pub mod surrogate;
+pub mod transcript;
 pub mod wire;
 
 pub use backend::{BackendError, VlmBackend};

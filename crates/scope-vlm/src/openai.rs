@@ -136,7 +136,7 @@ impl OpenAiBackend {
                     image_ids.push(img.id);
                     parts.push(ContentPart::ImageUrl {
                         image_url: ImageUrl {
-                            url: enc.data_url.clone(),
+                            url: enc.data_url().to_owned(),
                             detail: Some(self.detail.clone()),
                         },
                     });

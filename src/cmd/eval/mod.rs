@@ -528,6 +528,7 @@ fn execute(
         let mut slim = rec.clone();
         slim.subtasks.clear();
         slim.exchanges.clear();
+        slim.views.clear();
         append_line(&eps_path, &slim)?;
         b2.episodes.inc(1);
         if b2.plain {

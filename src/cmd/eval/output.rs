@@ -86,6 +86,7 @@ pub(super) fn export_lines(out: &Path, episodes: &[EpisodeRecord]) -> CmdResult 
         let mut slim = rec.clone();
         slim.subtasks.clear();
         slim.exchanges.clear();
+        slim.views.clear();
         e.push_str(&serde_json::to_string(&slim).work_ctx(|| "episode row".to_owned())?);
         e.push('\n');
     }

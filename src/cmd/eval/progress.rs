@@ -36,7 +36,8 @@ impl Progress for Bars {
         match e {
             ProgressEvent::EpisodeStarted { .. }
             | ProgressEvent::Step { .. }
-            | ProgressEvent::Map(_) => {}
+            | ProgressEvent::Map(_)
+            | ProgressEvent::Sight(_) => {}
             ProgressEvent::CallStarted(_) => {
                 self.in_flight.fetch_add(1, Ordering::Relaxed);
                 self.vlm_message();

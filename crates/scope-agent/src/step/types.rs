@@ -74,6 +74,20 @@ pub enum CallId {
     Chain(u32),
 }
 
+/// `render f3`, `potential f3 #1`, `prefilter`, `chain 0`: how transcripts name a call.
+impl std::fmt::Display for CallId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CallId::Render(id) => write!(f, "render f{}", id.0),
+            CallId::Potential { frontier, attempt } => {
+                write!(f, "potential f{} #{attempt}", frontier.0)
+            }
+            CallId::Prefilter => f.write_str("prefilter"),
+            CallId::Chain(n) => write!(f, "chain {n}"),
+        }
+    }
+}
+
 /// What a step needs from the driver.
 #[derive(Debug)]
 pub enum Need {

@@ -57,6 +57,11 @@ pub struct RuntimeConfig {
     pub live_map: bool,
     /// Pixels per map cell of the stored agent maps.
     pub map_px_per_cell: u32,
+    /// Keep the images of transcripts in the result store: every image sent to the VLM (the
+    /// encoded file the backend received, once per run by its SHA-256) and, every step, the
+    /// agent's forward view and its top-down map. Off: transcripts keep the prompt text and
+    /// the image hashes only (the images are still encoded, to hash what the backend gets).
+    pub transcript_images: bool,
     /// iceoryx2 transport sizing.
     pub transport: TransportConfig,
     /// Fault injection for supervision tests (off by default).
@@ -82,6 +87,7 @@ impl Default for RuntimeConfig {
             event_timeout_s: 600.0,
             live_map: true,
             map_px_per_cell: 2,
+            transcript_images: true,
             transport: TransportConfig::default(),
             fault: RuntimeFaultConfig::default(),
         }

@@ -1,5 +1,7 @@
 //! The result store: one SQLite file (WAL mode, `synchronous = NORMAL`) holding runs, their
-//! episodes, subtasks, decisions and VLM exchanges.
+//! episodes, subtasks, decisions, VLM exchanges (transcripts: prompt text with image
+//! placeholders, response, image hashes), each step's view, and the images those name — once
+//! per run, keyed by the SHA-256 of the encoded file (`vlm_images`).
 //!
 //! Shape and guarantees:
 //!
@@ -29,10 +31,12 @@ mod rows;
 mod runs;
 #[cfg(test)]
 mod tests;
+mod transcripts;
 mod write;
 
 pub use error::StoreError;
 pub use rows::{RunRow, RunStatus, config_hash};
+pub use transcripts::{StoredImage, TranscriptSize};
 
 use error::sq;
 use rusqlite::{Connection, ErrorCode, OpenFlags, params};
@@ -134,9 +138,34 @@ CREATE TABLE IF NOT EXISTS vlm_exchanges (
     status            TEXT NOT NULL,
     response_text     TEXT NOT NULL,
     image_hashes_json TEXT NOT NULL,
+    subtask           INTEGER NOT NULL DEFAULT 0,
+    step              INTEGER NOT NULL DEFAULT 0,
+    call              TEXT NOT NULL DEFAULT '',
+    prompt_text       TEXT NOT NULL DEFAULT '',
+    request_hash      TEXT NOT NULL DEFAULT '',
     PRIMARY KEY (run_id, episode_index, seq),
     FOREIGN KEY (run_id, episode_index) REFERENCES episodes(run_id, episode_index)
         ON DELETE CASCADE
+);
+CREATE TABLE IF NOT EXISTS step_views (
+    run_id        TEXT NOT NULL,
+    episode_index INTEGER NOT NULL,
+    step          INTEGER NOT NULL,
+    subtask       INTEGER NOT NULL,
+    position_json TEXT NOT NULL,
+    yaw_rad       REAL NOT NULL,
+    view_hash     TEXT,
+    map_hash      TEXT,
+    PRIMARY KEY (run_id, episode_index, step),
+    FOREIGN KEY (run_id, episode_index) REFERENCES episodes(run_id, episode_index)
+        ON DELETE CASCADE
+);
+CREATE TABLE IF NOT EXISTS vlm_images (
+    run_id TEXT NOT NULL REFERENCES runs(run_id) ON DELETE CASCADE,
+    hash   TEXT NOT NULL,
+    mime   TEXT NOT NULL,
+    data   BLOB NOT NULL,
+    PRIMARY KEY (run_id, hash)
 );
 CREATE TABLE IF NOT EXISTS run_metrics (
     run_id       TEXT PRIMARY KEY REFERENCES runs(run_id) ON DELETE CASCADE,
@@ -324,6 +353,22 @@ impl Store {
         let has_potentials = has_column("decisions", "potentials_json")?;
         let has_maps = has_column("subtasks", "agent_map_png")?;
         let has_reason = has_column("runs", "status_reason")?;
+        // Stores made before transcripts: exchanges without prompt text, step or call (old
+        // rows read back with empty ones).
+        for (column, ty) in [
+            ("subtask", "INTEGER NOT NULL DEFAULT 0"),
+            ("step", "INTEGER NOT NULL DEFAULT 0"),
+            ("call", "TEXT NOT NULL DEFAULT ''"),
+            ("prompt_text", "TEXT NOT NULL DEFAULT ''"),
+            ("request_hash", "TEXT NOT NULL DEFAULT ''"),
+        ] {
+            if !has_column("vlm_exchanges", column)? {
+                tx.execute_batch(&format!(
+                    "ALTER TABLE vlm_exchanges ADD COLUMN {column} {ty}"
+                ))
+                .map_err(sq(&path))?;
+            }
+        }
         if !has_reason {
             tx.execute_batch("ALTER TABLE runs ADD COLUMN status_reason TEXT NOT NULL DEFAULT ''")
                 .map_err(sq(&path))?;

@@ -74,6 +74,8 @@ impl Store {
                 status,
                 subtasks: Vec::new(),
                 exchanges: Vec::new(),
+                views: Vec::new(),
+                images: Vec::new(),
                 steps: u32_col(path, "episodes.steps", r.get(6).map_err(&e)?)?,
                 wall_s: r.get(7).map_err(&e)?,
                 map_bytes: usize::try_from(map_bytes).map_err(|_| StoreError::Decode {
@@ -86,6 +88,7 @@ impl Store {
         for ep in &mut out {
             ep.subtasks = self.subtasks(run_id, ep)?;
             ep.exchanges = self.exchanges(run_id, ep.index)?;
+            ep.views = self.step_views(run_id, ep.index)?;
         }
         Ok(out)
     }
@@ -192,7 +195,8 @@ impl Store {
             .conn
             .prepare_cached(
                 "SELECT seq, kind, latency_s, prompt_tokens, completion_tokens, status,
-                        response_text, image_hashes_json
+                        response_text, image_hashes_json, subtask, step, call, prompt_text,
+                        request_hash
                  FROM vlm_exchanges WHERE run_id = ?1 AND episode_index = ?2 ORDER BY seq",
             )
             .map_err(&e)?;
@@ -211,6 +215,11 @@ impl Store {
                 status: r.get(5).map_err(&e)?,
                 response_text: r.get(6).map_err(&e)?,
                 image_hashes: json_col(path, "vlm_exchanges.image_hashes_json", &hashes)?,
+                subtask: u32_col(path, "vlm_exchanges.subtask", r.get(8).map_err(&e)?)?,
+                step: u32_col(path, "vlm_exchanges.step", r.get(9).map_err(&e)?)?,
+                call: r.get(10).map_err(&e)?,
+                prompt_text: r.get(11).map_err(&e)?,
+                request_hash: r.get(12).map_err(&e)?,
             });
         }
         Ok(out)

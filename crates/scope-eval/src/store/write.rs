@@ -1,5 +1,5 @@
-//! Recording an episode: its row, its subtasks, their decisions and its VLM exchanges, in one
-//! transaction.
+//! Recording an episode: its row, its subtasks, their decisions, its VLM exchanges, its step
+//! views and their images, in one transaction.
 
 use super::codec::{enum_name, to_json};
 use super::{Exchange, Store, StoreError, sq};
@@ -191,8 +191,9 @@ pub(super) fn write_episode(
         .prepare_cached(
             "INSERT INTO vlm_exchanges(run_id, episode_index, seq, kind, latency_s, prompt_tokens,
                                        completion_tokens, status, response_text,
-                                       image_hashes_json)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+                                       image_hashes_json, subtask, step, call, prompt_text,
+                                       request_hash)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
         )
         .map_err(&e)?;
     for x in exchanges {
@@ -207,8 +208,14 @@ pub(super) fn write_episode(
             x.status,
             x.response_text,
             to_json(path, "vlm_exchanges.image_hashes_json", &x.image_hashes)?,
+            x.subtask,
+            x.step,
+            x.call,
+            x.prompt_text,
+            x.request_hash,
         ])
         .map_err(&e)?;
     }
+    super::transcripts::write_views(tx, path, run_id, ep)?;
     Ok(())
 }

@@ -4,12 +4,18 @@
 //! `vlm.call`), reported to the progress sink as it starts and ends, with a panic inside it
 //! caught and returned (it fails the episode, never the arbiter). Calls run as futures beside
 //! the actor's mailbox, so many can be in flight while the actor keeps answering.
+//!
+//! Every call keeps its transcript: the prompt text and the images encoded as the HTTP backend
+//! sends them. Images not encoded yet are encoded on the blocking pool before the call goes out
+//! (so the HTTP client finds them in the shared cache, and no arbiter thread encodes).
 
 use crate::driver::{Progress, ProgressEvent};
 use crate::messages::{CallOutcome, CallRecord};
 use crate::supervise::{ActorError, FaultPlan, panic_message};
 use futures_util::FutureExt as _;
 use scope_agent::step::CallId;
+use scope_vlm::request::RequestHash;
+use scope_vlm::transcript::Transcript;
 use scope_vlm::{Gateway, VlmRequest};
 use std::future::Future;
 use std::sync::Arc;
@@ -48,7 +54,6 @@ impl VlmCaller {
         let fault = self.fault.clone();
         let progress = self.progress.clone();
         let kind = request.kind;
-        let image_hashes = request.image_hashes();
         let span = match actor {
             "potential" => {
                 tracing::info_span!(parent: parent, "actor.potential", kind = kind.as_str(), step)
@@ -62,7 +67,9 @@ impl VlmCaller {
         let fut = async move {
             fault.check(actor, step);
             let started = tokio::time::Instant::now();
-            match gateway.call(&request).await {
+            let request_hash = request.hash();
+            let (transcript, request) = transcript_of(&gateway, request).await;
+            let outcome = match gateway.call(&request).await {
                 Ok(a) => CallOutcome {
                     kind,
                     text: Ok(a.response.text.clone()),
@@ -81,20 +88,24 @@ impl VlmCaller {
                     latency_s: started.elapsed().as_secs_f64(),
                     panic: None,
                 },
-            }
+            };
+            (outcome, transcript, request_hash)
         }
         .instrument(span);
         std::panic::AssertUnwindSafe(fut)
             .catch_unwind()
             .map(move |r| {
-                let outcome = r.unwrap_or_else(|p| CallOutcome {
-                    kind,
-                    text: Err("the actor panicked".to_owned()),
-                    prompt_tokens: 0,
-                    completion_tokens: 0,
-                    cost_usd: 0.0,
-                    latency_s: 0.0,
-                    panic: Some(panic_message(&*p)),
+                let (outcome, transcript, request_hash) = r.unwrap_or_else(|p| {
+                    let outcome = CallOutcome {
+                        kind,
+                        text: Err("the actor panicked".to_owned()),
+                        prompt_tokens: 0,
+                        completion_tokens: 0,
+                        cost_usd: 0.0,
+                        latency_s: 0.0,
+                        panic: Some(panic_message(&*p)),
+                    };
+                    (outcome, Transcript::default(), RequestHash([0; 32]))
                 });
                 if outcome.panic.is_none() {
                     progress.event(ProgressEvent::CallFinished {
@@ -109,9 +120,39 @@ impl VlmCaller {
                 CallRecord {
                     id,
                     outcome,
-                    image_hashes,
+                    transcript,
+                    request_hash,
                 }
             })
+    }
+}
+
+/// The transcript of `request` (and the request back): from the encoder's cache when every
+/// image is encoded already, otherwise encoded on the blocking pool. An image that cannot be
+/// encoded leaves the prompt text without images (the HTTP backend refuses the same request).
+async fn transcript_of(
+    gateway: &Arc<Gateway>,
+    request: Box<VlmRequest>,
+) -> (Transcript, Box<VlmRequest>) {
+    if let Some(t) = gateway.cached_transcript(&request) {
+        return (t, request);
+    }
+    let g = gateway.clone();
+    let encoded = tokio::task::spawn_blocking(move || {
+        let t = g.transcript(&request);
+        (t, request)
+    })
+    .await;
+    match encoded {
+        Ok((Ok(t), request)) => (t, request),
+        Ok((Err(e), request)) => {
+            tracing::warn!(error = %e, kind = request.kind.as_str(), "transcript without images");
+            (Transcript::text_only(&request), request)
+        }
+        // The request went with the task: the call fails (caught by `call`, which reports it
+        // as the actor's panic and fails the episode).
+        Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
+        Err(e) => panic!("encoding the transcript's images did not finish: {e}"),
     }
 }
 

@@ -13,6 +13,7 @@
 mod observe;
 mod record;
 mod setup;
+mod sight;
 mod step;
 mod subtask;
 
@@ -35,7 +36,7 @@ use scope_map::FrontierId;
 use scope_vlm::prompt::PromptSet;
 use scope_vlm::{CallKind, Gateway};
 use setup::{Actors, start_actors};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::mpsc::UnboundedReceiver;
@@ -73,6 +74,8 @@ pub enum ProgressEvent<'a> {
     SubtaskFinished(&'a SubtaskRecord),
     /// The live map after a step (`runtime.live_map` only).
     Map(Arc<crate::live::LiveMap>),
+    /// What the agent saw and asked at a step (the dashboard's episode view).
+    Sight(Arc<crate::live::StepSight>),
 }
 
 /// A sink for [`ProgressEvent`]s.
@@ -132,6 +135,8 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
         wall_s: 0.0,
         map_bytes: 0,
         exchanges: Vec::new(),
+        views: Vec::new(),
+        images: Vec::new(),
     };
     let span = tracing::info_span!("episode", index = spec.index, id = %spec.id);
     let world = match acquire_world(&mut spec).instrument(span.clone()).await {
@@ -168,9 +173,18 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
                 exchanges: Vec::new(),
                 usage: VlmUsage::default(),
                 area_m2: world.navigable_area_m2(),
+                subtask: 0,
+                images: BTreeMap::new(),
+                views: Vec::new(),
             };
             let result = d.run(&mut record).instrument(span).await;
             record.map_bytes = d.map_bytes;
+            d.finish_views().await;
+            record.views = std::mem::take(&mut d.views)
+                .into_iter()
+                .map(|(v, _)| v)
+                .collect();
+            record.images = std::mem::take(&mut d.images).into_values().collect();
             let mut log = std::mem::take(&mut d.exchanges);
             log.sort_by_key(|(k, _)| *k);
             record.exchanges = log
@@ -242,6 +256,12 @@ struct Driver<'a> {
     usage: VlmUsage,
     /// Navigable floor area of the episode's world (m²), for GOAT step budgets.
     area_m2: f32,
+    /// The subtask being run.
+    subtask: u32,
+    /// The images exchanges and step views name, by hash (`runtime.transcript_images`).
+    images: BTreeMap<String, Arc<scope_vlm::encode::EncodedImage>>,
+    /// Every step's view, with the encoding of its images while it runs on the blocking pool.
+    views: Vec<(crate::record::StepView, Option<sight::PendingImages>)>,
 }
 
 impl Driver<'_> {
@@ -277,6 +297,7 @@ impl Driver<'_> {
 
     async fn run(&mut self, record: &mut EpisodeRecord) -> Result<(), ActorError> {
         for sub in &self.spec.subtasks {
+            self.subtask = sub.index as u32;
             let span = tracing::info_span!("subtask", index = sub.index, kind = sub.kind.as_str());
             let task = self.task_of(sub).instrument(span.clone()).await?;
             self.actors.agent.new_subtask(&task);

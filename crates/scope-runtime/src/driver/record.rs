@@ -1,17 +1,29 @@
-//! Recording: the VLM exchanges of an episode and the decision rows of a subtask.
+//! Recording: the VLM exchanges of an episode (their transcripts, with the images kept once
+//! per episode by hash) and the decision rows of a subtask.
 
 use super::Driver;
-use crate::messages::CallOutcome;
+use crate::messages::CallRecord;
 use crate::record::{DecisionRow, ExchangeRecord};
-use scope_agent::step::{CallId, RecordedChoice};
+use scope_agent::step::RecordedChoice;
+use scope_vlm::encode::EncodedImage;
+use std::sync::Arc;
 
 impl Driver<'_> {
-    /// Logs a VLM exchange under (step, call id); it is numbered when the episode ends.
-    pub(super) fn record_exchange(&mut self, id: CallId, out: &CallOutcome, hashes: Vec<String>) {
+    /// Logs a VLM exchange under (step, call id); it is numbered when the episode ends. Its
+    /// images are kept (once each) when `runtime.transcript_images` is on.
+    pub(super) fn record_exchange(&mut self, call: CallRecord) {
+        let out = &call.outcome;
+        let image_hashes = call.transcript.image_hashes();
+        for img in call.transcript.images {
+            self.keep_image(img);
+        }
         self.exchanges.push((
-            (self.step, id),
+            (self.step, call.id),
             ExchangeRecord {
                 seq: 0,
+                subtask: self.subtask,
+                step: self.step,
+                call: call.id.to_string(),
                 kind: out.kind.as_str().to_owned(),
                 latency_s: out.latency_s,
                 prompt_tokens: u64::from(out.prompt_tokens),
@@ -21,9 +33,18 @@ impl Driver<'_> {
                     Err(e) => format!("error: {e}"),
                 },
                 response_text: out.text.clone().unwrap_or_default(),
-                image_hashes: hashes,
+                prompt_text: call.transcript.prompt,
+                image_hashes,
+                request_hash: call.request_hash.to_string(),
             },
         ));
+    }
+
+    /// Keeps `img` for the store (once per hash), when `runtime.transcript_images` is on.
+    pub(super) fn keep_image(&mut self, img: Arc<EncodedImage>) {
+        if self.ctx.cfg.runtime.transcript_images {
+            self.images.entry(img.hash()).or_insert(img);
+        }
     }
 }
 

@@ -99,7 +99,7 @@ impl Driver<'_> {
                 }
                 _ => chain_s += out.latency_s,
             }
-            self.record_exchange(c.id, &c.outcome, c.image_hashes);
+            self.record_exchange(c);
         }
         usage.critical_s += phase1_s + chain_s;
     }

@@ -173,10 +173,16 @@ impl Driver<'_> {
             });
             let mut target_object = committed.map(|c| c.0);
             if committed.is_some() || observing.is_some() {
-                let (_, map) = self
+                let (shown, map) = self
                     .graph_view(&obs, sub, &traj)
                     .instrument(span.clone())
                     .await?;
+                self.record_view(
+                    sub,
+                    obs.forward.clone(),
+                    sight_frontiers(&obs, &shown),
+                    map.clone(),
+                );
                 last_map = map.or(last_map);
             } else {
                 let rep = self
@@ -187,6 +193,12 @@ impl Driver<'_> {
                     .graph_view(&obs, sub, &traj)
                     .instrument(span.clone())
                     .await?;
+                self.record_view(
+                    sub,
+                    obs.forward.clone(),
+                    sight_frontiers(&obs, &shown),
+                    map.clone(),
+                );
                 last_map = map.or(last_map);
                 for d in &rep.decisions {
                     decisions.push(decision_row(self.step, d, &shown));
@@ -398,4 +410,20 @@ impl Driver<'_> {
             agent_map_png,
         })
     }
+}
+
+/// The step's frontiers as the episode view shows them: pictures and the values shown.
+fn sight_frontiers(
+    obs: &super::observe::Observation,
+    shown: &[(u32, f32)],
+) -> Vec<crate::live::SightFrontier> {
+    obs.frontiers
+        .iter()
+        .zip(shown)
+        .map(|(f, (id, value))| crate::live::SightFrontier {
+            id: *id,
+            image: f.image.clone(),
+            value: *value,
+        })
+        .collect()
 }

@@ -75,6 +75,7 @@ pub struct Gateway {
     tpm: Option<TokenBucket>,
     breaker: Mutex<Breaker>,
     cassette: Option<Cassette>,
+    encoder: Arc<crate::encode::ImageEncoder>,
     stats: Mutex<GatewayStats>,
     jitter: Mutex<ChaCha8Rng>,
     warned_price: AtomicBool,
@@ -97,6 +98,20 @@ impl Gateway {
     /// # Errors
     /// [`VlmError::Cassette`] when the cassette cannot be opened.
     pub fn new(backend: Arc<dyn VlmBackend>, cfg: &VlmConfig) -> Result<Self, VlmError> {
+        let encoder = Arc::new(crate::encode::ImageEncoder::new(cfg));
+        Self::with_encoder(backend, cfg, encoder)
+    }
+
+    /// A gateway over `backend` whose transcripts encode images through `encoder` (the HTTP
+    /// client's own, so an image is encoded once for both).
+    ///
+    /// # Errors
+    /// [`VlmError::Cassette`] when the cassette cannot be opened.
+    pub fn with_encoder(
+        backend: Arc<dyn VlmBackend>,
+        cfg: &VlmConfig,
+        encoder: Arc<crate::encode::ImageEncoder>,
+    ) -> Result<Self, VlmError> {
         let g = &cfg.gateway;
         let cassette = match g.cassette {
             CassetteMode::Off => None,
@@ -121,6 +136,7 @@ impl Gateway {
                 unhealthy_since: None,
             }),
             cassette,
+            encoder,
             stats: Mutex::new(GatewayStats::default()),
             jitter: Mutex::new(ChaCha8Rng::seed_from_u64(0x5c0e)),
             warned_price: AtomicBool::new(false),
@@ -132,19 +148,41 @@ impl Gateway {
     /// # Errors
     /// [`VlmError::Setup`] or [`VlmError::Cassette`].
     pub fn from_config(cfg: &VlmConfig) -> Result<Self, VlmError> {
+        let enc = Arc::new(crate::encode::ImageEncoder::new(cfg));
         let backend: Arc<dyn VlmBackend> = match cfg.backend {
             scope_core::config::VlmBackendKind::Surrogate => {
                 Arc::new(crate::surrogate::Surrogate::new(&cfg.surrogate))
             }
-            scope_core::config::VlmBackendKind::Openai => {
-                let enc = Arc::new(crate::encode::ImageEncoder::new(cfg));
-                Arc::new(
-                    crate::openai::OpenAiBackend::new(cfg, enc)
-                        .map_err(|e| VlmError::Setup(e.to_string()))?,
-                )
-            }
+            scope_core::config::VlmBackendKind::Openai => Arc::new(
+                crate::openai::OpenAiBackend::new(cfg, enc.clone())
+                    .map_err(|e| VlmError::Setup(e.to_string()))?,
+            ),
         };
-        Self::new(backend, cfg)
+        Self::with_encoder(backend, cfg, enc)
+    }
+
+    /// The transcript of `req`: its prompt text with image placeholders and its images encoded
+    /// as the HTTP backend sends them (through the encoder it shares), so their hashes are the
+    /// hashes of what a server receives. Encodes what is not cached yet (CPU work: call it off
+    /// the async threads, or use [`Gateway::cached_transcript`] first).
+    ///
+    /// # Errors
+    /// [`crate::encode::EncodeError`] for an image without pixels or a codec failure.
+    pub fn transcript(
+        &self,
+        req: &VlmRequest,
+    ) -> Result<crate::transcript::Transcript, crate::encode::EncodeError> {
+        crate::transcript::Transcript::of(req, &self.encoder)
+    }
+
+    /// The transcript of `req` when every image's encoding is cached (no encoding work).
+    pub fn cached_transcript(&self, req: &VlmRequest) -> Option<crate::transcript::Transcript> {
+        crate::transcript::Transcript::cached(req, &self.encoder)
+    }
+
+    /// The image encoder transcripts (and the HTTP client) use.
+    pub fn encoder(&self) -> &Arc<crate::encode::ImageEncoder> {
+        &self.encoder
     }
 
     /// The backend.
