@@ -307,6 +307,8 @@ mod tests {
             wall_s: 1.0,
             map_bytes: 0,
             exchanges: Vec::new(),
+            views: Vec::new(),
+            images: Vec::new(),
         }
     }
 

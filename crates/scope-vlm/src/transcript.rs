@@ -229,8 +229,8 @@ mod tests {
                 scope: None,
             };
             let w = WirePrompt::of(&body);
-            prop_assert_eq!(w.prompt, t.prompt);
             prop_assert_eq!(w.image_hashes, t.image_hashes());
+            prop_assert_eq!(w.prompt, t.prompt);
         }
     }
 }

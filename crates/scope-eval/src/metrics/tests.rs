@@ -263,6 +263,8 @@ fn vlm_accounting_per_episode() {
         wall_s: 2.0,
         map_bytes: 1 << 20,
         exchanges: Vec::new(),
+        views: Vec::new(),
+        images: Vec::new(),
     };
     let empty = EpisodeRecord {
         index: 5,

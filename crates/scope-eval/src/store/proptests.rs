@@ -166,6 +166,8 @@ fn episode_strategy() -> impl Strategy<Value = EpisodeRecord> {
                     wall_s,
                     map_bytes,
                     exchanges: Vec::new(),
+                    views: Vec::new(),
+                    images: Vec::new(),
                 }
             },
         )

@@ -45,6 +45,8 @@ fn episode(index: u32, subtasks: usize) -> EpisodeRecord {
         wall_s: 1.25,
         map_bytes: 123_456,
         exchanges: Vec::new(),
+        views: Vec::new(),
+        images: Vec::new(),
     }
 }
 
@@ -58,6 +60,11 @@ fn exchange(seq: u32) -> Exchange {
         status: "ok".into(),
         response_text: "Potential: 4.5\nbecause ✓".into(),
         image_hashes: vec!["ab12".into(), "cd34".into()],
+        subtask: seq % 2,
+        step: seq / 2,
+        call: format!("potential f{seq} #1"),
+        prompt_text: format!("Judge <image 1> against <image 2> ({seq}) ✓"),
+        request_hash: format!("{seq:064x}"),
     }
 }
 
