@@ -50,6 +50,9 @@ enum Command {
     Report(cmd::report::ReportArgs),
     /// Compare runs: mean ± std over seeds per variant and t-test p-values.
     Compare(cmd::report::CompareArgs),
+    /// The VLM exchanges of a recorded episode: prompts (with image placeholders), images by
+    /// hash, answers — as text or JSON lines.
+    Transcript(cmd::transcript::TranscriptArgs),
     /// Show the resolved configuration.
     #[command(subcommand)]
     Config(cmd::config::ConfigCmd),
@@ -106,6 +109,7 @@ fn run_other(command: Command, config: Option<&std::path::Path>, set: &[String])
         Command::Bench(c) => cmd::bench::run_bench(c, &cfg),
         Command::Report(a) => cmd::report::report(a, &cfg),
         Command::Compare(a) => cmd::report::compare(a),
+        Command::Transcript(a) => cmd::transcript::run(a),
         // Binding or serving failures are failures while working (exit 1).
         Command::VlmSim(a) => cmd::vlm_sim::run(a, &cfg).map_err(cmd::failed),
         Command::Serve(a) => cmd::serve::run(a, cfg, config.map(Into::into), set.to_vec()),

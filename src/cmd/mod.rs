@@ -10,6 +10,7 @@ pub mod report;
 pub mod scene;
 pub mod serve;
 pub mod telemetry;
+pub mod transcript;
 pub mod vlm_sim;
 
 use scope_core::ScopeConfig;
@@ -61,6 +62,21 @@ where
     fn work_ctx(self, ctx: impl FnOnce() -> String) -> CmdResult<T> {
         self.map_err(|e| failed(e.into().context(ctx())))
     }
+}
+
+/// Opens an existing result store (one that does not exist is bad input, never created).
+///
+/// # Errors
+/// Bad input naming the file when it is missing or not a result store.
+pub fn open_store(db: &Path) -> CmdResult<scope_eval::store::Store> {
+    if !db.exists() {
+        return Err(bad_input(anyhow::anyhow!(
+            "result store {} does not exist",
+            db.display()
+        )));
+    }
+    scope_eval::store::Store::open(db)
+        .input_ctx(|| format!("cannot use result store {}", db.display()))
 }
 
 /// Resolves defaults ← `--config` file ← `--set` overrides.
