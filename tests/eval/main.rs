@@ -12,6 +12,7 @@ mod faults;
 mod method;
 mod schedules;
 mod store;
+mod transcripts;
 
 use serde_json::Value;
 use std::path::Path;

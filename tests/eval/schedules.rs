@@ -55,6 +55,7 @@ fn serial_and_concurrent_schedules_give_identical_results_and_leave_shm_clean() 
                             x.response_text,
                             x.image_hashes,
                             x.prompt_tokens,
+                            (x.step, x.call, x.prompt_text, x.request_hash),
                         )
                     })
                     .collect::<Vec<_>>()
