@@ -140,6 +140,21 @@ pub fn report(args: ReportArgs, cfg: &ScopeConfig) -> CmdResult {
     let failure = store
         .run_failure(&args.run)
         .work_ctx(|| format!("cannot read run {}", args.run))?;
+    // The episode pages first: report.md links those it finds.
+    let pages_dir = out.join(scope_eval::episode_page::PAGES_DIR);
+    let pages = scope_eval::episode_page::write_episode_pages(
+        &pages_dir,
+        &args.run,
+        &episodes,
+        |hash: &str| store.image(&args.run, hash),
+    )
+    .work_ctx(|| {
+        format!(
+            "cannot write the episode pages of run {} into {}",
+            args.run,
+            pages_dir.display()
+        )
+    })?;
     let files = scope_eval::report::write_report(
         &out,
         &args.run,
@@ -156,10 +171,15 @@ pub fn report(args: ReportArgs, cfg: &ScopeConfig) -> CmdResult {
         "report of run {} ({} episodes): {} files in {}",
         args.run,
         episodes.len(),
-        files.len(),
+        files.len() + pages.len(),
         out.display()
     );
     println!("  {}", out.join("report.md").display());
+    println!(
+        "  episode pages: {} ({} pages)",
+        pages_dir.display(),
+        pages.len()
+    );
     Ok(())
 }
 

@@ -25,6 +25,7 @@
 
 pub mod blind;
 pub mod compare;
+pub mod episode_page;
 pub mod evaluation;
 pub mod judge;
 pub mod metrics;

@@ -304,7 +304,8 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 /// `sr_spl`, `reliability`, `latency`, `tokens` as PNG and SVG. `maps` are the per-episode
 /// trajectory maps the caller drew (file name, image), written under `maps/`. Returns the
 /// files written. A failed run (`run_failed`, the store's reason) is marked at the top of both
-/// files: what was recorded is shown, but not as a result.
+/// files: what was recorded is shown, but not as a result. `report.md` links the episode pages
+/// the caller wrote into `dir/episodes/` ([`crate::episode_page`]), those that exist.
 ///
 /// # Errors
 /// [`ReportError`] naming the file that could not be written.
@@ -417,14 +418,31 @@ pub fn write_report(
     let jp = dir.join("report.json");
     std::fs::write(&jp, json).map_err(io(&jp))?;
     written.push(jp);
-    let md = markdown(&data, maps);
+    // The episode pages the caller wrote beside the report (`episode_page`), linked from it.
+    let pages: Vec<(u32, &str, String)> = episodes
+        .iter()
+        .map(|e| {
+            let name = crate::episode_page::page_file_name(e.index);
+            (e.index, e.id.as_str(), name)
+        })
+        .filter(|(_, _, name)| {
+            dir.join(crate::episode_page::PAGES_DIR)
+                .join(name)
+                .is_file()
+        })
+        .collect();
+    let md = markdown(&data, maps, &pages);
     let mp = dir.join("report.md");
     std::fs::write(&mp, md).map_err(io(&mp))?;
     written.push(mp);
     Ok(written)
 }
 
-fn markdown(d: &ReportData, maps: &[(String, image::RgbImage)]) -> String {
+fn markdown(
+    d: &ReportData,
+    maps: &[(String, image::RgbImage)],
+    pages: &[(u32, &str, String)],
+) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
     let _ = writeln!(s, "# Run {}\n", d.run_id);
@@ -477,6 +495,20 @@ fn markdown(d: &ReportData, maps: &[(String, image::RgbImage)]) -> String {
         let _ = writeln!(s, "\n## Trajectories\n");
         for (name, _) in maps {
             let _ = writeln!(s, "![{name}](maps/{name})");
+        }
+    }
+    if !pages.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n## Episode pages\n\nStep by step: the agent's view and map, every VLM exchange \
+             (prompt with its images, answer), the decisions and the potentials shown.\n"
+        );
+        for (index, id, name) in pages {
+            let _ = writeln!(
+                s,
+                "- [episode {index} ({id})]({}/{name})",
+                crate::episode_page::PAGES_DIR
+            );
         }
     }
     s
