@@ -15,17 +15,27 @@
 //!
 //! The server runs on its own thread with its own actix `System`, so it can live inside a test
 //! or beside a tokio runtime without blocking either.
+//!
+//! With [`ServerOptions::log_requests`] it appends one JSON line per chat request it received,
+//! before answering (also when the answer is an injected fault or a 400 for a missing `scope`
+//! field): `{"kind": <call kind from the scope extension, or null>, "prompt": <text with image
+//! placeholders>, "image_hashes": [<SHA-256 of each image's bytes>]}`, as
+//! [`WirePrompt::of`] renders the body — what a transcript can be checked against. Headers are
+//! never logged; a line that cannot be written is a warning, never a failed request.
 
 use crate::request::{Image, Part, Sampling, VlmRequest};
 use crate::surrogate::{Fault, Surrogate};
+use crate::transcript::WirePrompt;
 use crate::wire::{
     ChatChoice, ChatRequest, ChatResponse, ChatUsage, ChoiceMessage, ContentPart, ErrorBody,
     ErrorDetail, MessageContent, ModelEntry, ModelList,
 };
 use actix_web::{App, HttpResponse, HttpServer, web};
 use scope_core::config::SurrogateConfig;
+use std::io::Write as _;
 use std::net::SocketAddr;
-use std::sync::Arc;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 /// Errors starting the server.
 #[derive(Debug, thiserror::Error)]
@@ -41,6 +51,98 @@ pub enum ServerError {
     /// The server thread ended before reporting its address, or while serving.
     #[error("the vlm-sim server stopped: {0}")]
     Stopped(String),
+    /// The request log could not be opened.
+    #[error("cannot open the request log {path}: {source}")]
+    RequestLog {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+/// How a server runs, beyond the surrogate's settings.
+#[derive(Clone, Debug)]
+pub struct ServerOptions {
+    /// HTTP worker threads (at least one is used).
+    pub workers: usize,
+    /// Append one JSON line per chat request received to this file (created if needed; see the
+    /// module documentation).
+    pub log_requests: Option<PathBuf>,
+}
+
+impl Default for ServerOptions {
+    /// Two workers, no request log (the CLI's defaults).
+    fn default() -> Self {
+        Self {
+            workers: 2,
+            log_requests: None,
+        }
+    }
+}
+
+impl ServerOptions {
+    /// `workers` HTTP worker threads, no request log.
+    pub fn with_workers(workers: usize) -> Self {
+        Self {
+            workers,
+            log_requests: None,
+        }
+    }
+}
+
+/// The request log: one JSON line per chat request, appended under a lock so lines from
+/// concurrent workers never interleave.
+#[derive(Debug)]
+struct RequestLog {
+    path: PathBuf,
+    file: Mutex<std::fs::File>,
+}
+
+impl RequestLog {
+    fn open(path: &Path) -> Result<Self, ServerError> {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|source| ServerError::RequestLog {
+                path: path.to_owned(),
+                source,
+            })?;
+        Ok(Self {
+            path: path.to_owned(),
+            file: Mutex::new(file),
+        })
+    }
+
+    /// Appends the line of `body`; a failure is logged, not returned.
+    fn append(&self, body: &ChatRequest) {
+        let wire = WirePrompt::of(body);
+        let mut line = serde_json::json!({
+            "kind": body.scope.as_ref().map(|s| s.kind.as_str()),
+            "prompt": wire.prompt,
+            "image_hashes": wire.image_hashes,
+        })
+        .to_string();
+        line.push('\n');
+        // A poisoned lock still holds a usable file (every line is written whole).
+        let mut f = self.file.lock().unwrap_or_else(|e| e.into_inner());
+        if let Err(e) = f.write_all(line.as_bytes()) {
+            tracing::warn!(path = %self.path.display(), error = %e, "cannot append to the request log");
+        }
+    }
+}
+
+/// The optional request log, as the handlers see it.
+type LogData = web::Data<Option<RequestLog>>;
+
+fn open_log(opts: &ServerOptions) -> Result<LogData, ServerError> {
+    Ok(web::Data::new(
+        opts.log_requests
+            .as_deref()
+            .map(RequestLog::open)
+            .transpose()?,
+    ))
 }
 
 /// A running server on a background thread; stops when dropped or on [`RunningServer::stop`].
@@ -194,12 +296,19 @@ fn payload_message(e: &actix_web::error::JsonPayloadError, req: &actix_web::Http
     }
 }
 
-async fn chat(state: web::Data<Surrogate>, body: web::Json<serde_json::Value>) -> HttpResponse {
+async fn chat(
+    state: web::Data<Surrogate>,
+    log: LogData,
+    body: web::Json<serde_json::Value>,
+) -> HttpResponse {
     use actix_web::http::StatusCode;
     let body = match chat_request_from_json(body.into_inner()) {
         Ok(b) => b,
         Err(m) => return error(StatusCode::BAD_REQUEST, "invalid_request_error", &clip(&m)),
     };
+    if let Some(log) = log.as_ref() {
+        log.append(&body);
+    }
     let req = match request_from_wire(&body) {
         Ok(r) => r,
         Err(m) => return error(StatusCode::BAD_REQUEST, "invalid_request_error", &m),
@@ -275,9 +384,10 @@ async fn models(state: web::Data<Surrogate>) -> HttpResponse {
     })
 }
 
-fn configure(data: web::Data<Surrogate>) -> impl Fn(&mut web::ServiceConfig) + Clone {
+fn configure(data: web::Data<Surrogate>, log: LogData) -> impl Fn(&mut web::ServiceConfig) + Clone {
     move |c: &mut web::ServiceConfig| {
         c.app_data(data.clone())
+            .app_data(log.clone())
             .app_data(
                 web::JsonConfig::default()
                     .limit(256 * 1024 * 1024)
@@ -308,12 +418,27 @@ pub fn spawn(
     addr: SocketAddr,
     workers: usize,
 ) -> Result<RunningServer, ServerError> {
+    spawn_with(cfg, addr, &ServerOptions::with_workers(workers))
+}
+
+/// [`spawn`] with [`ServerOptions`] (workers, request log).
+///
+/// # Errors
+/// [`ServerError::Bind`] when the address is taken, [`ServerError::RequestLog`] when the
+/// request log cannot be opened.
+pub fn spawn_with(
+    cfg: &SurrogateConfig,
+    addr: SocketAddr,
+    opts: &ServerOptions,
+) -> Result<RunningServer, ServerError> {
     let data = web::Data::new(Surrogate::new(cfg));
+    let log = open_log(opts)?;
+    let workers = opts.workers;
     let (tx, rx) = std::sync::mpsc::channel();
     let thread = std::thread::spawn(move || {
         let sys = actix_web::rt::System::new();
         sys.block_on(async move {
-            let conf = configure(data);
+            let conf = configure(data, log);
             let srv = match HttpServer::new(move || App::new().configure(conf.clone()))
                 .workers(workers.max(1))
                 .disable_signals()
@@ -360,9 +485,27 @@ pub fn serve_blocking(
     addr: SocketAddr,
     workers: usize,
 ) -> Result<(), ServerError> {
+    serve_blocking_with(cfg, addr, &ServerOptions::with_workers(workers))
+}
+
+/// [`serve_blocking`] with [`ServerOptions`] (workers, request log).
+///
+/// # Errors
+/// [`ServerError`] when the address cannot be bound, the request log cannot be opened or the
+/// server fails.
+pub fn serve_blocking_with(
+    cfg: &SurrogateConfig,
+    addr: SocketAddr,
+    opts: &ServerOptions,
+) -> Result<(), ServerError> {
     let data = web::Data::new(Surrogate::new(cfg));
+    let log = open_log(opts)?;
+    if let Some(p) = &opts.log_requests {
+        tracing::info!(path = %p.display(), "vlm-sim appends every chat request it receives to the request log");
+    }
+    let workers = opts.workers;
     actix_web::rt::System::new().block_on(async move {
-        let conf = configure(data);
+        let conf = configure(data, log);
         let srv = HttpServer::new(move || App::new().configure(conf.clone()))
             .workers(workers.max(1))
             .backlog(4096)
@@ -521,5 +664,138 @@ mod tests {
             spawn(&c, srv.addr, 1).is_err(),
             "a taken port must be an error"
         );
+    }
+
+    fn judge() -> VlmRequest {
+        PromptSet::embedded()
+            .unwrap()
+            .request(
+                &JudgePrompt {
+                    question: "is <this> & \"that\" here?".into(),
+                    reference: "a".into(),
+                    extra_answers: vec![],
+                    candidate: "a".into(),
+                },
+                Sampling::default(),
+            )
+            .unwrap()
+    }
+
+    fn log_lines(path: &Path) -> Vec<serde_json::Value> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_request_log_keeps_what_arrived_even_for_faults_and_bad_requests() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("requests.jsonl");
+        let opts = ServerOptions {
+            workers: 1,
+            log_requests: Some(path.clone()),
+        };
+        let srv = spawn_with(&sur_cfg(), "127.0.0.1:0".parse().unwrap(), &opts).unwrap();
+        let b = client(&srv.base_url(), true);
+        let set = PromptSet::embedded().unwrap();
+        let p = DecisionGoatPrompt {
+            goal: Goal::object("bed"),
+            forward: Some(frame(1, &[(1, "floor", 0.4)])),
+            snapshots: vec![SnapshotView {
+                image: frame(2, &[(4, "bed", 0.1)]),
+                objects: vec![SnapshotObject {
+                    category: "bed".into(),
+                    crop: None,
+                    instance: Some(InstanceId(4)),
+                }],
+            }],
+            frontiers: vec![],
+            note: None,
+        };
+        let decision = set.request(&p, Sampling::default()).unwrap();
+        b.call(&decision).await.unwrap();
+        // Without the extension: a 400, still logged (with no kind).
+        client(&srv.base_url(), false)
+            .call(&judge())
+            .await
+            .unwrap_err();
+        srv.stop();
+        // Every request answered with an injected fault is logged too.
+        let mut c = sur_cfg();
+        c.faults.rate_500 = 1.0;
+        let srv = spawn_with(&c, "127.0.0.1:0".parse().unwrap(), &opts).unwrap();
+        let e = client(&srv.base_url(), true)
+            .call(&judge())
+            .await
+            .unwrap_err();
+        assert!(
+            matches!(e, BackendError::Server { status: 500, .. }),
+            "{e:?}"
+        );
+        srv.stop();
+
+        // What the client's transcript keeps is what the server logged.
+        let enc = ImageEncoder::new(&VlmConfig {
+            image_size: 16,
+            ..VlmConfig::default()
+        });
+        let (td, tj) = (
+            crate::transcript::Transcript::of(&decision, &enc).unwrap(),
+            crate::transcript::Transcript::of(&judge(), &enc).unwrap(),
+        );
+        assert_eq!(td.images.len(), 2);
+        let lines = log_lines(&path);
+        assert_eq!(lines.len(), 3, "{lines:?}");
+        let expect = [
+            (serde_json::json!("decision-goat"), &td),
+            (serde_json::Value::Null, &tj),
+            (serde_json::json!("answer-judge"), &tj),
+        ];
+        for (line, (kind, t)) in lines.iter().zip(expect) {
+            assert_eq!(line["kind"], kind);
+            assert_eq!(line["prompt"], t.prompt.as_str());
+            assert_eq!(line["image_hashes"], serde_json::json!(t.image_hashes()));
+            assert_eq!(
+                line.as_object().unwrap().len(),
+                3,
+                "only these fields: {line}"
+            );
+        }
+        assert!(
+            tj.prompt.contains("<this> & \"that\""),
+            "the logged prompt is the text as sent: {}",
+            tj.prompt
+        );
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_request_log_that_cannot_be_written_never_fails_a_request() {
+        let dir = tempfile::tempdir().unwrap();
+        // A log that cannot be opened is an error at start, naming the file.
+        let bad = ServerOptions {
+            workers: 1,
+            log_requests: Some(dir.path().join("missing-dir/requests.jsonl")),
+        };
+        let e = spawn_with(&sur_cfg(), "127.0.0.1:0".parse().unwrap(), &bad).unwrap_err();
+        assert!(e.to_string().contains("missing-dir"), "{e}");
+        // A log whose writes fail (a full device) leaves the answers as they are.
+        let full = Path::new("/dev/full");
+        if !full.exists() {
+            return;
+        }
+        let opts = ServerOptions {
+            workers: 1,
+            log_requests: Some(full.to_owned()),
+        };
+        let srv = spawn_with(&sur_cfg(), "127.0.0.1:0".parse().unwrap(), &opts).unwrap();
+        let b = client(&srv.base_url(), true);
+        let local = Surrogate::new(&sur_cfg());
+        for _ in 0..3 {
+            let ans = b.call(&judge()).await.unwrap();
+            assert_eq!(ans.text, local.answer(&judge()).text);
+        }
+        srv.stop();
     }
 }
