@@ -68,7 +68,7 @@ where
 ///
 /// # Errors
 /// Bad input naming the file when it is missing or not a result store.
-pub fn open_store(db: &Path) -> CmdResult<scope_eval::store::Store> {
+pub fn open_existing_store(db: &Path) -> CmdResult<scope_eval::store::Store> {
     if !db.exists() {
         return Err(bad_input(anyhow::anyhow!(
             "result store {} does not exist",

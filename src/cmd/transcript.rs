@@ -4,7 +4,7 @@
 //! the answer — for a person in the terminal, or as JSON lines for scripts (one exchange per
 //! line, the stored fields plus the images' MIME types and sizes).
 
-use super::{Classify as _, CmdResult, bad_input, open_store};
+use super::{Classify as _, CmdResult, bad_input, open_existing_store};
 use scope_runtime::record::ExchangeRecord;
 use std::path::PathBuf;
 
@@ -53,7 +53,7 @@ struct ExchangeLine<'a> {
 /// Bad input (exit 2) for a missing store, an unknown run or episode, or a step without
 /// exchanges; a failure (exit 1) when the store cannot be read or stdout is closed.
 pub fn run(args: TranscriptArgs) -> CmdResult {
-    let store = open_store(&args.db)?;
+    let store = open_existing_store(&args.db)?;
     store
         .run(&args.run)
         .input_ctx(|| format!("cannot show a transcript from {}", args.db.display()))?;

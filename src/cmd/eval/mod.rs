@@ -647,6 +647,19 @@ fn execute(
         );
     }
     println!("results: {} (store {})", out.display(), db.display());
+    let t = store
+        .transcript_size(run_id)
+        .work_ctx(|| format!("cannot read run {run_id}'s transcripts"))?;
+    let mb = |b: u64| b as f64 / 1e6;
+    println!(
+        "transcripts: {} exchanges ({:.1} MB of text), {} images stored ({:.1} MB; {:.1} MB per \
+         episode); `scope transcript {run_id} EPISODE`",
+        t.exchanges,
+        mb(t.text_bytes),
+        t.images,
+        mb(t.image_bytes),
+        mb(t.text_bytes + t.image_bytes) / episodes.len().max(1) as f64
+    );
     if summary.failed.is_empty() {
         Ok(run_id.to_owned())
     } else {
