@@ -124,6 +124,16 @@ pub enum SubtaskGoal {
     },
 }
 
+impl SubtaskGoal {
+    /// The goal as the live views show it: the category of a GOAT goal, the question.
+    pub fn shown(&self) -> &str {
+        match self {
+            SubtaskGoal::Goat { category, .. } => category,
+            SubtaskGoal::Question { question, .. } => question,
+        }
+    }
+}
+
 /// One subtask.
 #[derive(Clone, Debug)]
 pub struct SubtaskSpec {

@@ -4,7 +4,7 @@
 
 use super::{Driver, ProgressEvent};
 use crate::messages::{DriverEvent, FrontierInfo, Observe, ViewGraph};
-use crate::spec::{SubtaskGoal, SubtaskSpec};
+use crate::spec::SubtaskSpec;
 use crate::supervise::{ActorError, gone};
 use scope_agent::policy::MemorySnapshot;
 use scope_core::frame::AgentState;
@@ -189,10 +189,7 @@ impl Driver<'_> {
                 value: *v,
             })
             .collect();
-        let goal = match &sub.goal {
-            SubtaskGoal::Goat { category, .. } => category.clone(),
-            SubtaskGoal::Question { question, .. } => question.clone(),
-        };
+        let goal = sub.goal.shown().to_owned();
         let map = Arc::new(crate::live::LiveMap {
             episode: self.spec.index,
             step: self.step,

@@ -5,7 +5,7 @@
 use super::{Driver, ProgressEvent};
 use crate::live::{LiveMap, SightDecision, SightFrontier, StepSight};
 use crate::record::StepView;
-use crate::spec::{SubtaskGoal, SubtaskSpec};
+use crate::spec::SubtaskSpec;
 use scope_vlm::encode::EncodedImage;
 use scope_vlm::{CallKind, Image};
 use std::sync::Arc;
@@ -80,10 +80,7 @@ impl Driver<'_> {
                     x.status.clone()
                 },
             });
-        let goal = match &sub.goal {
-            SubtaskGoal::Goat { category, .. } => category.clone(),
-            SubtaskGoal::Question { question, .. } => question.clone(),
-        };
+        let goal = sub.goal.shown().to_owned();
         self.ctx
             .progress
             .event(ProgressEvent::Sight(Arc::new(StepSight {
