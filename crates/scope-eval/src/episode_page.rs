@@ -592,7 +592,9 @@ where
     fn decisions(&mut self, rows: &[&DecisionRow]) {
         let o = &mut self.out;
         o.push_str(
-            "<h4>Decisions</h4>\n<table class=\"decisions\"><tr><th>attempt</th><th>choice</th>\
+            "<h4>Decisions of this step</h4>\n<p class=\"meta\">As parsed from the decision and \
+             validation calls below; the potentials are the values shown with the frontiers, the \
+             chosen frontier highlighted.</p>\n<table class=\"decisions\"><tr><th>attempt</th><th>choice</th>\
              <th>confidence</th><th>verdict</th><th>reason</th><th>potentials shown</th></tr>\n",
         );
         for d in rows {
@@ -638,7 +640,7 @@ where
         let _ = writeln!(
             self.out,
             "<details class=\"exchange{}\" id=\"seq-{seq}\" data-seq=\"{seq}\" data-kind=\"{kind}\"{}>\n\
-             <summary>#{seq} · {kind} · {call} · {status} · {lat:.3} s · {pt}+{ct} tokens · {n} images</summary>",
+             <summary>#{seq} · {kind} · {call} · {status} · {lat:.3} s · {pt}+{ct} tokens · {n}</summary>",
             if failed { " error" } else { "" },
             if decision || failed { " open" } else { "" },
             seq = x.seq,
@@ -648,7 +650,10 @@ where
             lat = x.latency_s,
             pt = x.prompt_tokens,
             ct = x.completion_tokens,
-            n = x.image_hashes.len(),
+            n = match x.image_hashes.len() {
+                1 => "1 image".to_owned(),
+                n => format!("{n} images"),
+            },
         );
         let _ = writeln!(
             self.out,
