@@ -2,8 +2,8 @@
 //! from config, q85 default) or PNG (fast level — the default PNG level costs ~30 ms a frame),
 //! hash the encoded file (SHA-256: how transcripts and the store name an image), and cache the
 //! result by image id so an image shown in many prompts (a memory snapshot across steps) is
-//! encoded once. The base64 data URL is built on first use only (the HTTP client's), so the
-//! in-process surrogate never pays for it.
+//! encoded once. The base64 data URL is built when a request body is (the HTTP client's), never
+//! kept: the cache holds each file once, and the in-process surrogate never pays for base64.
 
 use crate::request::{Image, ImageId};
 use base64::Engine as _;
@@ -13,7 +13,7 @@ use image::{ImageBuffer, ImageEncoder as _, Rgb};
 use scope_core::config::{VlmConfig, VlmImageFormat};
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex};
 
 /// Errors encoding an image.
 #[derive(Debug, thiserror::Error)]
@@ -38,7 +38,6 @@ pub struct EncodedImage {
     /// The encoded file.
     pub data: Arc<[u8]>,
     sha256: [u8; 32],
-    data_url: OnceLock<String>,
 }
 
 impl std::fmt::Debug for EncodedImage {
@@ -66,7 +65,6 @@ impl EncodedImage {
             mime,
             data: data.into(),
             sha256,
-            data_url: OnceLock::new(),
         }
     }
 
@@ -87,12 +85,10 @@ impl EncodedImage {
         self.data.is_empty()
     }
 
-    /// `data:<mime>;base64,<...>`, built on first use.
-    pub fn data_url(&self) -> &str {
-        self.data_url.get_or_init(|| {
-            let b64 = base64::engine::general_purpose::STANDARD.encode(&self.data);
-            format!("data:{};base64,{b64}", self.mime)
-        })
+    /// `data:<mime>;base64,<...>` (built on each call: ~10 µs for a 20 kB JPEG).
+    pub fn data_url(&self) -> String {
+        let b64 = base64::engine::general_purpose::STANDARD.encode(&self.data);
+        format!("data:{};base64,{b64}", self.mime)
     }
 }
 
@@ -230,7 +226,7 @@ mod tests {
         for fmt in [VlmImageFormat::Jpeg, VlmImageFormat::Png] {
             let enc = ImageEncoder::with(fmt, 36, 85, 8);
             let e = enc.encode(&frame(1, 100)).unwrap();
-            let (mime, bytes) = decode_data_url(e.data_url()).unwrap();
+            let (mime, bytes) = decode_data_url(&e.data_url()).unwrap();
             assert_eq!(mime, e.mime);
             assert_eq!(&bytes[..], &e.data[..]);
             assert_eq!(e.hash(), crate::request::hex(&Sha256::digest(&bytes)));

@@ -136,7 +136,7 @@ impl OpenAiBackend {
                     image_ids.push(img.id);
                     parts.push(ContentPart::ImageUrl {
                         image_url: ImageUrl {
-                            url: enc.data_url().to_owned(),
+                            url: enc.data_url(),
                             detail: Some(self.detail.clone()),
                         },
                     });

@@ -213,7 +213,7 @@ mod tests {
                     Part::Text(s) => ContentPart::Text { text: s.clone() },
                     Part::Image(img) => ContentPart::ImageUrl {
                         image_url: ImageUrl {
-                            url: enc.encode(img).unwrap().data_url().to_owned(),
+                            url: enc.encode(img).unwrap().data_url(),
                             detail: None,
                         },
                     },
