@@ -20,7 +20,8 @@
 //! before answering (also when the answer is an injected fault or a 400 for a missing `scope`
 //! field): `{"kind": <call kind from the scope extension, or null>, "prompt": <text with image
 //! placeholders>, "image_hashes": [<SHA-256 of each image's bytes>]}`, as
-//! [`WirePrompt::of`] renders the body — what a transcript can be checked against. Headers are
+//! [`WirePrompt::of`] renders the body — what a transcript can be checked against. A body that
+//! is not a chat request at all (the 400s above) has no prompt and is not logged. Headers are
 //! never logged; a line that cannot be written is a warning, never a failed request.
 
 use crate::request::{Image, Part, Sampling, VlmRequest};
