@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 pub const TARGET: &str = "scope::phase";
 
 /// Every phase name, in the order a step runs them.
-pub const PHASES: [&str; 12] = [
+pub const PHASES: [&str; 13] = [
     "render",
     "integrate",
     "detect",
@@ -31,6 +31,7 @@ pub const PHASES: [&str; 12] = [
     "frontier_images",
     "live_map",
     "encode",
+    "step_map",
 ];
 
 static ONE_AT_A_TIME: AtomicBool = AtomicBool::new(false);

@@ -46,7 +46,8 @@ impl Driver<'_> {
                         None
                     }
                 });
-                let map = map.and_then(|m| match m.render_png(px) {
+                let png = map.map(|m| scope_core::phase::phase("step_map", || m.render_png(px)));
+                let map = png.and_then(|png| match png {
                     Ok(png) => Some(Arc::new(EncodedImage::from_file("image/png", png))),
                     Err(e) => {
                         tracing::warn!(error = %e, "step map not stored");
