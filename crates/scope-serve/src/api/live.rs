@@ -87,6 +87,7 @@ fn event_name(ev: &Event) -> &'static str {
     match ev {
         Event::RunStatus { .. } => "run_status",
         Event::EpisodeStarted { .. } => "episode_started",
+        Event::Sight { .. } => "sight",
         Event::Step { .. } => "step",
         Event::SubtaskFinished { .. } => "subtask_finished",
         Event::EpisodeFinished { .. } => "episode_finished",
@@ -147,12 +148,16 @@ pub(super) async fn healthz() -> impl Responder {
     HttpResponse::Ok().json(serde_json::json!({ "ok": true }))
 }
 
-fn escape(s: &str) -> String {
+/// `s` escaped for HTML text and attribute values.
+pub(super) fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
         .replace('"', "&quot;")
 }
+
+/// The content security policy of the daemon's pages: everything from the daemon itself.
+pub(super) const PAGE_CSP: &str = "default-src 'self'; img-src 'self'; style-src 'self' 'unsafe-inline'; script-src 'self' 'unsafe-inline'; connect-src 'self'";
 
 /// The dashboard page, with the live maps of the moment already in it (so the page shows them
 /// without waiting for its script), refreshed by the script every second.
@@ -160,13 +165,16 @@ pub(super) async fn dashboard(st: Data<AppState>, req: actix_web::HttpRequest) -
     let suffix = crate::auth::query_token(req.query_string())
         .map(|t| format!("&access_token={}", escape(t)))
         .unwrap_or_default();
+    let query = crate::auth::query_token(req.query_string())
+        .map(|t| format!("?access_token={}", escape(t)))
+        .unwrap_or_default();
     let maps: String = st
         .hub
         .live_views()
         .iter()
         .map(|v| {
             format!(
-                "<figure class=\"map\" data-key=\"{run}/{ep}\"><img class=\"live-map\" alt=\"live map\" src=\"{url}{suffix}\"><figcaption>{run} · episode {ep} · step {step} · {goal}</figcaption></figure>",
+                "<figure class=\"map\" data-key=\"{run}/{ep}\"><img class=\"live-map\" alt=\"live map\" src=\"{url}{suffix}\"><figcaption><a class=\"episode-link\" href=\"/runs/{run}/episodes/{ep}{query}\">{run} · episode {ep}</a> · step {step} · {goal}</figcaption></figure>",
                 run = escape(&v.run),
                 ep = v.episode,
                 url = escape(&v.map_url),
@@ -179,9 +187,6 @@ pub(super) async fn dashboard(st: Data<AppState>, req: actix_web::HttpRequest) -
     HttpResponse::Ok()
         .content_type("text/html; charset=utf-8")
         .insert_header(("Cache-Control", "no-store"))
-        .insert_header((
-            "Content-Security-Policy",
-            "default-src 'self'; img-src 'self'; style-src 'self' 'unsafe-inline'; script-src 'self' 'unsafe-inline'; connect-src 'self'",
-        ))
+        .insert_header(("Content-Security-Policy", PAGE_CSP))
         .body(page)
 }

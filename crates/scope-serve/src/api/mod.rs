@@ -3,9 +3,10 @@
 //! check ids, read the store or the hub, and hand submissions, cancels and resumes to the
 //! engine. Errors are JSON `{"error": "..."}` with a 4xx/5xx status.
 //!
-//! Parts: [`runs`] (runs and their recorded episodes) and [`live`] (events, live maps, the
-//! dashboard and the service routes).
+//! Parts: [`runs`] (runs and their recorded episodes), [`live`] (events, live maps, the
+//! dashboard and the service routes) and [`episode`] (the episode page, sights and images).
 
+mod episode;
 mod live;
 mod runs;
 
@@ -187,6 +188,27 @@ fn configure(cfg: &mut web::ServiceConfig, max_body: usize) {
         "/api/runs/{id}/episodes/{index}/map.png",
         web::get().to(live::live_map),
     )
+    .route(
+        "/api/runs/{id}/episodes/{index}/sight",
+        web::get().to(episode::sight),
+    )
+    .route(
+        "/api/runs/{id}/episodes/{index}/sight/view.jpg",
+        web::get().to(episode::view_jpg),
+    )
+    .route(
+        "/api/runs/{id}/episodes/{index}/sight/frontier/{fid}.jpg",
+        web::get().to(episode::frontier_jpg),
+    )
+    .route(
+        "/api/runs/{id}/episodes/{index}/sight/decision/{n}.jpg",
+        web::get().to(episode::decision_jpg),
+    )
+    .route(
+        "/api/runs/{id}/images/{hash}",
+        web::get().to(episode::stored_image),
+    )
+    .route("/runs/{id}/episodes/{index}", web::get().to(episode::page))
     .default_service(web::to(|| async {
         error(StatusCode::NOT_FOUND, "no such route (see /openapi.json)")
     }));
