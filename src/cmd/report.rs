@@ -4,15 +4,14 @@
 //! (matched by scene and episode id) with their bootstrap CI, the paired t-test and Wilcoxon's
 //! signed-rank test.
 
-use super::{Classify as _, CmdResult, bad_input};
+use super::{Classify as _, CmdResult, bad_input, open_existing_store};
 use scope_core::ScopeConfig;
 use scope_eval::compare::{Metric, PairedDiff, VariantEpisodes, episode_scores, paired_diff};
 use scope_eval::metrics::goat_metrics;
 use scope_eval::stats::{BOOTSTRAP_SEED, CI_LEVEL, DEFAULT_RESAMPLES, mean_std};
-use scope_eval::store::Store;
 use scope_runtime::record::EpisodeRecord;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Arguments of `scope report`.
 #[derive(clap::Args, Debug)]
@@ -39,16 +38,6 @@ pub struct CompareArgs {
     /// Bootstrap resamples of each paired difference's 95 % CI (at least 1).
     #[arg(long, value_name = "N", default_value_t = DEFAULT_RESAMPLES)]
     pub resamples: usize,
-}
-
-fn open(db: &Path) -> CmdResult<Store> {
-    if !db.exists() {
-        return Err(bad_input(anyhow::anyhow!(
-            "result store {} does not exist",
-            db.display()
-        )));
-    }
-    Store::open(db).input_ctx(|| format!("cannot use result store {}", db.display()))
 }
 
 /// Top-down maps per episode: the agent's own map at the end of each subtask (occupancy,
@@ -121,7 +110,7 @@ fn maps(cfg: &ScopeConfig, episodes: &[EpisodeRecord]) -> Vec<(String, image::Rg
 /// # Errors
 /// An unknown store or run (exit 2), a report that cannot be written (exit 1).
 pub fn report(args: ReportArgs, cfg: &ScopeConfig) -> CmdResult {
-    let store = open(&args.db)?;
+    let store = open_existing_store(&args.db)?;
     let run = store
         .run(&args.run)
         .input_ctx(|| format!("cannot report from {}", args.db.display()))?;
@@ -251,7 +240,7 @@ pub fn compare(args: CompareArgs) -> CmdResult {
     if args.resamples == 0 {
         return Err(bad_input(anyhow::anyhow!("--resamples must be at least 1")));
     }
-    let store = open(&args.db)?;
+    let store = open_existing_store(&args.db)?;
     let mut variants: BTreeMap<String, Variant> = BTreeMap::new();
     let mut order: Vec<String> = Vec::new();
     let mut excluded: Vec<String> = Vec::new();

@@ -165,26 +165,6 @@ fn store_of(hashes: &[char]) -> HashMap<String, StoredImage> {
 }
 
 #[test]
-fn base64_matches_the_standard_vectors() {
-    for (plain, enc) in [
-        ("", ""),
-        ("f", "Zg=="),
-        ("fo", "Zm8="),
-        ("foo", "Zm9v"),
-        ("foob", "Zm9vYg=="),
-        ("fooba", "Zm9vYmE="),
-        ("foobar", "Zm9vYmFy"),
-    ] {
-        let mut s = String::new();
-        base64_into(&mut s, plain.as_bytes());
-        assert_eq!(s, enc);
-    }
-    let mut s = String::new();
-    base64_into(&mut s, &[0xfb, 0xff, 0xbf]);
-    assert_eq!(s, "+/+/");
-}
-
-#[test]
 fn episode_page_prompts_round_trip_exactly_with_their_image_hashes() {
     let ep = episode();
     let store = store_of(&['a', 'b', 'c', 'd']);
