@@ -71,7 +71,9 @@ fn file_len(p: &Path) -> u64 {
 #[test]
 fn a_full_disk_stops_the_run_with_exit_2_and_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let fs = Tmpfs::mount(&dir.path().join("mnt"), "8m");
+    // Room for the first run and, once the filler is gone, the resumed one: four small episodes
+    // with their transcripts' images (a few MB each).
+    let fs = Tmpfs::mount(&dir.path().join("mnt"), "32m");
     let db = fs.0.join("store.db");
     let (first, n) = first_run(dir.path(), &db);
     // Fill the disk, then give back a little: room to create the next run, not to record an
@@ -102,7 +104,7 @@ fn a_full_disk_stops_the_run_with_exit_2_and_loses_nothing() {
         "the error names the store and says it is full: {all}"
     );
     eprintln!(
-        "full disk (tmpfs 8 MiB, 96 KiB left): {}",
+        "full disk (tmpfs 32 MiB, 96 KiB left): {}",
         all.lines()
             .rev()
             .find(|l| !l.trim().is_empty())
