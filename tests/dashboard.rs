@@ -6,7 +6,10 @@
 //!   event stream (its title's step advances while it stays open), and once the run finished
 //!   the page shows the last recorded step with its view served from the store by hash;
 //! - a VLM API key (run with the `openai` backend against `scope vlm-sim serve`) never reaches
-//!   the debug log, the Chrome trace, the store files or any response body.
+//!   the debug log, the Chrome trace, the store files or any response body (the episode page,
+//!   its sight and every picture it names, live and recorded, included), and neither the key
+//!   nor request-header text reaches a stored prompt or answer, `scope transcript --json` or
+//!   the pages of `scope report`.
 //!
 //! Chromium (Debian package `chromium`) is required: `.ci/run` installs it. Without it the
 //! browser test fails rather than skipping. `SCOPE_DASHBOARD_SHOT=FILE` also writes the second
@@ -824,10 +827,10 @@ fn episode_page_follows_a_live_episode_and_shows_a_finished_one_from_the_store()
         Duration::from_secs(40),
         "the open page's step to advance",
         || {
-            if let Some(s) = open.titles().iter().find_map(|t| title_step(t)) {
-                if steps_seen.last() != Some(&s) {
-                    steps_seen.push(s);
-                }
+            if let Some(s) = open.titles().iter().find_map(|t| title_step(t))
+                && steps_seen.last() != Some(&s)
+            {
+                steps_seen.push(s);
             }
             steps_seen.len() >= 2 && steps_seen.last() > steps_seen.first()
         },
@@ -1085,6 +1088,7 @@ fn the_vlm_api_key_never_reaches_logs_traces_the_store_or_responses() {
     let id = submit(&d.addr, r#"{"episodes":1,"vlm":"openai"}"#);
     let mut bodies: Vec<(String, Vec<u8>)> = Vec::new();
     let mut polled_live = false;
+    let mut polled_sight = false;
     wait_for(Duration::from_secs(120), "the openai run to finish", || {
         let (status, v) = json(&d.addr, "GET", &format!("/api/runs/{id}"), None);
         assert_eq!(status, 200, "{v}");
@@ -1095,6 +1099,26 @@ fn the_vlm_api_key_never_reaches_logs_traces_the_store_or_responses() {
                 bodies.push((format!("{path} (running)"), b));
             }
             polled_live = true;
+        }
+        if !polled_sight {
+            // The episode page, its sight and every live picture it names.
+            let (status, b) = http(
+                &d.addr,
+                "GET",
+                &format!("/api/runs/{id}/episodes/0/sight"),
+                None,
+            );
+            let live: Value = serde_json::from_slice(&b).unwrap_or_default();
+            if status == 200 && live["state"] == "running" {
+                let (_, page) = http(&d.addr, "GET", &format!("/runs/{id}/episodes/0"), None);
+                bodies.push(("the episode page (running)".to_owned(), page));
+                for url in sight_urls(&live) {
+                    let (_, img) = http(&d.addr, "GET", &url, None);
+                    bodies.push((format!("{url} (running)"), img));
+                }
+                bodies.push(("the sight JSON (running)".to_owned(), b));
+                polled_sight = true;
+            }
         }
         let s = v["run"]["status"].as_str().unwrap_or_default();
         assert!(
@@ -1124,6 +1148,37 @@ fn the_vlm_api_key_never_reaches_logs_traces_the_store_or_responses() {
             String::from_utf8_lossy(&b[..b.len().min(400)])
         );
         bodies.push((path, b));
+    }
+
+    // The finished episode's page, its sight and every stored image the sight names.
+    for path in [
+        format!("/runs/{id}/episodes/0"),
+        format!("/api/runs/{id}/episodes/0/sight"),
+    ] {
+        let (status, b) = http(&d.addr, "GET", &path, None);
+        assert_eq!(status, 200, "GET {path}: {}", String::from_utf8_lossy(&b));
+        bodies.push((path, b));
+    }
+    let recorded: Value = serde_json::from_slice(body_of(
+        &bodies,
+        &format!("/api/runs/{id}/episodes/0/sight"),
+    ))
+    .unwrap();
+    assert_eq!(recorded["state"], "recorded", "{recorded}");
+    let urls = sight_urls(&recorded);
+    assert!(
+        urls.iter().any(|u| u.contains("/images/")),
+        "the recorded sight names no stored image: {recorded}"
+    );
+    for url in urls {
+        let (status, b) = http(&d.addr, "GET", &url, None);
+        assert_eq!(
+            status,
+            200,
+            "GET {url}: {}",
+            String::from_utf8_lossy(&b[..b.len().min(400)])
+        );
+        bodies.push((url, b));
     }
 
     // The run really went through the openai client to vlm-sim.
@@ -1202,4 +1257,118 @@ fn the_vlm_api_key_never_reaches_logs_traces_the_store_or_responses() {
         }
     }
     assert!(leaks.is_empty(), "the API key leaked into {leaks:?}");
+    assert!(
+        polled_sight,
+        "the episode's live sight was never seen while it ran"
+    );
+    eprintln!(
+        "key-leak: {} responses scanned, the episode's sight seen live: {polled_sight}",
+        bodies.len()
+    );
+
+    // The transcripts themselves: no key and no request header in any prompt or answer.
+    let db = store_dir.join("daemon.db");
+    let store = scope_eval::store::Store::open(&db).unwrap();
+    let exchanges: Vec<_> = store
+        .episodes(&id)
+        .unwrap()
+        .into_iter()
+        .flat_map(|e| e.exchanges)
+        .collect();
+    drop(store);
+    assert!(
+        exchanges.iter().any(|x| !x.prompt_text.is_empty()),
+        "no stored prompt text"
+    );
+    for x in &exchanges {
+        for (field, text) in [
+            ("prompt_text", &x.prompt_text),
+            ("response_text", &x.response_text),
+        ] {
+            if let Some(found) = secret_in(text) {
+                leaks.push(format!(
+                    "vlm_exchanges.{field} of exchange {} ({found})",
+                    x.seq
+                ));
+            }
+        }
+    }
+    // `scope transcript --json` prints them as stored.
+    let out = Command::new(BIN)
+        .args(["transcript", &id, "0", "--json", "--db"])
+        .arg(&db)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "scope transcript: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!out.stdout.is_empty(), "scope transcript printed nothing");
+    if let Some(found) = secret_in(&String::from_utf8_lossy(&out.stdout)) {
+        leaks.push(format!("the output of scope transcript --json ({found})"));
+    }
+    if contains(&out.stderr, key) {
+        leaks.push("the stderr of scope transcript".to_owned());
+    }
+    // `scope report` writes a page per episode.
+    let report = work.path().join("report");
+    let out = Command::new(BIN)
+        .args(["report", &id, "--db"])
+        .arg(&db)
+        .arg("--out")
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "scope report: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pages: Vec<PathBuf> = files_under(&report.join("episodes"))
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "html"))
+        .collect();
+    assert!(!pages.is_empty(), "scope report wrote no episode page");
+    for f in files_under(&report) {
+        if contains(&std::fs::read(&f).unwrap(), key) {
+            leaks.push(f.display().to_string());
+        }
+    }
+    assert!(
+        leaks.is_empty(),
+        "the API key or request headers leaked into {leaks:?}"
+    );
+}
+
+/// The key, or a request header's text, when `text` carries one (case-insensitive).
+fn secret_in(text: &str) -> Option<&'static str> {
+    let lower = text.to_lowercase();
+    [LEAK_KEY, "authorization", "bearer", "content-type:"]
+        .into_iter()
+        .find(|s| lower.contains(&s.to_lowercase()))
+}
+
+/// Every picture URL a sight JSON names: view, map, frontier pictures, decision images.
+fn sight_urls(s: &Value) -> Vec<String> {
+    let mut out: Vec<String> = [&s["view_url"], &s["map_url"]]
+        .into_iter()
+        .filter_map(|u| u.as_str().map(str::to_owned))
+        .collect();
+    for f in s["frontiers"].as_array().into_iter().flatten() {
+        out.extend(f["image_url"].as_str().map(str::to_owned));
+    }
+    for u in s["decision"]["image_urls"].as_array().into_iter().flatten() {
+        out.extend(u.as_str().map(str::to_owned));
+    }
+    out
+}
+
+/// The body of a response collected under `path`.
+fn body_of<'a>(bodies: &'a [(String, Vec<u8>)], path: &str) -> &'a [u8] {
+    &bodies
+        .iter()
+        .find(|(p, _)| p == path)
+        .unwrap_or_else(|| panic!("no response of GET {path}"))
+        .1
 }
