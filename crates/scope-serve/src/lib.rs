@@ -1,14 +1,15 @@
 //! The evaluation daemon behind `scope serve`: a long-running process that takes evaluation runs
 //! over a JSON HTTP API, runs them (several at once, sharing the VLM gateway and its limits),
 //! keeps every result in the SQLite store, resumes runs that were running when it restarts,
-//! streams live progress as Server-Sent Events, serves a dashboard with live top-down maps and
-//! exposes Prometheus metrics.
+//! streams live progress as Server-Sent Events, serves a dashboard with live top-down maps and a
+//! page per episode (what it sees, its frontiers and values, its last decision), and exposes
+//! Prometheus metrics.
 //!
 //! Parts: [`request`] (what a submission may ask for, resolved into configurations), [`hub`]
-//! (live state shared by the run manager and the HTTP side: progress, live maps, events,
-//! errors), [`engine`] (the run manager: its own actix System where the episodes' actors run),
-//! [`auth`] (bind policy, bearer tokens, id checks) and [`api`] (the HTTP routes). The API is
-//! described by the OpenAPI document served at `/openapi.json`.
+//! (live state shared by the run manager and the HTTP side: progress, live maps, the sights of
+//! running episodes, events, errors), [`engine`] (the run manager: its own actix System where
+//! the episodes' actors run), [`auth`] (bind policy, bearer tokens, id checks) and [`api`] (the
+//! HTTP routes). The API is described by the OpenAPI document served at `/openapi.json`.
 #![warn(missing_docs)]
 
 pub mod api;
