@@ -1,8 +1,8 @@
 //! The HTTP side of the daemon (actix-web): the JSON API under `/api`, the SSE event stream,
 //! `/metrics`, `/openapi.json`, `/healthz`, the dashboard at `/` and the episode pages at
-//! `/runs/{id}/episodes/{index}`. Handlers are thin: they
-//! check ids, read the store or the hub, and hand submissions, cancels and resumes to the
-//! engine. Errors are JSON `{"error": "..."}` with a 4xx/5xx status.
+//! `/runs/{id}/episodes/{index}`. Handlers are thin: they check ids, read the store or the hub,
+//! and hand submissions, cancels and resumes to the engine. Errors are JSON
+//! `{"error": "..."}` with a 4xx/5xx status.
 //!
 //! Parts: `runs` (runs and their recorded episodes), `live` (events, live maps, the
 //! dashboard and the service routes) and `episode` (the episode page, sights and images).
