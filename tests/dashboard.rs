@@ -469,6 +469,12 @@ fn dashboard_shows_the_live_map_and_refreshes_it_in_headless_chromium() {
         "the rendered DOM has no live map: {}",
         dom.chars().take(2000).collect::<String>()
     );
+    // The live episode and the run's episodes link to their pages.
+    let link = format!("href=\"/runs/{run}/episodes/{episode}\"");
+    assert!(
+        dom.matches(&link).count() >= 2,
+        "the dashboard links {run}/{episode} to its page fewer than twice (live map, run row)"
+    );
 
     if let Ok(dest) = std::env::var("SCOPE_DASHBOARD_SHOT") {
         let dest = Path::new(&dest);
