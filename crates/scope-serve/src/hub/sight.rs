@@ -16,8 +16,9 @@ pub(super) struct SightEntry {
     decision: Option<(u32, SightDecision)>,
     /// The forward view's JPEG and the step it is of.
     view: Option<(u32, Arc<[u8]>)>,
-    /// Frontier JPEGs by frontier id, with the id of the image they were encoded from.
-    frontiers: BTreeMap<u32, (scope_vlm::ImageId, Arc<[u8]>)>,
+    /// Frontier JPEGs by frontier id, with the content digest of the picture they were encoded
+    /// from (a frontier keeps its image id when its snapshot is retaken).
+    frontiers: BTreeMap<u32, ([u8; 32], Arc<[u8]>)>,
 }
 
 /// One frontier of a live sight, as JSON.
@@ -129,6 +130,12 @@ fn jpeg(img: &scope_vlm::Image) -> Result<Arc<[u8]>, SightError> {
         })?;
     Ok(out.into())
 }
+
+/// A short tag of a picture's content, so its URL changes when the picture does.
+fn short(img: &scope_vlm::Image) -> String {
+    scope_vlm::request::hex(&img.content_digest()[..6])
+}
+
 impl Hub {
     /// The latest sight of one running episode (None when it is not running or has published
     /// none yet).
@@ -166,7 +173,7 @@ impl Hub {
                         .image
                         .as_ref()
                         .filter(|i| i.has_pixels())
-                        .map(|i| format!("{base}/frontier/{}.jpg?image={}", f.id, i.id)),
+                        .map(|i| format!("{base}/frontier/{}.jpg?v={}", f.id, short(i))),
                 })
                 .collect(),
             decision: e.decision.as_ref().map(|(at, d)| SightDecisionView {
@@ -238,7 +245,7 @@ impl Hub {
                         return Ok(None);
                     };
                     if let Some((was, data)) = e.frontiers.get(&id)
-                        && *was == img.id
+                        && was == img.content_digest()
                     {
                         return Ok(Some(jpeg_of(data.clone())));
                     }
@@ -256,7 +263,8 @@ impl Hub {
                     e.frontiers
                         .retain(|f, _| current.iter().any(|c| c.id == *f));
                     if current.iter().any(|c| c.id == id) {
-                        e.frontiers.insert(id, (raw.id, data.clone()));
+                        e.frontiers
+                            .insert(id, (*raw.content_digest(), data.clone()));
                     }
                 }
                 _ => {}
@@ -400,5 +408,32 @@ mod tests {
                     .is_none()
             );
         }
+    }
+
+    #[test]
+    fn a_retaken_frontier_snapshot_gets_a_new_picture_and_url() {
+        let hub = Hub::new(16, 4, 2);
+        let sink = hub.progress_sink("r1");
+        sink.event(ProgressEvent::Sight(sight(1, None)));
+        let url1 = hub.live_sight("r1", 3).unwrap().frontiers[0]
+            .image_url
+            .clone();
+        let jpeg1 = hub
+            .sight_image("r1", 3, SightPicture::Frontier(1))
+            .unwrap()
+            .unwrap();
+        // Same frontier, same image id, new pixels.
+        let mut next = (*sight(2, None)).clone();
+        next.frontiers[0].image = Some(picture(7, 200));
+        sink.event(ProgressEvent::Sight(Arc::new(next)));
+        let url2 = hub.live_sight("r1", 3).unwrap().frontiers[0]
+            .image_url
+            .clone();
+        let jpeg2 = hub
+            .sight_image("r1", 3, SightPicture::Frontier(1))
+            .unwrap()
+            .unwrap();
+        assert_ne!(url1, url2);
+        assert_ne!(jpeg1.data, jpeg2.data);
     }
 }
