@@ -299,6 +299,18 @@ const ROUTES: &[(&str, &[&str])] = &[
     ("/api/runs/{id}/episodes", &["GET"]),
     ("/api/runs/{id}/episodes/{index}", &["GET"]),
     ("/api/runs/{id}/episodes/{index}/map.png", &["GET"]),
+    ("/api/runs/{id}/episodes/{index}/sight", &["GET"]),
+    ("/api/runs/{id}/episodes/{index}/sight/view.jpg", &["GET"]),
+    (
+        "/api/runs/{id}/episodes/{index}/sight/frontier/{fid}.jpg",
+        &["GET"],
+    ),
+    (
+        "/api/runs/{id}/episodes/{index}/sight/decision/{n}.jpg",
+        &["GET"],
+    ),
+    ("/api/runs/{id}/images/{hash}", &["GET"]),
+    ("/runs/{id}/episodes/{index}", &["GET"]),
 ];
 
 const METHODS: &[&str] = &[
@@ -332,8 +344,15 @@ const BROKEN: &[&[u8]] = &[
 /// A well-formed (unknown) run id, so a wrong method is the only thing wrong.
 const SOME_ID: &str = "scope-goat-s0-1-0";
 
+/// `route` with its run id and episode index, a frontier id and image number of 1, and a
+/// well-formed image hash that names no image.
 fn fill(route: &str, id: &str, index: &str) -> String {
-    route.replace("{id}", id).replace("{index}", index)
+    route
+        .replace("{id}", id)
+        .replace("{index}", index)
+        .replace("{fid}", "1")
+        .replace("{n}", "1")
+        .replace("{hash}", &"0f".repeat(32))
 }
 
 /// Picks a case by kind; the weights keep every kind well represented in a few thousand.
@@ -543,6 +562,9 @@ fn case(rng: &mut Rng) -> Case {
             let route = rng.pick(&[
                 "/api/runs/{id}/episodes/{index}",
                 "/api/runs/{id}/episodes/{index}/map.png",
+                "/api/runs/{id}/episodes/{index}/sight",
+                "/api/runs/{id}/episodes/{index}/sight/view.jpg",
+                "/runs/{id}/episodes/{index}",
             ]);
             let target = fill(route, SOME_ID, &bad_index(rng));
             refused("bad episode index", request("GET", &target, &[], b""))

@@ -121,7 +121,8 @@ pub struct SightDecision {
     pub kind: String,
     /// The prompt text with image placeholders.
     pub prompt: String,
-    /// The images of the prompt, in order (`<image n>` is the `n`-th).
+    /// The images of the prompt, in order (`<image n>` is the `n`-th); empty when the run does
+    /// not keep transcript images.
     pub images: Vec<Arc<scope_vlm::encode::EncodedImage>>,
     /// The answer text, or `error: <why>`.
     pub answer: String,

@@ -70,11 +70,13 @@ impl Driver<'_> {
             .map(|(_, x)| SightDecision {
                 kind: x.kind.clone(),
                 prompt: x.prompt_text.clone(),
+                // All or none: the `n`-th image must stay `<image n>`.
                 images: x
                     .image_hashes
                     .iter()
-                    .filter_map(|h| self.images.get(h).cloned())
-                    .collect(),
+                    .map(|h| self.images.get(h).cloned())
+                    .collect::<Option<Vec<_>>>()
+                    .unwrap_or_default(),
                 answer: if x.status == "ok" {
                     x.response_text.clone()
                 } else {
