@@ -98,7 +98,8 @@ fn parse_value(raw: &str) -> toml::Value {
 /// when one of these is a prefix of it, segment by segment. Everything else — `daemon.*`,
 /// `telemetry.*`, `vlm.openai.*` (endpoint, model, key variable), `vlm.gateway.*` (limits,
 /// retries, cassette and its path), `vlm.prompts_dir`, `vlm.prices`, the eval failure guards,
-/// the runtime's transport, arbiters and timeouts — is the operator's.
+/// the runtime's transport, arbiters and timeouts, whether transcripts keep their images (the
+/// operator's disk) — is the operator's.
 pub const RUN_OVERRIDABLE: &[&str] = &[
     "agent",
     "navigation",
