@@ -142,4 +142,11 @@ pub trait VlmBackend: Send + Sync + std::fmt::Debug {
 
     /// Answers one request (one attempt; retries are the gateway's job).
     fn call<'a>(&'a self, req: &'a VlmRequest) -> BoxFuture<'a, Result<VlmResponse, BackendError>>;
+
+    /// Whether the backend encodes the request's images itself to send them (through the
+    /// gateway's shared encoder): then a transcript encodes them before the call, and the
+    /// backend finds them cached; otherwise the transcript's encoding can run beside the call.
+    fn encodes_images(&self) -> bool {
+        false
+    }
 }

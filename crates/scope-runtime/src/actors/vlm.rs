@@ -6,8 +6,10 @@
 //! the actor's mailbox, so many can be in flight while the actor keeps answering.
 //!
 //! Every call keeps its transcript: the prompt text and the images encoded as the HTTP backend
-//! sends them. Images not encoded yet are encoded on the blocking pool before the call goes out
-//! (so the HTTP client finds them in the shared cache, and no arbiter thread encodes).
+//! sends them. Images not encoded yet are encoded on the blocking pool, never on an arbiter
+//! thread: before the call when the backend sends encoded images (the HTTP client then finds
+//! them in the shared cache), beside the call otherwise (the in-process surrogate), so the
+//! encoding adds nothing to the call's latency.
 
 use crate::driver::{Progress, ProgressEvent};
 use crate::messages::{CallOutcome, CallRecord};
@@ -68,8 +70,15 @@ impl VlmCaller {
             fault.check(actor, step);
             let started = tokio::time::Instant::now();
             let request_hash = request.hash();
-            let (transcript, request) = transcript_of(&gateway, request).await;
-            let outcome = match gateway.call(&request).await {
+            let request: Arc<VlmRequest> = Arc::from(request);
+            let pending = transcript_of(gateway.clone(), request.clone());
+            let (answer, transcript) = if gateway.backend_encodes_images() {
+                let t = pending.await;
+                (gateway.call(&request).await, t)
+            } else {
+                tokio::join!(gateway.call(&request), pending)
+            };
+            let outcome = match answer {
                 Ok(a) => CallOutcome {
                     kind,
                     text: Ok(a.response.text.clone()),
@@ -127,27 +136,20 @@ impl VlmCaller {
     }
 }
 
-/// The transcript of `request` (and the request back): from the encoder's cache when every
-/// image is encoded already, otherwise encoded on the blocking pool. An image that cannot be
-/// encoded leaves the prompt text without images (the HTTP backend refuses the same request).
-async fn transcript_of(
-    gateway: &Arc<Gateway>,
-    request: Box<VlmRequest>,
-) -> (Transcript, Box<VlmRequest>) {
+/// The transcript of `request`: from the encoder's cache when every image is encoded already,
+/// otherwise encoded on the blocking pool. An image that cannot be encoded leaves the prompt
+/// text without images (the HTTP backend refuses the same request).
+async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>) -> Transcript {
     if let Some(t) = gateway.cached_transcript(&request) {
-        return (t, request);
+        return t;
     }
-    let g = gateway.clone();
-    let encoded = tokio::task::spawn_blocking(move || {
-        let t = g.transcript(&request);
-        (t, request)
-    })
-    .await;
+    let req = request.clone();
+    let encoded = tokio::task::spawn_blocking(move || gateway.transcript(&req)).await;
     match encoded {
-        Ok((Ok(t), request)) => (t, request),
-        Ok((Err(e), request)) => {
+        Ok(Ok(t)) => t,
+        Ok(Err(e)) => {
             tracing::warn!(error = %e, kind = request.kind.as_str(), "transcript without images");
-            (Transcript::text_only(&request), request)
+            Transcript::text_only(&request)
         }
         // The request went with the task: the call fails (caught by `call`, which reports it
         // as the actor's panic and fails the episode).

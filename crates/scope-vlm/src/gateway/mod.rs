@@ -180,6 +180,11 @@ impl Gateway {
         crate::transcript::Transcript::cached(req, &self.encoder)
     }
 
+    /// Whether the backend encodes images itself ([`VlmBackend::encodes_images`]).
+    pub fn backend_encodes_images(&self) -> bool {
+        self.backend.encodes_images()
+    }
+
     /// The image encoder transcripts (and the HTTP client) use.
     pub fn encoder(&self) -> &Arc<crate::encode::ImageEncoder> {
         &self.encoder
