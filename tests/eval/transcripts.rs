@@ -243,6 +243,10 @@ fn without_transcript_images_the_hashes_stay_and_no_image_is_stored() {
         xs.iter().any(|x| !x.image_hashes.is_empty()),
         "hashes are kept"
     );
+    assert!(
+        xs.iter().all(|x| x.request_hash.is_empty()),
+        "without a cassette no request hash is kept (nothing to key)"
+    );
     let size = store.transcript_size(&run).unwrap();
     assert_eq!((size.images, size.image_bytes), (0, 0), "no image stored");
     let views = store.step_views(&run, 0).unwrap();

@@ -327,8 +327,8 @@ pub struct CallRecord {
     pub outcome: CallOutcome,
     /// The prompt text with image placeholders and the encoded images the backend received.
     pub transcript: scope_vlm::transcript::Transcript,
-    /// The request hash (the cassette key).
-    pub request_hash: scope_vlm::request::RequestHash,
+    /// The request hash (the cassette key), when the run has a cassette.
+    pub request_hash: Option<scope_vlm::request::RequestHash>,
 }
 
 /// What a VLM call came back with.

@@ -191,7 +191,8 @@ pub struct ExchangeRecord {
     /// SHA-256 (hex) of each image sent — the encoded file the backend received — in prompt
     /// order (`<image n>` is the `n`-th).
     pub image_hashes: Vec<String>,
-    /// The request hash (hex): the cassette's key for this exchange.
+    /// The request hash (hex): the cassette's key for this exchange, when the run had a
+    /// cassette (`vlm.gateway.cassette`; empty otherwise).
     #[serde(default)]
     pub request_hash: String,
 }

@@ -590,7 +590,11 @@ where
             x.latency_s,
             x.prompt_tokens,
             x.completion_tokens,
-            esc(&x.request_hash),
+            if x.request_hash.is_empty() {
+                "– (the run had no cassette)".to_owned()
+            } else {
+                esc(&x.request_hash)
+            },
             if x.image_hashes.is_empty() {
                 "none".to_owned()
             } else {

@@ -16,7 +16,6 @@ use crate::messages::{CallOutcome, CallRecord};
 use crate::supervise::{ActorError, FaultPlan, panic_message};
 use futures_util::FutureExt as _;
 use scope_agent::step::CallId;
-use scope_vlm::request::RequestHash;
 use scope_vlm::transcript::Transcript;
 use scope_vlm::{Gateway, VlmRequest};
 use std::future::Future;
@@ -69,7 +68,6 @@ impl VlmCaller {
         let fut = async move {
             fault.check(actor, step);
             let started = tokio::time::Instant::now();
-            let request_hash = request.hash();
             let request: Arc<VlmRequest> = Arc::from(request);
             let pending = transcript_of(gateway.clone(), request.clone());
             let (answer, transcript) = if gateway.backend_encodes_images() {
@@ -77,6 +75,12 @@ impl VlmCaller {
                 (gateway.call(&request).await, t)
             } else {
                 tokio::join!(gateway.call(&request), pending)
+            };
+            // The cassette key, when the run has a cassette (the gateway hashes the request then;
+            // hashing it here too would cost every call its grounding's serialisation).
+            let request_hash = match &answer {
+                Ok(a) => (a.hash.0 != [0; 32]).then_some(a.hash),
+                Err(_) => gateway.cassette().map(|_| request.hash()),
             };
             let outcome = match answer {
                 Ok(a) => CallOutcome {
@@ -114,7 +118,7 @@ impl VlmCaller {
                         latency_s: 0.0,
                         panic: Some(panic_message(&*p)),
                     };
-                    (outcome, Transcript::default(), RequestHash([0; 32]))
+                    (outcome, Transcript::default(), None)
                 });
                 if outcome.panic.is_none() {
                     progress.event(ProgressEvent::CallFinished {
@@ -142,6 +146,14 @@ impl VlmCaller {
 async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>) -> Transcript {
     if let Some(t) = gateway.cached_transcript(&request) {
         return t;
+    }
+    let known_only = request.parts.iter().any(|p| match p {
+        scope_vlm::Part::Image(img) => !img.has_pixels(),
+        scope_vlm::Part::Text(_) => false,
+    });
+    if known_only {
+        // An image known by id only (no pixels: tests and benches) has no file to keep.
+        return Transcript::text_only(&request);
     }
     let req = request.clone();
     let encoded = tokio::task::spawn_blocking(move || gateway.transcript(&req)).await;

@@ -35,7 +35,7 @@ impl Driver<'_> {
                 response_text: out.text.clone().unwrap_or_default(),
                 prompt_text: call.transcript.prompt,
                 image_hashes,
-                request_hash: call.request_hash.to_string(),
+                request_hash: call.request_hash.map(|h| h.to_string()).unwrap_or_default(),
             },
         ));
     }
