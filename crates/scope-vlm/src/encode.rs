@@ -7,7 +7,6 @@
 
 use crate::request::{Image, ImageId};
 use base64::Engine as _;
-use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ImageBuffer, ImageEncoder as _, Rgb};
 use scope_core::config::{VlmConfig, VlmImageFormat};
@@ -185,9 +184,18 @@ impl ImageEncoder {
         let mut out = Vec::with_capacity(64 * 1024);
         let mime = match self.format {
             VlmImageFormat::Jpeg => {
-                JpegEncoder::new_with_quality(&mut out, self.quality)
-                    .write_image(raw, w, h, image::ExtendedColorType::Rgb8)
-                    .map_err(codec)?;
+                let side = |v: u32| {
+                    u16::try_from(v).map_err(|_| EncodeError::Codec {
+                        id: image.id,
+                        message: format!("{w}x{h} is too large for JPEG (at most 65535 a side)"),
+                    })
+                };
+                jpeg_encoder::Encoder::new(&mut out, self.quality)
+                    .encode(raw, side(w)?, side(h)?, jpeg_encoder::ColorType::Rgb)
+                    .map_err(|e| EncodeError::Codec {
+                        id: image.id,
+                        message: e.to_string(),
+                    })?;
                 "image/jpeg"
             }
             VlmImageFormat::Png => {

@@ -20,7 +20,7 @@ pub enum VlmBackendKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum VlmImageFormat {
-    /// JPEG at `vlm.jpeg_quality` (~3 ms and ~20 kB for a 360² frame).
+    /// JPEG at `vlm.jpeg_quality` (~0.6 ms and ~20 kB for a 360² frame).
     Jpeg,
     /// PNG at the fast compression level (~0.7 ms, ~240 kB for a 360² frame).
     Png,

@@ -144,9 +144,6 @@ impl VlmCaller {
 /// otherwise encoded on the blocking pool. An image that cannot be encoded leaves the prompt
 /// text without images (the HTTP backend refuses the same request).
 async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>) -> Transcript {
-    if let Some(t) = gateway.cached_transcript(&request) {
-        return t;
-    }
     let known_only = request.parts.iter().any(|p| match p {
         scope_vlm::Part::Image(img) => !img.has_pixels(),
         scope_vlm::Part::Text(_) => false,
@@ -154,6 +151,9 @@ async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>) -> Trans
     if known_only {
         // An image known by id only (no pixels: tests and benches) has no file to keep.
         return Transcript::text_only(&request);
+    }
+    if let Some(t) = gateway.cached_transcript(&request) {
+        return t;
     }
     let req = request.clone();
     let encoded = tokio::task::spawn_blocking(move || gateway.transcript(&req)).await;
