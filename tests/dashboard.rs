@@ -20,8 +20,12 @@ use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+mod support;
+
+use support::{Proc, sets};
 
 const BIN: &str = env!("CARGO_BIN_EXE_scope");
 const DAEMON_TOML: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/daemon.toml");
@@ -38,22 +42,6 @@ fn small(time_scale: f64) -> Vec<String> {
         "runtime.step_budget_area_factor=0.0",
         "runtime.parallel_episodes=2",
     ])
-}
-
-fn sets(kv: &[&str]) -> Vec<String> {
-    kv.iter()
-        .flat_map(|s| ["--set".to_owned(), (*s).to_owned()])
-        .collect()
-}
-
-/// A child process killed (and reaped) on drop.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 struct Daemon {

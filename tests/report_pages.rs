@@ -9,7 +9,11 @@ use scope_eval::store::Store;
 use scope_runtime::record::ExchangeRecord;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
+
+mod support;
+
+use support::{Proc, sets};
 
 const BIN: &str = env!("CARGO_BIN_EXE_scope");
 
@@ -25,22 +29,6 @@ fn small() -> Vec<String> {
         "episodes.goat_min_subtasks=1",
         "episodes.goat_max_subtasks=2",
     ])
-}
-
-fn sets(kv: &[&str]) -> Vec<String> {
-    kv.iter()
-        .flat_map(|s| ["--set".to_owned(), (*s).to_owned()])
-        .collect()
-}
-
-/// A child process killed (and reaped) on drop.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 fn free_port() -> u16 {

@@ -1,10 +1,12 @@
-//! The harness of the daemon tests (`tests/serve.rs`, `tests/serve_fuzz.rs`, `tests/soak.rs`):
+//! The harness of the daemon tests (`tests/serve.rs`, `tests/serve_fuzz.rs`, `tests/soak.rs`, and
+//! parts of `tests/dashboard.rs` and `tests/report_pages.rs`):
 //! a `scope serve` child process on a free loopback port ([`Daemon`]), plain HTTP/1.1 over a
 //! fresh TCP connection per request ([`http`], [`json`]), the API calls the tests repeat
 //! ([`submit`], [`run_of`], [`status_of`], [`recorded`]), an SSE reader ([`sse`]), a Prometheus
 //! text parser ([`prometheus`], [`metric_sum`]) and the daemon's shared-memory files
 //! ([`shm_files`]), the process's resident memory ([`rss_kb`]), a seeded generator ([`Rng`]);
-//! and [`catcher::Catcher`], a loopback HTTP server that records what it is sent.
+//! `--set` pairs ([`sets`]), a child process killed on drop ([`Proc`]), and
+//! [`catcher::Catcher`], a loopback HTTP server that records what it is sent.
 //! Each test binary includes it with `mod support;`.
 // Not every test binary uses every helper; each binary compiles this module on its own.
 #![allow(dead_code)]
@@ -24,6 +26,23 @@ use std::time::{Duration, Instant};
 pub const BIN: &str = env!("CARGO_BIN_EXE_scope");
 /// The daemon's shipped configuration (`config/daemon.toml`).
 pub const DAEMON_TOML: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/daemon.toml");
+
+/// `--set` pairs for every `key=value` in `kv`.
+pub fn sets(kv: &[&str]) -> Vec<String> {
+    kv.iter()
+        .flat_map(|s| ["--set".to_owned(), (*s).to_owned()])
+        .collect()
+}
+
+/// A child process killed (and reaped) on drop.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
 
 /// Small, quick runs: 96² views, 10 steps per subtask.
 pub fn small(time_scale: f64) -> Vec<String> {
