@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 
 mod support;
 
-use support::{Proc, sets};
+use support::{Proc, free_port, sets};
 
 const BIN: &str = env!("CARGO_BIN_EXE_scope");
 const DAEMON_TOML: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/daemon.toml");
@@ -1001,15 +1001,6 @@ fn files_under(dir: &Path) -> Vec<PathBuf> {
 
 fn contains(hay: &[u8], needle: &[u8]) -> bool {
     hay.windows(needle.len()).any(|w| w == needle)
-}
-
-/// A port free a moment ago.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 #[test]

@@ -13,7 +13,7 @@ use std::process::{Command, Output, Stdio};
 
 mod support;
 
-use support::{Proc, sets};
+use support::{Proc, free_port, sets};
 
 const BIN: &str = env!("CARGO_BIN_EXE_scope");
 
@@ -29,14 +29,6 @@ fn small() -> Vec<String> {
         "episodes.goat_min_subtasks=1",
         "episodes.goat_max_subtasks=2",
     ])
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// `scope vlm-sim serve` on a free loopback port, logging requests to `log`; returns once it

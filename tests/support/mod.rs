@@ -34,6 +34,15 @@ pub fn sets(kv: &[&str]) -> Vec<String> {
         .collect()
 }
 
+/// A loopback port that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// A child process killed (and reaped) on drop.
 pub struct Proc(pub Child);
 
