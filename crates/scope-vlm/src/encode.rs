@@ -181,32 +181,62 @@ impl ImageEncoder {
                 resized = image::imageops::thumbnail(&buf, self.size, self.size);
                 (resized.width(), resized.height(), resized.as_raw())
             };
-        let mut out = Vec::with_capacity(64 * 1024);
-        let mime = match self.format {
-            VlmImageFormat::Jpeg => {
-                let side = |v: u32| {
-                    u16::try_from(v).map_err(|_| EncodeError::Codec {
-                        id: image.id,
-                        message: format!("{w}x{h} is too large for JPEG (at most 65535 a side)"),
-                    })
-                };
-                jpeg_encoder::Encoder::new(&mut out, self.quality)
-                    .encode(raw, side(w)?, side(h)?, jpeg_encoder::ColorType::Rgb)
-                    .map_err(|e| EncodeError::Codec {
-                        id: image.id,
-                        message: e.to_string(),
-                    })?;
-                "image/jpeg"
-            }
+        let (mime, out) = match self.format {
+            VlmImageFormat::Jpeg => ("image/jpeg", jpeg(image.id, raw, w, h, self.quality)?),
             VlmImageFormat::Png => {
+                let mut out = Vec::with_capacity(256 * 1024);
                 PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
                     .write_image(raw, w, h, image::ExtendedColorType::Rgb8)
                     .map_err(codec)?;
-                "image/png"
+                ("image/png", out)
             }
         };
         Ok(EncodedImage::from_file(mime, out))
     }
+}
+
+/// `image` as a JPEG at its own size and `quality` (1–100): for pictures shown rather than sent
+/// (the dashboard's episode view).
+///
+/// # Errors
+/// [`EncodeError`] for an image without pixels, a buffer that does not match its size, or a
+/// side over 65 535 pixels.
+pub fn jpeg_at_own_size(image: &Image, quality: u8) -> Result<Vec<u8>, EncodeError> {
+    if !image.has_pixels() {
+        return Err(EncodeError::NoPixels(image.id));
+    }
+    let expected = (image.width as usize) * (image.height as usize) * 3;
+    if image.rgb.len() != expected {
+        return Err(EncodeError::Codec {
+            id: image.id,
+            message: "pixel buffer does not match the size".into(),
+        });
+    }
+    jpeg(
+        image.id,
+        &image.rgb,
+        image.width,
+        image.height,
+        quality.clamp(1, 100),
+    )
+}
+
+/// RGB8 pixels `raw` (`w · h · 3` bytes) as a JPEG.
+fn jpeg(id: ImageId, raw: &[u8], w: u32, h: u32, quality: u8) -> Result<Vec<u8>, EncodeError> {
+    let side = |v: u32| {
+        u16::try_from(v).map_err(|_| EncodeError::Codec {
+            id,
+            message: format!("{w}x{h} is too large for JPEG (at most 65535 a side)"),
+        })
+    };
+    let mut out = Vec::with_capacity(64 * 1024);
+    jpeg_encoder::Encoder::new(&mut out, quality)
+        .encode(raw, side(w)?, side(h)?, jpeg_encoder::ColorType::Rgb)
+        .map_err(|e| EncodeError::Codec {
+            id,
+            message: e.to_string(),
+        })?;
+    Ok(out)
 }
 
 /// Decodes a `data:<mime>;base64,<...>` URL into its bytes (the server side of the wire).

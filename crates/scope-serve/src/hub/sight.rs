@@ -90,45 +90,15 @@ pub struct SightImage {
     pub data: Arc<[u8]>,
 }
 
-/// Why a live picture could not be served.
-#[derive(Debug, thiserror::Error)]
-pub enum SightError {
-    /// The image's pixel buffer does not match its size.
-    #[error("image {0}: the pixel buffer does not match its size")]
-    Buffer(scope_vlm::ImageId),
-    /// The JPEG encoder failed.
-    #[error("image {id}: JPEG encoding failed: {message}")]
-    Encode {
-        /// The image.
-        id: scope_vlm::ImageId,
-        /// The encoder's message.
-        message: String,
-    },
-}
+/// Why a live picture could not be served: the encoder's error.
+pub type SightError = scope_vlm::encode::EncodeError;
 
 /// JPEG quality of live pictures.
 const SIGHT_JPEG_QUALITY: u8 = 85;
 
 /// `img` as a JPEG at its own size.
 fn jpeg(img: &scope_vlm::Image) -> Result<Arc<[u8]>, SightError> {
-    use image::ImageEncoder as _;
-    let expected = (img.width as usize) * (img.height as usize) * 3;
-    if img.rgb.len() != expected || expected == 0 {
-        return Err(SightError::Buffer(img.id));
-    }
-    let mut out = Vec::with_capacity(expected / 8 + 1024);
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, SIGHT_JPEG_QUALITY)
-        .write_image(
-            &img.rgb,
-            img.width,
-            img.height,
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|e| SightError::Encode {
-            id: img.id,
-            message: e.to_string(),
-        })?;
-    Ok(out.into())
+    scope_vlm::encode::jpeg_at_own_size(img, SIGHT_JPEG_QUALITY).map(Arc::from)
 }
 
 /// A short tag of a picture's content, so its URL changes when the picture does.
