@@ -285,7 +285,7 @@ async fn actor_steps(
     let mut calls = 0;
     let t = Instant::now();
     for s in 0..steps {
-        let (_, recs) = agent
+        let recs = agent
             .decide(
                 StepRequest {
                     parent: tracing::Span::none(),
@@ -298,7 +298,8 @@ async fn actor_steps(
                 Duration::from_secs(60),
             )
             .await
-            .unwrap();
+            .unwrap()
+            .calls;
         calls += recs.len() as u32;
     }
     let per = t.elapsed().as_secs_f64() / f64::from(steps);

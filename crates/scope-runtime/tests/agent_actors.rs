@@ -13,10 +13,10 @@ use scope_agent::step::{Agent, CallId, Need, StepInput, StepReport, Task};
 use scope_core::InstanceId;
 use scope_core::config::ScopeConfig;
 use scope_map::FrontierId;
-use scope_runtime::actors::agent::{AgentActors, AgentSetup, StepRequest};
+use scope_runtime::actors::agent::{AgentActors, AgentSetup, Decided, StepRequest};
 use scope_runtime::actors::vlm::VlmCaller;
 use scope_runtime::driver::{Progress, ProgressEvent};
-use scope_runtime::messages::{CallRecord, DriverEvent, RenderFrontier};
+use scope_runtime::messages::{DriverEvent, RenderFrontier};
 use scope_runtime::supervise::{ActorError, FaultPlan};
 use scope_vlm::prompt::{Goal, PromptSet};
 use scope_vlm::{Gateway, Image, ImageId, Sampling};
@@ -156,7 +156,7 @@ async fn in_driver(cfg: &ScopeConfig, gateway: &Gateway) -> (StepReport, Vec<(Ca
 /// What one step through the actors gave.
 struct Outcome {
     /// The step's result.
-    result: Result<(StepReport, Vec<CallRecord>), ActorError>,
+    result: Result<Decided, ActorError>,
     /// The most calls in flight at once.
     peak: i64,
     /// The frontiers the env was asked to render.
@@ -235,7 +235,11 @@ fn a_step_through_the_actors_matches_the_in_driver_agent_under_either_schedule()
             asked,
             reference: (want, want_calls),
         } = through_actors(&cfg, serial, FaultPlan::default());
-        let (report, mut calls) = result.unwrap();
+        let Decided {
+            report,
+            mut calls,
+            rendered,
+        } = result.unwrap();
         assert_eq!(report, want, "serial = {serial}");
         calls.sort_by_key(|c| c.id);
         let got: Vec<(CallId, String)> = calls
@@ -257,6 +261,14 @@ fn a_step_through_the_actors_matches_the_in_driver_agent_under_either_schedule()
             asked,
             vec![FrontierId(1), FrontierId(3)],
             "the frontiers without a snapshot were rendered"
+        );
+        assert_eq!(
+            rendered
+                .iter()
+                .map(|(f, _)| *f)
+                .collect::<std::collections::BTreeSet<_>>(),
+            [FrontierId(1), FrontierId(3)].into(),
+            "and their snapshots came back with the step"
         );
         if serial {
             assert_eq!(peak, 1, "serial: one call in flight at a time");

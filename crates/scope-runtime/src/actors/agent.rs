@@ -41,6 +41,17 @@ pub struct AgentSetup {
     pub serial: bool,
 }
 
+/// What [`AgentActors::decide`] gives back for a step.
+#[derive(Debug)]
+pub struct Decided {
+    /// The policy's report.
+    pub report: StepReport,
+    /// Every VLM call of the step, in the order they finished.
+    pub calls: Vec<CallRecord>,
+    /// The frontier snapshots rendered during the step, in the order they arrived.
+    pub rendered: Vec<(FrontierId, Arc<scope_vlm::Image>)>,
+}
+
 /// One step for [`AgentActors::decide`].
 #[derive(Debug)]
 pub struct StepRequest {
@@ -146,7 +157,7 @@ impl AgentActors {
         req: StepRequest,
         inbox: &mut UnboundedReceiver<DriverEvent>,
         event_timeout: Duration,
-    ) -> Result<(StepReport, Vec<CallRecord>), ActorError> {
+    ) -> Result<Decided, ActorError> {
         let StepRequest {
             parent,
             step,
@@ -180,12 +191,17 @@ impl AgentActors {
         });
         tokio::pin!(estimate, decision);
         let mut calls: Vec<CallRecord> = Vec::new();
+        let mut rendered = Vec::new();
         let (mut estimating, mut report): (bool, Option<StepReport>) = (true, None);
         loop {
             if !estimating && let Some(mut report) = report.take() {
                 // The policy counted its own calls; the step's are all of them.
                 report.vlm_calls = calls.len() as u32;
-                return Ok((report, calls));
+                return Ok(Decided {
+                    report,
+                    calls,
+                    rendered,
+                });
             }
             tokio::select! {
                 r = &mut estimate, if estimating => {
@@ -199,9 +215,12 @@ impl AgentActors {
                 }
                 ev = tokio::time::timeout(event_timeout, inbox.recv()) => match ev {
                     Ok(Some(DriverEvent::FrontierImage { frontier, image, detected })) => {
-                        let rendered = FrontierRendered { step, frontier, image, detected };
-                        self.potential.do_send(rendered.clone());
-                        self.policy.do_send(rendered);
+                        if let Some(img) = &image {
+                            rendered.push((frontier, img.clone()));
+                        }
+                        let r = FrontierRendered { step, frontier, image, detected };
+                        self.potential.do_send(r.clone());
+                        self.policy.do_send(r);
                     }
                     Ok(Some(DriverEvent::Failed(e))) => return Err(e),
                     Ok(Some(other)) => tracing::debug!(?other, "event ignored while deciding"),

@@ -11,17 +11,21 @@ use crate::supervise::ActorError;
 use scope_agent::policy::FrontierInput;
 use scope_agent::step::{CallId, StepInput, StepReport};
 use scope_core::frame::AgentState;
+use scope_map::FrontierId;
 use scope_vlm::CallKind;
+use scope_vlm::Image;
+use std::sync::Arc;
 use std::time::Duration;
 
 impl Driver<'_> {
     /// One decision: the step's estimate phase and decision by the actors; returns the
-    /// policy's report and records the step's calls.
+    /// policy's report and the frontier snapshots rendered during the step, and records the
+    /// step's calls.
     pub(super) async fn decide(
         &mut self,
         obs: &Observation,
         usage: &mut VlmUsage,
-    ) -> Result<StepReport, ActorError> {
+    ) -> Result<(StepReport, Vec<(FrontierId, Arc<Image>)>), ActorError> {
         let cfg = self.ctx.cfg.clone();
         let step = self.step;
         let parent = tracing::Span::current();
@@ -54,7 +58,7 @@ impl Driver<'_> {
                 (f.id, pose)
             })
             .collect();
-        let (report, calls) = self
+        let decided = self
             .actors
             .agent
             .decide(
@@ -75,8 +79,8 @@ impl Driver<'_> {
                 Duration::from_secs_f64(cfg.runtime.event_timeout_s),
             )
             .await?;
-        self.record_calls(calls, usage);
-        Ok(report)
+        self.record_calls(decided.calls, usage);
+        Ok((decided.report, decided.rendered))
     }
 
     /// Records the step's calls — exchanges in the step's canonical order, usage, and the

@@ -180,12 +180,12 @@ impl Driver<'_> {
                 self.record_view(
                     sub,
                     obs.forward.clone(),
-                    sight_frontiers(&obs, &shown),
+                    sight_frontiers(&obs, &shown, &[]),
                     map.clone(),
                 );
                 last_map = map.or(last_map);
             } else {
-                let rep = self
+                let (rep, rendered) = self
                     .decide(&obs, &mut usage)
                     .instrument(span.clone())
                     .await?;
@@ -196,7 +196,7 @@ impl Driver<'_> {
                 self.record_view(
                     sub,
                     obs.forward.clone(),
-                    sight_frontiers(&obs, &shown),
+                    sight_frontiers(&obs, &shown, &rendered),
                     map.clone(),
                 );
                 last_map = map.or(last_map);
@@ -412,17 +412,25 @@ impl Driver<'_> {
     }
 }
 
-/// The step's frontiers as the episode view shows them: pictures and the values shown.
+/// The step's frontiers as the episode view shows them: pictures (the snapshot the step began
+/// with, or the one `rendered` during it) and the values shown.
 fn sight_frontiers(
     obs: &super::observe::Observation,
     shown: &[(u32, f32)],
+    rendered: &[(FrontierId, Arc<scope_vlm::Image>)],
 ) -> Vec<crate::live::SightFrontier> {
     obs.frontiers
         .iter()
         .zip(shown)
         .map(|(f, (id, value))| crate::live::SightFrontier {
             id: *id,
-            image: f.image.clone(),
+            image: f.image.clone().or_else(|| {
+                rendered
+                    .iter()
+                    .rev()
+                    .find(|(r, _)| *r == f.id)
+                    .map(|(_, img)| img.clone())
+            }),
             value: *value,
         })
         .collect()
