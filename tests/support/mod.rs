@@ -1,5 +1,5 @@
-//! The harness of the daemon tests (`tests/serve.rs`, `tests/serve_fuzz.rs`, `tests/soak.rs`, and
-//! parts of `tests/dashboard.rs` and `tests/report_pages.rs`):
+//! The harness of the daemon tests (`tests/serve.rs`, `tests/serve_fuzz/`, `tests/soak.rs`, and
+//! parts of `tests/dashboard/` and `tests/report_pages.rs`):
 //! a `scope serve` child process on a free loopback port ([`Daemon`]), plain HTTP/1.1 over a
 //! fresh TCP connection per request ([`http`], [`json`]), the API calls the tests repeat
 //! ([`submit`], [`run_of`], [`status_of`], [`recorded`]), an SSE reader ([`sse`]), a Prometheus
