@@ -230,9 +230,9 @@ async fn in_driver_steps(
                 let Need::Vlm { id, request } = n else {
                     panic!("the step bench renders nothing")
                 };
-                // What the driver recorded of every call it made: the images' content hashes.
-                let hashes = request.image_hashes();
-                black_box(hashes);
+                // What the driver records of every call: its transcript (the bench's images are
+                // known by id only, so the prompt text alone, as through the actors).
+                black_box(scope_vlm::transcript::Transcript::text_only(&request));
                 inflight.push(async move {
                     let r = gateway.call(&request).await;
                     (

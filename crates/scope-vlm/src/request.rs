@@ -206,11 +206,6 @@ impl Image {
         })
     }
 
-    /// [`Image::content_digest`] as 64 lower-case hex digits (how exchanges record images).
-    pub fn content_hex(&self) -> String {
-        hex(self.content_digest())
-    }
-
     /// This image's grounding record.
     pub fn grounding(&self) -> ImageGrounding {
         ImageGrounding {
@@ -480,18 +475,6 @@ impl RequestHash {
 }
 
 impl VlmRequest {
-    /// The content hashes ([`Image::content_hex`]) of the request's images, in prompt order:
-    /// what an exchange records of the images it sent.
-    pub fn image_hashes(&self) -> Vec<String> {
-        self.parts
-            .iter()
-            .filter_map(|p| match p {
-                Part::Image(img) => Some(img.content_hex()),
-                Part::Text(_) => None,
-            })
-            .collect()
-    }
-
     /// A text-only request of `kind` with default sampling and no grounding (tests, probes).
     pub fn text(kind: CallKind, text: &str) -> Self {
         Self {

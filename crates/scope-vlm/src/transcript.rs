@@ -53,6 +53,14 @@ fn pieces(req: &VlmRequest) -> impl Iterator<Item = PromptPiece<'_>> {
     })
 }
 
+/// The images of `req`, in prompt order.
+fn images(req: &VlmRequest) -> impl Iterator<Item = &Arc<crate::request::Image>> {
+    req.parts.iter().filter_map(|p| match p {
+        Part::Image(img) => Some(img),
+        Part::Text(_) => None,
+    })
+}
+
 /// One exchange's prompt as the backend received it.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Transcript {
@@ -68,13 +76,8 @@ impl Transcript {
     /// # Errors
     /// [`EncodeError`] for an image without pixels or a codec failure.
     pub fn of(req: &VlmRequest, encoder: &ImageEncoder) -> Result<Self, EncodeError> {
-        let images = req
-            .parts
-            .iter()
-            .filter_map(|p| match p {
-                Part::Image(img) => Some(encoder.encode(img)),
-                Part::Text(_) => None,
-            })
+        let images = images(req)
+            .map(|img| encoder.encode(img))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
             prompt: prompt_text(pieces(req)),
@@ -85,13 +88,8 @@ impl Transcript {
     /// The transcript of `req` if every image's encoding is cached already (no encoding work),
     /// `None` otherwise.
     pub fn cached(req: &VlmRequest, encoder: &ImageEncoder) -> Option<Self> {
-        let images = req
-            .parts
-            .iter()
-            .filter_map(|p| match p {
-                Part::Image(img) => Some(encoder.cached_encoding(img)),
-                Part::Text(_) => None,
-            })
+        let images = images(req)
+            .map(|img| encoder.cached_encoding(img))
             .collect::<Option<Vec<_>>>()?;
         Some(Self {
             prompt: prompt_text(pieces(req)),

@@ -24,7 +24,7 @@
 
 use crate::store::StoredImage;
 use scope_runtime::record::{
-    DecisionRow, EpisodeRecord, EpisodeStatus, ExchangeRecord, StepView, SubtaskEnd, SubtaskRecord,
+    DecisionRow, EpisodeRecord, EpisodeStatus, ExchangeRecord, StepView, SubtaskRecord,
 };
 use scope_vlm::transcript::image_placeholder;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -222,18 +222,6 @@ where
     }
 }
 
-fn end_name(end: SubtaskEnd) -> &'static str {
-    match end {
-        SubtaskEnd::Reached => "reached",
-        SubtaskEnd::Answered => "answered",
-        SubtaskEnd::Budget => "budget",
-        SubtaskEnd::AttemptsExhausted => "attempts-exhausted",
-        SubtaskEnd::NoOptions => "no-options",
-        SubtaskEnd::RejectedAtLimit => "rejected-at-limit",
-        SubtaskEnd::Unreachable => "unreachable",
-    }
-}
-
 fn opt<T: std::fmt::Display>(v: Option<T>) -> String {
     v.map_or_else(|| "–".to_owned(), |v| v.to_string())
 }
@@ -401,7 +389,7 @@ where
                 "SPL",
                 s.spl.map_or_else(|| "–".into(), |v| format!("{v:.3}")),
             ),
-            ("end", end_name(s.end).to_owned()),
+            ("end", crate::store::enum_name(&s.end)),
             ("steps", format!("{} of {}", s.steps, s.budget)),
             ("path", format!("{:.2} m", s.path_m)),
             (

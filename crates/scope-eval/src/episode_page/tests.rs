@@ -1,6 +1,7 @@
 //! Tests of the episode pages.
 
 use super::*;
+use scope_runtime::record::SubtaskEnd;
 use scope_runtime::record::VlmUsage;
 use scope_runtime::spec::{Benchmark, GoalKindTag};
 

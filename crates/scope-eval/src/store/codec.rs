@@ -5,7 +5,9 @@ use super::StoreError;
 use serde::{Serialize, de::DeserializeOwned};
 use std::path::Path;
 
-pub(super) fn enum_name<T: Serialize>(v: &T) -> String {
+/// The serde (kebab-case) name of a unit enum value: how the store writes enums and the
+/// episode pages show them.
+pub(crate) fn enum_name<T: Serialize>(v: &T) -> String {
     match serde_json::to_value(v) {
         Ok(serde_json::Value::String(s)) => s,
         // Every enum stored here is a unit enum with kebab-case names.

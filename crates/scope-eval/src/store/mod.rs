@@ -34,6 +34,7 @@ mod tests;
 mod transcripts;
 mod write;
 
+pub(crate) use codec::enum_name;
 pub use error::StoreError;
 pub use rows::{RunRow, RunStatus, config_hash};
 pub use transcripts::{StoredImage, TranscriptSize};
