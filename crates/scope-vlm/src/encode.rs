@@ -7,8 +7,8 @@
 
 use crate::request::{Image, ImageId};
 use base64::Engine as _;
+use image::ImageEncoder as _;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-use image::{ImageBuffer, ImageEncoder as _, Rgb};
 use scope_core::config::{VlmConfig, VlmImageFormat};
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
@@ -166,21 +166,21 @@ impl ImageEncoder {
             id: image.id,
             message: e.to_string(),
         };
-        let buf: ImageBuffer<Rgb<u8>, &[u8]> =
-            ImageBuffer::from_raw(image.width, image.height, &image.rgb[..]).ok_or_else(|| {
-                EncodeError::Codec {
-                    id: image.id,
-                    message: "pixel buffer does not match the size".into(),
-                }
-            })?;
+        if image.rgb.len() != (image.width as usize) * (image.height as usize) * 3 {
+            return Err(EncodeError::Codec {
+                id: image.id,
+                message: "pixel buffer does not match the size".into(),
+            });
+        }
         let resized;
-        let (w, h, raw): (u32, u32, &[u8]) =
-            if image.width == self.size && image.height == self.size {
-                (image.width, image.height, &image.rgb[..])
-            } else {
-                resized = image::imageops::thumbnail(&buf, self.size, self.size);
-                (resized.width(), resized.height(), resized.as_raw())
-            };
+        let (w, h, raw): (u32, u32, &[u8]) = if image.width == self.size
+            && image.height == self.size
+        {
+            (image.width, image.height, &image.rgb[..])
+        } else {
+            resized = crate::resize::resize_rgb(&image.rgb, image.width, image.height, self.size);
+            (self.size, self.size, &resized[..])
+        };
         let (mime, out) = match self.format {
             VlmImageFormat::Jpeg => ("image/jpeg", jpeg(image.id, raw, w, h, self.quality)?),
             VlmImageFormat::Png => {

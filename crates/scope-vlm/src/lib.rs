@@ -30,6 +30,7 @@ pub mod openai;
 pub mod parse;
 pub mod prompt;
 pub mod request;
+mod resize;
 #[cfg(feature = "io")]
 pub mod server;
 pub mod surrogate;

@@ -74,21 +74,37 @@ pub fn downscale_rgb(
         }
         return Ok(out);
     }
-    // Enlarging along an axis: spans overlap, so each output pixel sums its own.
+    // Enlarging along an axis: spans overlap. Per output row, sum its input rows into column
+    // sums once, then each output pixel adds the columns of its span; an output row whose span
+    // equals the previous one's is a copy of it (enlarging repeats rows).
+    let xs: Vec<(usize, usize)> = (0..s).map(|ox| span(ox, w)).collect();
+    let mut col = vec![0u32; 3 * w];
+    let mut prev: Option<(usize, usize)> = None;
     for oy in 0..s {
         let (y0, y1) = span(oy, h);
-        for ox in 0..s {
-            let (x0, x1) = span(ox, w);
-            let mut acc = [0u32; 3];
-            for y in y0..y1 {
-                let row = &rgb[(y * w + x0) * channels..(y * w + x1) * channels];
-                for px in row.chunks_exact(channels) {
-                    acc[0] += px[0] as u32;
-                    acc[1] += px[1] as u32;
-                    acc[2] += px[2] as u32;
-                }
+        if prev == Some((y0, y1)) {
+            buf.copy_within((oy - 1) * s * 3..oy * s * 3, oy * s * 3);
+            continue;
+        }
+        prev = Some((y0, y1));
+        col.fill(0);
+        for y in y0..y1 {
+            let row = &rgb[y * w * channels..(y + 1) * w * channels];
+            for (c, px) in col.chunks_exact_mut(3).zip(row.chunks_exact(channels)) {
+                c[0] += u32::from(px[0]);
+                c[1] += u32::from(px[1]);
+                c[2] += u32::from(px[2]);
             }
-            let cnt = ((y1 - y0) * (x1 - x0)) as u32;
+        }
+        let rows = (y1 - y0) as u32;
+        for (ox, &(x0, x1)) in xs.iter().enumerate() {
+            let mut acc = [0u32; 3];
+            for c in col[3 * x0..3 * x1].chunks_exact(3) {
+                acc[0] += c[0];
+                acc[1] += c[1];
+                acc[2] += c[2];
+            }
+            let cnt = rows * (x1 - x0) as u32;
             let o = (oy * s + ox) * 3;
             for c in 0..3 {
                 buf[o + c] = ((acc[c] + cnt / 2) / cnt) as u8;
