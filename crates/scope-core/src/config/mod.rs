@@ -17,6 +17,7 @@
 //! orderings) and names the offending key. Sections are added by the crates that own the
 //! behaviour; every field carries a doc comment with its unit.
 
+mod cluster;
 mod layers;
 mod map;
 mod method;
@@ -28,6 +29,7 @@ mod tests;
 mod vlm;
 mod world;
 
+pub use cluster::ClusterConfig;
 pub use layers::load_layers;
 pub use map::{
     DetectionConfig, DistanceFrom, FrameConfidence, FrontierConfig, MapConfig, PlanningConfig,
@@ -133,6 +135,9 @@ pub struct ScopeConfig {
     pub daemon: DaemonConfig,
     /// Tracing and metrics exporters: OTLP, histogram buckets (DESIGN.md "Observability").
     pub telemetry: TelemetryConfig,
+    /// The evaluation cluster over NATS JetStream: `scope serve --cluster`, `scope worker`
+    /// (crate `scope-cluster`).
+    pub cluster: ClusterConfig,
 }
 
 impl ScopeConfig {
@@ -384,6 +389,7 @@ impl ScopeConfig {
         self.eval.validate()?;
         self.daemon.validate()?;
         self.telemetry.validate()?;
+        self.cluster.validate()?;
         Ok(())
     }
 

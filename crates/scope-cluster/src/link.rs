@@ -1,0 +1,300 @@
+//! The connection to NATS and the JetStream objects the cluster uses, named after
+//! `cluster.prefix` (`P`):
+//!
+//! | object | name | what |
+//! |---|---|---|
+//! | work stream | `P_WORK`, subjects `P.work.<run>.<index>` | one item per planned episode; work-queue retention (an item leaves when a worker acks it), at most one item per subject, de-duplicated by `run:index:hash` |
+//! | work consumer | `P_workers` (durable, pull) | shared by every worker; explicit acks, `ack_wait` = `cluster.ack_wait_s`, `max_deliver` = `cluster.max_deliveries + 1` (the last delivery only records the failure) |
+//! | results stream | `P_RESULTS`, subjects `P.results.<run>` | one header per finished delivery; work-queue retention |
+//! | results consumer | `P_coordinator` (durable, pull) | the coordinator's; acked after the store commit |
+//! | object store | `P_RESULTS_OBJ` | each result's record and images; entries expire after `cluster.result_ttl_s` |
+//! | heartbeats | `P.workers.<id>` (core NATS) | a worker's [`crate::wire::WorkerBeat`] |
+//!
+//! Everything is created if missing (idempotent: coordinator and workers may start in any
+//! order). Only calls a 2.9 server knows are used (Debian's nats-server is 2.9.10).
+
+use async_nats::jetstream::{self, consumer, object_store, stream};
+use scope_core::config::ClusterConfig;
+use std::time::Duration;
+
+/// Errors talking to NATS.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The server cannot be reached or refused the connection (the token is never shown).
+    #[error("cannot connect to NATS at {url}: {message}")]
+    Connect {
+        /// The server URL.
+        url: String,
+        /// Why.
+        message: String,
+    },
+    /// A JetStream call failed.
+    #[error("JetStream: {what}: {message}")]
+    JetStream {
+        /// What was being done.
+        what: String,
+        /// The server's or client's message.
+        message: String,
+    },
+}
+
+impl LinkError {
+    pub(crate) fn js(what: impl Into<String>, e: impl std::fmt::Display) -> Self {
+        LinkError::JetStream {
+            what: what.into(),
+            message: e.to_string(),
+        }
+    }
+}
+
+/// The names of the cluster's streams, consumers, bucket and subjects for one prefix.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Names {
+    prefix: String,
+}
+
+impl Names {
+    /// The names for `prefix` (`cluster.prefix`, already validated).
+    pub fn new(prefix: &str) -> Self {
+        Self {
+            prefix: prefix.to_owned(),
+        }
+    }
+
+    /// The work stream.
+    pub fn work_stream(&self) -> String {
+        format!("{}_WORK", self.prefix)
+    }
+
+    /// The workers' shared consumer.
+    pub fn work_consumer(&self) -> String {
+        format!("{}_workers", self.prefix)
+    }
+
+    /// The subject of one item.
+    pub fn item_subject(&self, run: &str, index: u32) -> String {
+        format!("{}.work.{}.{index}", self.prefix, run_token(run))
+    }
+
+    /// Every item subject of a run (for purging it).
+    pub fn run_items(&self, run: &str) -> String {
+        format!("{}.work.{}.*", self.prefix, run_token(run))
+    }
+
+    /// The results stream.
+    pub fn results_stream(&self) -> String {
+        format!("{}_RESULTS", self.prefix)
+    }
+
+    /// The coordinator's consumer of results.
+    pub fn results_consumer(&self) -> String {
+        format!("{}_coordinator", self.prefix)
+    }
+
+    /// The subject of a run's results.
+    pub fn result_subject(&self, run: &str) -> String {
+        format!("{}.results.{}", self.prefix, run_token(run))
+    }
+
+    /// The object-store bucket of results in transit.
+    pub fn bucket(&self) -> String {
+        format!("{}_RESULTS_OBJ", self.prefix)
+    }
+
+    /// The heartbeat subject of a worker.
+    pub fn heartbeat(&self, worker: &str) -> String {
+        format!("{}.workers.{}", self.prefix, run_token(worker))
+    }
+
+    /// Every worker's heartbeat.
+    pub fn heartbeats(&self) -> String {
+        format!("{}.workers.*", self.prefix)
+    }
+}
+
+/// A run id as one subject token: kept when it is all `[A-Za-z0-9_-]`, else those characters
+/// with `_` for the rest and 8 hex digits of the id's SHA-256 (so two ids never share a token).
+pub fn run_token(run: &str) -> String {
+    let plain = !run.is_empty()
+        && run
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if plain {
+        return run.to_owned();
+    }
+    use sha2::Digest as _;
+    let digest = sha2::Sha256::digest(run.as_bytes());
+    let clean: String = run
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    format!("{clean}-{}", &scope_vlm::request::hex(&digest)[..8])
+}
+
+/// A connection to the cluster's server with its JetStream context and names.
+#[derive(Clone, Debug)]
+pub struct Link {
+    /// The core NATS client (heartbeats).
+    pub client: async_nats::Client,
+    /// The JetStream context.
+    pub js: jetstream::Context,
+    /// The names for the configured prefix.
+    pub names: Names,
+    /// The settings it was made with.
+    pub cfg: ClusterConfig,
+}
+
+impl Link {
+    /// Connects to `url` (`nats://host:port`) with the token in the environment variable
+    /// `cfg.token_env` (none when it is unset or empty) and makes sure the streams, the
+    /// consumers and the bucket exist.
+    ///
+    /// # Errors
+    /// [`LinkError::Connect`] when the server cannot be reached or refuses the token;
+    /// [`LinkError::JetStream`] when JetStream is off or refuses a definition.
+    pub async fn connect(url: &str, cfg: &ClusterConfig) -> Result<Self, LinkError> {
+        let token = std::env::var(&cfg.token_env).ok().filter(|t| !t.is_empty());
+        // The first connect fails fast (a wrong URL or token is an error to show); once
+        // connected, the client reconnects for ever and JetStream calls wait for it.
+        let mut opts = async_nats::ConnectOptions::new()
+            .name("scope")
+            .connection_timeout(Duration::from_secs(5))
+            .max_reconnects(None);
+        if let Some(t) = token {
+            opts = opts.token(t);
+        }
+        let client = opts.connect(url).await.map_err(|e| LinkError::Connect {
+            url: url.to_owned(),
+            message: e.to_string(),
+        })?;
+        let js = jetstream::new(client.clone());
+        let link = Self {
+            client,
+            js,
+            names: Names::new(&cfg.prefix),
+            cfg: cfg.clone(),
+        };
+        link.ensure().await?;
+        Ok(link)
+    }
+
+    async fn ensure(&self) -> Result<(), LinkError> {
+        let n = &self.names;
+        let work = self
+            .js
+            .get_or_create_stream(stream::Config {
+                name: n.work_stream(),
+                subjects: vec![format!("{}.work.>", self.cfg.prefix)],
+                retention: stream::RetentionPolicy::WorkQueue,
+                discard: stream::DiscardPolicy::New,
+                discard_new_per_subject: true,
+                max_messages_per_subject: 1,
+                duplicate_window: Duration::from_secs(120),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| LinkError::js(format!("stream {}", n.work_stream()), e))?;
+        work.get_or_create_consumer(
+            &n.work_consumer(),
+            consumer::pull::Config {
+                durable_name: Some(n.work_consumer()),
+                ack_policy: consumer::AckPolicy::Explicit,
+                ack_wait: Duration::from_secs_f64(self.cfg.ack_wait_s),
+                max_deliver: i64::from(self.cfg.max_deliveries) + 1,
+                ..Default::default()
+            },
+        )
+        .await
+        .map_err(|e| LinkError::js(format!("consumer {}", n.work_consumer()), e))?;
+        let results = self
+            .js
+            .get_or_create_stream(stream::Config {
+                name: n.results_stream(),
+                subjects: vec![format!("{}.results.>", self.cfg.prefix)],
+                retention: stream::RetentionPolicy::WorkQueue,
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| LinkError::js(format!("stream {}", n.results_stream()), e))?;
+        results
+            .get_or_create_consumer(
+                &n.results_consumer(),
+                consumer::pull::Config {
+                    durable_name: Some(n.results_consumer()),
+                    ack_policy: consumer::AckPolicy::Explicit,
+                    ack_wait: Duration::from_secs(60),
+                    ..Default::default()
+                },
+            )
+            .await
+            .map_err(|e| LinkError::js(format!("consumer {}", n.results_consumer()), e))?;
+        self.objects().await?;
+        Ok(())
+    }
+
+    /// The object store of results in transit (created if missing).
+    ///
+    /// # Errors
+    /// [`LinkError::JetStream`].
+    pub async fn objects(&self) -> Result<object_store::ObjectStore, LinkError> {
+        let bucket = self.names.bucket();
+        if let Ok(s) = self.js.get_object_store(&bucket).await {
+            return Ok(s);
+        }
+        self.js
+            .create_object_store(object_store::Config {
+                bucket: bucket.clone(),
+                max_age: Duration::from_secs_f64(self.cfg.result_ttl_s),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| LinkError::js(format!("object store {bucket}"), e))
+    }
+
+    /// The workers' consumer.
+    ///
+    /// # Errors
+    /// [`LinkError::JetStream`].
+    pub async fn work_consumer(&self) -> Result<consumer::PullConsumer, LinkError> {
+        let n = &self.names;
+        self.js
+            .get_consumer_from_stream(&n.work_consumer(), &n.work_stream())
+            .await
+            .map_err(|e| LinkError::js(format!("consumer {}", n.work_consumer()), e))
+    }
+
+    /// The coordinator's consumer of results.
+    ///
+    /// # Errors
+    /// [`LinkError::JetStream`].
+    pub async fn results_consumer(&self) -> Result<consumer::PullConsumer, LinkError> {
+        let n = &self.names;
+        self.js
+            .get_consumer_from_stream(&n.results_consumer(), &n.results_stream())
+            .await
+            .map_err(|e| LinkError::js(format!("consumer {}", n.results_consumer()), e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Names, run_token};
+
+    #[test]
+    fn run_ids_become_single_distinct_tokens() {
+        assert_eq!(run_token("scope-goat-s0-17"), "scope-goat-s0-17");
+        let (a, b) = (run_token("a.b"), run_token("a_b"));
+        assert!(a.starts_with("a_b-") && a.len() == 12, "{a}");
+        assert_ne!(a, b);
+        assert!(!run_token("x y*>").contains([' ', '*', '>', '.']));
+        let n = Names::new("SCOPE");
+        assert_eq!(n.item_subject("r1", 3), "SCOPE.work.r1.3");
+        assert_eq!(n.run_items("r1"), "SCOPE.work.r1.*");
+    }
+}

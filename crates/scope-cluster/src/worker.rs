@@ -1,0 +1,439 @@
+//! `scope worker`: pulls work items from the cluster's work consumer, at most `parallel` at once
+//! (it asks for one item only when a slot is free, so idle workers get the next item, not a
+//! worker whose slots are full), runs each episode in its own actor runtime
+//! ([`scope_runtime::scheduler::run_in_system`]: its own iceoryx2 node and arbiters), renews the
+//! item's lease while the episode runs, and publishes the record: the record and its images to
+//! the object store, then the header to the results stream (awaiting JetStream's ack), then acks
+//! the item. A worker that dies at any point leaves the item to be redelivered; the coordinator
+//! drops the duplicate a redelivery can make.
+//!
+//! An item whose configuration does not hash to its hash is refused (recorded failed, naming
+//! both hashes). The delivery after `cluster.max_deliveries` does not run the episode: it
+//! records it failed, since every worker that took it died or lost its lease.
+
+use crate::link::{Link, LinkError};
+use crate::wire::{ItemSource, ResultHeader, WorkItem, WorkerBeat, encode_payload};
+use async_nats::jetstream::{AckKind, Message};
+use futures_util::StreamExt as _;
+use scope_core::config::{ClusterConfig, ScopeConfig};
+use scope_runtime::driver::NoProgress;
+use scope_runtime::record::{EpisodeRecord, EpisodeStatus};
+use scope_runtime::scheduler::{RunControl, RunPlan, run_in_system};
+use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated};
+use scope_vlm::Gateway;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::{OnceCell, Semaphore, watch};
+use tracing::Instrument as _;
+
+/// How a worker runs.
+#[derive(Clone, Debug)]
+pub struct WorkerOptions {
+    /// The server (`nats://host:port`).
+    pub url: String,
+    /// The cluster settings (the token's variable, the prefix, heartbeats).
+    pub cluster: ClusterConfig,
+    /// Episodes at once (at least 1).
+    pub parallel: u32,
+    /// The worker's id in heartbeats and results.
+    pub id: String,
+    /// Its host name.
+    pub host: String,
+    /// Where datasets named by items are looked up (relative paths below it); `None`: items
+    /// of dataset runs are recorded failed, naming the missing setting.
+    pub datasets_dir: Option<PathBuf>,
+}
+
+/// What a worker did, when it stops.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct WorkerSummary {
+    /// Deliveries whose result was published.
+    pub finished: u64,
+    /// Deliveries refused or given up (recorded failed without running).
+    pub refused: u64,
+}
+
+/// A run's episodes as this worker built them (once per run and configuration).
+struct RunBundle {
+    cfg: Arc<ScopeConfig>,
+    specs: Vec<EpisodeSpec>,
+}
+
+/// A run's bundle, built by the first item of the run that needs it (or why it cannot be).
+type BundleCell = Arc<OnceCell<Result<Arc<RunBundle>, String>>>;
+
+#[derive(Default)]
+struct State {
+    runs: Mutex<HashMap<String, BundleCell>>,
+    gateways: Mutex<HashMap<String, Arc<Gateway>>>,
+    running: AtomicU32,
+    finished: AtomicU64,
+    refused: AtomicU64,
+    counter: AtomicU64,
+}
+
+/// Runs a worker until `stop` turns true, then lets the running episodes finish and publish.
+/// Must be called inside an actix System over a multi-thread tokio runtime.
+///
+/// # Errors
+/// [`LinkError`] when the server cannot be reached or the cluster's streams cannot be made;
+/// once running, lost connections are retried and failures of single items are recorded.
+pub async fn run_worker(
+    opts: WorkerOptions,
+    mut stop: watch::Receiver<bool>,
+) -> Result<WorkerSummary, LinkError> {
+    let link = Link::connect(&opts.url, &opts.cluster).await?;
+    let consumer = link.work_consumer().await?;
+    let state = Arc::new(State::default());
+    let slots = Arc::new(Semaphore::new(opts.parallel.max(1) as usize));
+    let started = Instant::now();
+    let beat = {
+        let (link, state, opts) = (link.clone(), state.clone(), opts.clone());
+        tokio::spawn(async move {
+            let mut tick =
+                tokio::time::interval(Duration::from_secs_f64(link.cfg.heartbeat_s.max(0.1)));
+            loop {
+                tick.tick().await;
+                let b = WorkerBeat {
+                    worker: opts.id.clone(),
+                    host: opts.host.clone(),
+                    parallel: opts.parallel.max(1),
+                    running: state.running.load(Ordering::Relaxed),
+                    finished: state.finished.load(Ordering::Relaxed),
+                    refused: state.refused.load(Ordering::Relaxed),
+                    uptime_s: started.elapsed().as_secs_f64(),
+                };
+                let subject = link.names.heartbeat(&opts.id);
+                if let Err(e) = link.client.publish(subject, b.to_json().into()).await {
+                    tracing::debug!(error = %e, "heartbeat not sent");
+                }
+            }
+        })
+    };
+    tracing::info!(worker = %opts.id, parallel = opts.parallel, "worker started");
+    let mut tasks = tokio::task::JoinSet::new();
+    loop {
+        let permit = tokio::select! {
+            biased;
+            _ = stop.wait_for(|s| *s) => break,
+            p = slots.clone().acquire_owned() => match p {
+                Ok(p) => p,
+                Err(_) => break,
+            },
+        };
+        let next = async {
+            let mut batch = consumer
+                .batch()
+                .max_messages(1)
+                .expires(Duration::from_secs(2))
+                .messages()
+                .await
+                .map_err(|e| e.to_string())?;
+            match batch.next().await {
+                Some(Ok(m)) => Ok(Some(m)),
+                Some(Err(e)) => Err(e.to_string()),
+                None => Ok(None),
+            }
+        };
+        let msg = tokio::select! {
+            biased;
+            _ = stop.wait_for(|s| *s) => break,
+            m = next => m,
+        };
+        match msg {
+            Ok(Some(m)) => {
+                let (link, state, opts) = (link.clone(), state.clone(), opts.clone());
+                tasks.spawn_local(async move {
+                    state.running.fetch_add(1, Ordering::Relaxed);
+                    handle(&link, &state, &opts, Arc::new(m)).await;
+                    state.running.fetch_sub(1, Ordering::Relaxed);
+                    drop(permit);
+                });
+            }
+            Ok(None) => {}
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot fetch work; retrying");
+                tokio::time::sleep(Duration::from_millis(500)).await;
+            }
+        }
+        while tasks.try_join_next().is_some() {}
+    }
+    tracing::info!(
+        running = tasks.len(),
+        "worker stopping: finishing the running episodes"
+    );
+    while tasks.join_next().await.is_some() {}
+    beat.abort();
+    Ok(WorkerSummary {
+        finished: state.finished.load(Ordering::Relaxed),
+        refused: state.refused.load(Ordering::Relaxed),
+    })
+}
+
+/// One delivery of one item, to its published result (or a nak when it cannot be published).
+async fn handle(link: &Link, state: &Arc<State>, opts: &WorkerOptions, msg: Arc<Message>) {
+    let delivery = msg.info().map_or(1, |i| i.delivered.max(1) as u32);
+    let item = match WorkItem::from_json(&msg.payload) {
+        Ok(i) => i,
+        Err(e) => {
+            // Nothing names the episode: it cannot be recorded; take it off the queue.
+            tracing::error!(error = %e, subject = %msg.subject, "unreadable work item dropped");
+            let _ = msg.ack_with(AckKind::Term).await;
+            return;
+        }
+    };
+    let span = tracing::info_span!("work_item", run = %item.run_id, episode = item.index, delivery);
+    handle_item(link, state, opts, &msg, item, delivery)
+        .instrument(span)
+        .await;
+}
+
+async fn handle_item(
+    link: &Link,
+    state: &Arc<State>,
+    opts: &WorkerOptions,
+    msg: &Arc<Message>,
+    item: WorkItem,
+    delivery: u32,
+) {
+    let max = link.cfg.max_deliveries;
+    let (record, vlm_failure, refused) = if let Err(e) = item.verify() {
+        tracing::warn!(error = %e, "work item refused");
+        (
+            failed(&item, format!("refused by worker {}: {e}", opts.id)),
+            None,
+            true,
+        )
+    } else if delivery > max {
+        let why = format!(
+            "given up after {max} deliveries: each worker that took this episode died or lost its \
+             lease (cluster.ack_wait_s = {} s) before publishing a result",
+            link.cfg.ack_wait_s
+        );
+        (failed(&item, why), None, true)
+    } else {
+        // Renew the lease while the episode runs.
+        let every = Duration::from_secs_f64((link.cfg.ack_wait_s / 3.0).max(0.2));
+        let renew = {
+            let msg = msg.clone();
+            tokio::spawn(async move {
+                let mut tick = tokio::time::interval(every);
+                tick.tick().await;
+                loop {
+                    tick.tick().await;
+                    if let Err(e) = msg.ack_with(AckKind::Progress).await {
+                        tracing::debug!(error = %e, "lease not renewed");
+                    }
+                }
+            })
+        };
+        let r = run_item(state, opts, &item).await;
+        renew.abort();
+        match r {
+            Ok((rec, vlm)) => (rec, vlm, false),
+            Err(why) => (failed(&item, why), None, false),
+        }
+    };
+    match publish(link, opts, &item, delivery, &record, vlm_failure).await {
+        Ok(()) => {
+            if let Err(e) = msg.double_ack().await {
+                // The result is published: a redelivery makes a duplicate the coordinator drops.
+                tracing::warn!(error = %e, "item not acked after its result was published");
+            }
+            if refused {
+                state.refused.fetch_add(1, Ordering::Relaxed);
+            } else {
+                state.finished.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "cannot publish the result; the item goes back to the queue");
+            let _ = msg
+                .ack_with(AckKind::Nak(Some(Duration::from_secs(1))))
+                .await;
+        }
+    }
+}
+
+/// Publishes a delivery's record: the payload to the object store, then the header.
+async fn publish(
+    link: &Link,
+    opts: &WorkerOptions,
+    item: &WorkItem,
+    delivery: u32,
+    record: &EpisodeRecord,
+    vlm_failure: Option<String>,
+) -> Result<(), LinkError> {
+    let objects = link.objects().await?;
+    let name = format!(
+        "{}.{}.{}.{}",
+        crate::link::run_token(&item.run_id),
+        item.index,
+        crate::link::run_token(&opts.id),
+        delivery
+    );
+    let payload = encode_payload(record);
+    let mut reader: &[u8] = &payload;
+    objects
+        .put(name.as_str(), &mut reader)
+        .await
+        .map_err(|e| LinkError::js(format!("put result object {name}"), e))?;
+    let header = ResultHeader {
+        run_id: item.run_id.clone(),
+        index: item.index,
+        config_hash: item.config_hash.clone(),
+        worker: opts.id.clone(),
+        delivery,
+        object: name,
+        vlm_failure,
+    };
+    let subject = link.names.result_subject(&item.run_id);
+    let ack = link
+        .js
+        .publish(subject, header.to_json().into())
+        .await
+        .map_err(|e| LinkError::js("publish a result header", e))?;
+    ack.await
+        .map_err(|e| LinkError::js("the results stream did not take a header", e))?;
+    Ok(())
+}
+
+/// A failed record of `item`, not run.
+fn failed(item: &WorkItem, reason: String) -> EpisodeRecord {
+    EpisodeRecord {
+        index: item.index,
+        id: item.episode_id.clone(),
+        scene: item.scene.clone(),
+        benchmark: item.benchmark,
+        status: EpisodeStatus::Failed(reason),
+        subtasks: Vec::new(),
+        steps: 0,
+        wall_s: 0.0,
+        map_bytes: 0,
+        exchanges: Vec::new(),
+        views: Vec::new(),
+        images: Vec::new(),
+    }
+}
+
+/// Runs the item's episode; `Err` names why it could not be set up on this worker.
+async fn run_item(
+    state: &Arc<State>,
+    opts: &WorkerOptions,
+    item: &WorkItem,
+) -> Result<(EpisodeRecord, Option<String>), String> {
+    let bundle = bundle(state, opts, item).await?;
+    let spec = bundle
+        .specs
+        .iter()
+        .find(|s| s.index == item.index)
+        .cloned()
+        .ok_or_else(|| {
+            format!(
+                "worker {}: the run has no episode {} ({} episodes built)",
+                opts.id,
+                item.index,
+                bundle.specs.len()
+            )
+        })?;
+    if spec.id != item.episode_id {
+        return Err(format!(
+            "worker {}: episode {} is `{}` here, `{}` for the coordinator (different data?)",
+            opts.id, item.index, spec.id, item.episode_id
+        ));
+    }
+    let gateway = gateway_for(state, &bundle.cfg)?;
+    let n = state.counter.fetch_add(1, Ordering::Relaxed);
+    let plan = RunPlan {
+        cfg: bundle.cfg.clone(),
+        seed: item.seed,
+        prefix: format!("scopew_{}_{n}", std::process::id()),
+    };
+    let control = RunControl::new();
+    let outcome = run_in_system(
+        vec![spec],
+        &plan,
+        gateway,
+        Arc::new(NoProgress),
+        &mut |_| Ok(()),
+        &control,
+    )
+    .await
+    .map_err(|e| format!("worker {}: {e}", opts.id))?;
+    let record = outcome
+        .episodes
+        .into_iter()
+        .next()
+        .ok_or_else(|| format!("worker {}: the episode ended without a record", opts.id))?;
+    Ok((record, outcome.vlm_failure))
+}
+
+/// The run's episodes, built once per (run, configuration hash) on this worker.
+async fn bundle(
+    state: &Arc<State>,
+    opts: &WorkerOptions,
+    item: &WorkItem,
+) -> Result<Arc<RunBundle>, String> {
+    let key = format!("{}:{}", item.run_id, item.config_hash);
+    let cell = state
+        .runs
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .entry(key)
+        .or_default()
+        .clone();
+    let item = item.clone();
+    let datasets = opts.datasets_dir.clone();
+    let id = opts.id.clone();
+    cell.get_or_init(|| async move {
+        let cfg: ScopeConfig = toml::from_str(&item.config_toml)
+            .map_err(|e| format!("worker {id}: the run's configuration cannot be read: {e}"))?;
+        cfg.validate()
+            .map_err(|e| format!("worker {id}: the run's configuration is invalid: {e}"))?;
+        let cfg = Arc::new(cfg);
+        let c = cfg.clone();
+        let specs = tokio::task::spawn_blocking(move || match &item.source {
+            ItemSource::Generated { episodes } => {
+                generated(item.benchmark, *episodes as usize, item.seed, &c)
+                    .map_err(|e| format!("cannot generate the episodes: {e}"))
+            }
+            ItemSource::Dataset { path } => {
+                let Some(root) = datasets else {
+                    return Err(format!(
+                        "the run reads the dataset `{}`, and this worker has no datasets \
+                         directory (scope worker --datasets DIR)",
+                        path.display()
+                    ));
+                };
+                let dir = root.join(path);
+                from_dataset(&dir, item.benchmark, &c, &mut EmbeddedScenes::new(&dir, &c))
+                    .map_err(|e| e.to_string())
+            }
+        })
+        .await
+        .map_err(|e| format!("episode preparation panicked: {e}"))?
+        .map_err(|e| format!("worker {id}: {e}"))?;
+        Ok(Arc::new(RunBundle { cfg, specs }))
+    })
+    .await
+    .clone()
+}
+
+/// The worker's gateway for `cfg`'s `[vlm]` settings (one per distinct settings, so its
+/// limits hold across the runs that share them).
+fn gateway_for(state: &State, cfg: &ScopeConfig) -> Result<Arc<Gateway>, String> {
+    let key = toml::to_string(&cfg.vlm).map_err(|e| e.to_string())?;
+    let mut g = state.gateways.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(gw) = g.get(&key) {
+        return Ok(gw.clone());
+    }
+    let gw = Arc::new(
+        Gateway::from_config(&cfg.vlm)
+            .map_err(|e| format!("cannot set up the VLM gateway: {e}"))?,
+    );
+    g.insert(key, gw.clone());
+    Ok(gw)
+}
