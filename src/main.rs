@@ -61,6 +61,9 @@ enum Command {
     /// The evaluation daemon: HTTP API, live events, dashboard and /metrics (use
     /// `--config config/daemon.toml`).
     Serve(cmd::serve::ServeArgs),
+    /// One evaluation worker of a cluster: pulls episodes from the NATS JetStream queue of a
+    /// `scope serve --cluster` coordinator, runs them and publishes their records.
+    Worker(cmd::worker::WorkerArgs),
 }
 
 fn main() -> ExitCode {
@@ -113,6 +116,7 @@ fn run_other(command: Command, config: Option<&std::path::Path>, set: &[String])
         // Binding or serving failures are failures while working (exit 1).
         Command::VlmSim(a) => cmd::vlm_sim::run(a, &cfg).map_err(cmd::failed),
         Command::Serve(a) => cmd::serve::run(a, cfg, config.map(Into::into), set.to_vec()),
+        Command::Worker(a) => cmd::worker::run(a, &cfg),
         Command::Eval(_) => unreachable!("eval resolves its own configuration"),
     })
 }

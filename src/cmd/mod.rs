@@ -12,6 +12,7 @@ pub mod serve;
 pub mod telemetry;
 pub mod transcript;
 pub mod vlm_sim;
+pub mod worker;
 
 use scope_core::ScopeConfig;
 use std::path::Path;

@@ -17,6 +17,11 @@ pub struct ServeArgs {
     /// Keep runs in this store instead of `daemon.db`.
     #[arg(long, value_name = "FILE")]
     pub db: Option<PathBuf>,
+    /// Coordinate a cluster: episodes become work items on this NATS JetStream server
+    /// (`nats://HOST:PORT`) for `scope worker` processes; the token is read from the variable
+    /// `cluster.token_env`.
+    #[arg(long, value_name = "URL")]
+    pub cluster: Option<String>,
 }
 
 /// Runs `scope serve`.
@@ -42,12 +47,24 @@ pub fn run(
     let token = std::env::var(&cfg.daemon.token_env)
         .ok()
         .filter(|t| !t.is_empty());
+    if let Some(url) = &args.cluster
+        && !url.starts_with("nats://")
+    {
+        return Err(bad_input(anyhow::anyhow!(
+            "--cluster {url}: must be a nats://HOST:PORT URL"
+        )));
+    }
+    let cluster = args.cluster.map(|url| scope_serve::engine::ClusterPlan {
+        url,
+        cfg: cfg.cluster.clone(),
+    });
     let metrics = super::metrics::recorder(&cfg.telemetry)?;
     let opts = scope_serve::ServeOptions {
         base_file: file,
         base_sets: sets,
         token,
         metrics: Some(metrics),
+        cluster,
         on_bound: Some(Box::new(|addr| {
             println!(
                 "scope serve: listening on http://{addr}/ (dashboard), API under /api, /metrics, /openapi.json"

@@ -75,6 +75,37 @@ struct State {
     counter: AtomicU64,
 }
 
+/// Runs a worker in an actix System of its own over a multi-thread tokio runtime (one worker
+/// thread per core) until `stop` resolves, then as [`run_worker`].
+///
+/// # Errors
+/// [`LinkError`] as [`run_worker`]; [`LinkError::Connect`] naming the runtime when it cannot
+/// be built.
+pub fn run_worker_blocking(
+    opts: WorkerOptions,
+    stop: impl std::future::Future<Output = ()> + 'static,
+) -> Result<WorkerSummary, LinkError> {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(cores.max(2))
+        .enable_all()
+        .build()
+        .map_err(|e| LinkError::Connect {
+            url: opts.url.clone(),
+            message: format!("cannot start the async runtime: {e}"),
+        })?;
+    let system = actix::System::with_tokio_rt(move || rt);
+    system.block_on(async move {
+        let (tx, rx) = watch::channel(false);
+        actix::spawn(async move {
+            stop.await;
+            tracing::info!("stopping: finishing the running episodes");
+            let _ = tx.send(true);
+        });
+        run_worker(opts, rx).await
+    })
+}
+
 /// Runs a worker until `stop` turns true, then lets the running episodes finish and publish.
 /// Must be called inside an actix System over a multi-thread tokio runtime.
 ///

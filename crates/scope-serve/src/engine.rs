@@ -6,10 +6,12 @@
 //! finishes, and handles cancel, resume and the graceful drain on shutdown. On start it
 //! re-queues the daemon's runs that were queued or running when the previous process stopped.
 
+use crate::cluster::{ClusterEnd, ClusterSide};
 use crate::hub::Hub;
 use crate::request::DaemonPlan;
+use scope_cluster::coordinator::Coordinator;
 use scope_core::config::ScopeConfig;
-use scope_eval::store::{RunStatus, Store};
+use scope_eval::store::{RunRow, RunStatus, Store};
 use scope_runtime::record::EpisodeStatus;
 use scope_runtime::scheduler::{RunControl, RunPlan, StopLevel, run_in_system};
 use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated};
@@ -117,17 +119,32 @@ struct Shared {
     shutting_down: std::sync::atomic::AtomicBool,
     /// `daemon.drain_timeout_s`: how long in-flight episodes may take when the daemon stops.
     drain_timeout: Duration,
+    /// Set when the daemon coordinates a cluster (`scope serve --cluster`): runs go to workers.
+    cluster: Option<Arc<ClusterSide>>,
 }
 
-/// Starts the engine thread and re-queues the daemon's unfinished runs from the store.
+/// Where the daemon's episodes run when it coordinates a cluster: the NATS server and the
+/// `[cluster]` settings.
+#[derive(Clone, Debug)]
+pub struct ClusterPlan {
+    /// The server (`nats://host:port`).
+    pub url: String,
+    /// The settings.
+    pub cfg: scope_core::config::ClusterConfig,
+}
+
+/// Starts the engine thread and re-queues the daemon's unfinished runs from the store. With a
+/// `cluster`, it first connects to its server (and fails when it cannot) and commits the
+/// results its workers publish.
 ///
 /// # Errors
-/// A message when the thread, the runtime or the store read fails.
+/// A message when the thread, the runtime, the store read or the cluster connection fails.
 pub fn start(
     store: SharedStore,
     hub: Arc<Hub>,
     max_running: usize,
     drain_timeout: Duration,
+    cluster: Option<ClusterPlan>,
 ) -> Result<(EngineHandle, std::thread::JoinHandle<()>), String> {
     // Daemons killed with SIGKILL leave their iceoryx2 files behind (each has its own prefix).
     if let Err(e) = scope_runtime::transport::remove_dead_process_files("scoped_") {
@@ -150,28 +167,64 @@ pub fn start(
         tracing::info!(run = %r, "re-queueing a run the previous daemon did not finish");
         let _ = tx.send(Command::Enqueue(r.clone()));
     }
-    let shared = Arc::new(Shared {
+    let shared = Shared {
         store,
         hub,
         gateways: Mutex::new(BTreeMap::new()),
         counter: std::sync::atomic::AtomicU64::new(0),
         shutting_down: std::sync::atomic::AtomicBool::new(false),
         drain_timeout,
-    });
+        cluster: None,
+    };
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(cores.max(2))
         .enable_all()
         .build()
         .map_err(|e| e.to_string())?;
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
     let join = std::thread::Builder::new()
         .name("scope-engine".into())
         .spawn(move || {
             let system = actix::System::with_tokio_rt(move || rt);
-            system.block_on(engine_loop(shared, rx, max_running.max(1)));
+            system.block_on(async move {
+                let mut shared = shared;
+                if let Some(plan) = cluster {
+                    match Coordinator::connect(&plan.url, &plan.cfg).await {
+                        Ok(c) => {
+                            tracing::info!(url = %plan.url, "coordinating the cluster");
+                            shared.cluster = Some(ClusterSide::new(c));
+                        }
+                        Err(e) => {
+                            let _ = ready_tx.send(Err(e.to_string()));
+                            return;
+                        }
+                    }
+                }
+                let shared = Arc::new(shared);
+                let _ = ready_tx.send(Ok(()));
+                if let Some(side) = &shared.cluster {
+                    actix::spawn(crate::cluster::commit_results(
+                        side.clone(),
+                        shared.store.clone(),
+                        shared.hub.clone(),
+                    ));
+                }
+                engine_loop(shared, rx, max_running.max(1)).await;
+            });
         })
         .map_err(|e| e.to_string())?;
-    Ok((EngineHandle { tx }, join))
+    match ready_rx.recv() {
+        Ok(Ok(())) => Ok((EngineHandle { tx }, join)),
+        Ok(Err(e)) => {
+            let _ = join.join();
+            Err(e)
+        }
+        Err(_) => {
+            let _ = join.join();
+            Err("the engine thread ended while starting".into())
+        }
+    }
 }
 
 async fn engine_loop(
@@ -369,7 +422,7 @@ fn set_status(shared: &Shared, run: &str, status: RunStatus, reason: Option<Stri
 /// Runs one run to its end (or its stop) and records its state.
 async fn execute(shared: &Arc<Shared>, run: &str, control: &RunControl) {
     let prepared = prepare(shared, run).await;
-    let (cfg, seed, specs) = match prepared {
+    let (cfg, seed, specs, row, plan) = match prepared {
         Ok(p) => p,
         Err(reason) => {
             set_status(shared, run, RunStatus::Failed, Some(reason));
@@ -390,6 +443,45 @@ async fn execute(shared: &Arc<Shared>, run: &str, control: &RunControl) {
         }
     };
     set_status(shared, run, RunStatus::Running, None);
+    if let Some(side) = &shared.cluster {
+        let started = std::time::Instant::now();
+        let end = crate::cluster::execute(
+            side,
+            &shared.store,
+            &row,
+            plan.request
+                .dataset
+                .clone()
+                .filter(|_| plan.dataset.is_some()),
+            plan.episodes,
+            &specs,
+            control,
+        )
+        .await;
+        let shutting_down = shared
+            .shutting_down
+            .load(std::sync::atomic::Ordering::SeqCst);
+        match end {
+            ClusterEnd::Done => {
+                let wall = started.elapsed().as_secs_f64();
+                match finish_metrics(shared, run, &cfg, &gateway, wall).await {
+                    Ok(()) => set_status(shared, run, RunStatus::Finished, None),
+                    Err(e) => set_status(
+                        shared,
+                        run,
+                        RunStatus::Failed,
+                        Some(format!("cannot compute the run's metrics: {e}")),
+                    ),
+                }
+            }
+            ClusterEnd::Failed(why) => set_status(shared, run, RunStatus::Failed, Some(why)),
+            ClusterEnd::Stopped if shutting_down => {
+                shared.hub.run_status(run, "interrupted", None);
+            }
+            ClusterEnd::Stopped => set_status(shared, run, RunStatus::Cancelled, None),
+        }
+        return;
+    }
     let n = shared
         .counter
         .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -442,7 +534,7 @@ async fn execute(shared: &Arc<Shared>, run: &str, control: &RunControl) {
     }
 }
 
-type Prepared = (ScopeConfig, u64, Vec<EpisodeSpec>);
+type Prepared = (ScopeConfig, u64, Vec<EpisodeSpec>, RunRow, DaemonPlan);
 
 async fn prepare(shared: &Arc<Shared>, run: &str) -> Result<Prepared, String> {
     let row = lock_store(&shared.store)
@@ -456,10 +548,11 @@ async fn prepare(shared: &Arc<Shared>, run: &str) -> Result<Prepared, String> {
         .map_err(|e| format!("its stored plan cannot be read: {e}"))?;
     let (benchmark, seed) = (row.benchmark, row.seed);
     let cfg2 = cfg.clone();
-    let all = tokio::task::spawn_blocking(move || match &plan.dataset {
+    let plan2 = plan.clone();
+    let all = tokio::task::spawn_blocking(move || match &plan2.dataset {
         Some(dir) => from_dataset(dir, benchmark, &cfg2, &mut EmbeddedScenes::new(dir, &cfg2))
             .map_err(|e| e.to_string()),
-        None => generated(benchmark, plan.episodes as usize, seed, &cfg2)
+        None => generated(benchmark, plan2.episodes as usize, seed, &cfg2)
             .map_err(|e| format!("cannot generate the episodes: {e}")),
     })
     .await
@@ -483,7 +576,7 @@ async fn prepare(shared: &Arc<Shared>, run: &str) -> Result<Prepared, String> {
         .into_iter()
         .filter(|s| !done.contains(&s.index))
         .collect();
-    Ok((cfg, seed, specs))
+    Ok((cfg, seed, specs, row, plan))
 }
 
 /// Computes and stores the metrics of a finished run.

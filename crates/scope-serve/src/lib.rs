@@ -14,6 +14,7 @@
 
 pub mod api;
 pub mod auth;
+mod cluster;
 pub mod engine;
 pub mod hub;
 pub mod request;

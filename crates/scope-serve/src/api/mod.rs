@@ -43,6 +43,8 @@ pub struct ServeOptions {
     pub metrics: Option<MetricsRender>,
     /// Called once with the bound address (the CLI prints it).
     pub on_bound: Option<Box<dyn FnOnce(std::net::SocketAddr) + Send>>,
+    /// Coordinate a cluster instead of running episodes here (`scope serve --cluster`).
+    pub cluster: Option<crate::engine::ClusterPlan>,
 }
 
 impl std::fmt::Debug for ServeOptions {
@@ -51,6 +53,7 @@ impl std::fmt::Debug for ServeOptions {
             .field("base_file", &self.base_file)
             .field("base_sets", &self.base_sets)
             .field("token", &self.token.as_ref().map(|_| "<set>"))
+            .field("cluster", &self.cluster.as_ref().map(|c| &c.url))
             .finish_non_exhaustive()
     }
 }
@@ -257,6 +260,7 @@ pub fn serve(cfg: ScopeConfig, opts: ServeOptions) -> Result<(), ServeError> {
         hub.clone(),
         d.max_running_runs as usize,
         Duration::from_secs_f64(d.drain_timeout_s),
+        opts.cluster,
     )
     .map_err(ServeError::Engine)?;
     let state = Data::new(AppState {
