@@ -10,6 +10,12 @@
 //! An item whose configuration does not hash to its hash is refused (recorded failed, naming
 //! both hashes). The delivery after `cluster.max_deliveries` does not run the episode: it
 //! records it failed, since every worker that took it died or lost its lease.
+//!
+//! Each delivery ends with a debug event `queue timing` (what `scope bench cluster` reads):
+//! `fetch_ms` from the loop taking a free slot, or from the item's publication if later, to the
+//! item in hand; `run_ms` the episode with its set-up; `put_ms` the object-store put;
+//! `publish_ms` the put and the header until the results stream acked it; `ack_ms` the item's
+//! ack; `queued_unix_ms` when the server took the item; `payload_bytes` the object's size.
 
 use crate::link::{Link, LinkError};
 use crate::wire::{ItemSource, ResultHeader, WorkItem, WorkerBeat, encode_payload};
@@ -25,7 +31,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 use tokio::sync::{OnceCell, Semaphore, watch};
 use tracing::Instrument as _;
 
@@ -155,6 +161,7 @@ pub async fn run_worker(
                 Err(_) => break,
             },
         };
+        let slot_free = SystemTime::now();
         let next = async {
             let mut batch = consumer
                 .batch()
@@ -176,10 +183,11 @@ pub async fn run_worker(
         };
         match msg {
             Ok(Some(m)) => {
+                let fetched = Fetched::of(slot_free, &m);
                 let (link, state, opts) = (link.clone(), state.clone(), opts.clone());
                 tasks.spawn_local(async move {
                     state.running.fetch_add(1, Ordering::Relaxed);
-                    handle(&link, &state, &opts, Arc::new(m)).await;
+                    handle(&link, &state, &opts, Arc::new(m), fetched).await;
                     state.running.fetch_sub(1, Ordering::Relaxed);
                     drop(permit);
                 });
@@ -205,7 +213,13 @@ pub async fn run_worker(
 }
 
 /// One delivery of one item, to its published result (or a nak when it cannot be published).
-async fn handle(link: &Link, state: &Arc<State>, opts: &WorkerOptions, msg: Arc<Message>) {
+async fn handle(
+    link: &Link,
+    state: &Arc<State>,
+    opts: &WorkerOptions,
+    msg: Arc<Message>,
+    fetched: Fetched,
+) {
     let delivery = msg.info().map_or(1, |i| i.delivered.max(1) as u32);
     let item = match WorkItem::from_json(&msg.payload) {
         Ok(i) => i,
@@ -217,7 +231,7 @@ async fn handle(link: &Link, state: &Arc<State>, opts: &WorkerOptions, msg: Arc<
         }
     };
     let span = tracing::info_span!("work_item", run = %item.run_id, episode = item.index, delivery);
-    handle_item(link, state, opts, &msg, item, delivery)
+    handle_item(link, state, opts, &msg, item, delivery, fetched)
         .instrument(span)
         .await;
 }
@@ -229,8 +243,10 @@ async fn handle_item(
     msg: &Arc<Message>,
     item: WorkItem,
     delivery: u32,
+    fetched: Fetched,
 ) {
     let max = link.cfg.max_deliveries;
+    let t_run = Instant::now();
     let (record, vlm_failure, refused) = if let Err(e) = item.verify() {
         tracing::warn!(error = %e, "work item refused");
         (
@@ -261,6 +277,7 @@ async fn handle_item(
                 }
             })
         };
+        tracing::info!(worker = %opts.id, "episode started");
         let r = run_item(state, opts, &item).await;
         renew.abort();
         match r {
@@ -268,12 +285,30 @@ async fn handle_item(
             Err(why) => (failed(&item, why), None, false),
         }
     };
+    let run_ms = ms(t_run.elapsed());
+    let t_publish = Instant::now();
     match publish(link, opts, &item, delivery, &record, vlm_failure).await {
-        Ok(()) => {
+        Ok((payload_bytes, put)) => {
+            let publish_ms = ms(t_publish.elapsed());
+            let t_ack = Instant::now();
             if let Err(e) = msg.double_ack().await {
                 // The result is published: a redelivery makes a duplicate the coordinator drops.
                 tracing::warn!(error = %e, "item not acked after its result was published");
             }
+            tracing::debug!(
+                worker = %opts.id,
+                run = %item.run_id,
+                episode = item.index,
+                delivery,
+                queued_unix_ms = fetched.queued_unix_ms,
+                fetch_ms = fetched.fetch_ms,
+                run_ms,
+                put_ms = ms(put),
+                publish_ms,
+                ack_ms = ms(t_ack.elapsed()),
+                payload_bytes,
+                "queue timing"
+            );
             if refused {
                 state.refused.fetch_add(1, Ordering::Relaxed);
             } else {
@@ -289,7 +324,8 @@ async fn handle_item(
     }
 }
 
-/// Publishes a delivery's record: the payload to the object store, then the header.
+/// Publishes a delivery's record: the payload to the object store, then the header. Returns the
+/// payload's size and how long its put took.
 async fn publish(
     link: &Link,
     opts: &WorkerOptions,
@@ -297,7 +333,8 @@ async fn publish(
     delivery: u32,
     record: &EpisodeRecord,
     vlm_failure: Option<String>,
-) -> Result<(), LinkError> {
+) -> Result<(usize, Duration), LinkError> {
+    let t_put = Instant::now();
     let objects = link.objects().await?;
     let name = format!(
         "{}.{}.{}.{}",
@@ -312,6 +349,7 @@ async fn publish(
         .put(name.as_str(), &mut reader)
         .await
         .map_err(|e| LinkError::js(format!("put result object {name}"), e))?;
+    let put = t_put.elapsed();
     let header = ResultHeader {
         run_id: item.run_id.clone(),
         index: item.index,
@@ -329,7 +367,41 @@ async fn publish(
         .map_err(|e| LinkError::js("publish a result header", e))?;
     ack.await
         .map_err(|e| LinkError::js("the results stream did not take a header", e))?;
-    Ok(())
+    Ok((payload.len(), put))
+}
+
+/// Milliseconds of `d`.
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// When the server took an item, and how long the worker waited for it once it could take it
+/// (the `queue timing` event's `queued_unix_ms` and `fetch_ms`).
+#[derive(Clone, Copy, Debug)]
+struct Fetched {
+    queued_unix_ms: f64,
+    fetch_ms: f64,
+}
+
+impl Fetched {
+    /// The item `m`, in hand now, asked for when a slot was free at `slot_free`: the wait runs
+    /// from the later of `slot_free` and the item's publication (an item published while the
+    /// worker was already asking is waited for only since then).
+    fn of(slot_free: SystemTime, m: &Message) -> Self {
+        let unix_ns = |t: SystemTime| {
+            t.duration_since(SystemTime::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as i128)
+        };
+        let now = unix_ns(SystemTime::now());
+        let free = unix_ns(slot_free);
+        let queued = m
+            .info()
+            .map_or(free, |i| i.published.unix_timestamp_nanos());
+        Self {
+            queued_unix_ms: queued as f64 / 1e6,
+            fetch_ms: (now - free.max(queued)).max(0) as f64 / 1e6,
+        }
+    }
 }
 
 /// A failed record of `item`, not run.
