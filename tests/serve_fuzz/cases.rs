@@ -165,6 +165,7 @@ pub(super) const ROUTES: &[(&str, &[&str])] = &[
     ("/openapi.json", &["GET"]),
     ("/api/live", &["GET"]),
     ("/api/events", &["GET"]),
+    ("/api/workers", &["GET"]),
     ("/api/runs", &["GET", "POST"]),
     ("/api/runs/{id}", &["GET"]),
     ("/api/runs/{id}/cancel", &["POST"]),

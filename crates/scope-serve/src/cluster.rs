@@ -275,6 +275,7 @@ async fn commit_one(side: &ClusterSide, store: &SharedStore, hub: &Hub, inc: Inc
             match written {
                 Ok(()) => {
                     hub.episode_recorded(&h.run_id, &rec);
+                    hub.worker_recorded(&h.worker);
                     Commit::Recorded
                 }
                 Err(StoreError::AlreadyRecorded { .. }) => Commit::Duplicate,

@@ -193,6 +193,16 @@ pub fn start(
                     match Coordinator::connect(&plan.url, &plan.cfg).await {
                         Ok(c) => {
                             tracing::info!(url = %plan.url, "coordinating the cluster");
+                            actix::spawn(scope_cluster::coordinator::share_limits(c.clone()));
+                            // The workers' table, fed by their heartbeats (GET /api/workers).
+                            let beat = Duration::try_from_secs_f64(plan.cfg.heartbeat_s)
+                                .unwrap_or(Duration::from_secs(2));
+                            shared.hub.watch_workers(beat);
+                            actix::spawn(crate::hub::workers::follow_heartbeats(
+                                c.clone(),
+                                shared.hub.clone(),
+                                beat,
+                            ));
                             shared.cluster = Some(ClusterSide::new(c));
                         }
                         Err(e) => {

@@ -1,5 +1,6 @@
-//! Live routes: the SSE event stream, what the dashboard polls, live map images, `/metrics`,
-//! `/openapi.json`, `/healthz` and the dashboard page itself.
+//! Live routes: the SSE event stream, what the dashboard polls (`/api/live`, and the cluster's
+//! workers at `/api/workers`), live map images, `/metrics`, `/openapi.json`, `/healthz` and the
+//! dashboard page itself.
 
 use super::runs::run_view;
 use super::{AppState, bad_id, error};
@@ -126,7 +127,16 @@ pub(super) async fn live(st: Data<AppState>) -> HttpResponse {
     }))
 }
 
+/// The cluster's workers (`cluster: false` and an empty list when the daemon coordinates none).
+pub(super) async fn workers(st: Data<AppState>) -> HttpResponse {
+    HttpResponse::Ok()
+        .insert_header(("Cache-Control", "no-store"))
+        .json(st.hub.workers())
+}
+
 pub(super) async fn metrics(st: Data<AppState>) -> HttpResponse {
+    // The workers' heartbeat ages move between beats.
+    st.hub.refresh_workers();
     match &st.metrics {
         Some(render) => HttpResponse::Ok()
             .content_type("text/plain; version=0.0.4; charset=utf-8")

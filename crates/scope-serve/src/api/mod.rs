@@ -175,6 +175,7 @@ fn configure(cfg: &mut web::ServiceConfig, max_body: usize) {
     .route("/openapi.json", web::get().to(live::openapi))
     .route("/api/live", web::get().to(live::live))
     .route("/api/events", web::get().to(live::events))
+    .route("/api/workers", web::get().to(live::workers))
     .route("/api/runs", web::get().to(runs::list_runs))
     .route("/api/runs", web::post().to(runs::submit))
     .route("/api/runs/{id}", web::get().to(runs::get_run))

@@ -4,7 +4,9 @@
 //! last decision, the pictures encoded as JPEG only when a viewer asks), VLM calls in flight and
 //! latency by kind, recent errors, and the event stream the SSE route and the pages read. It
 //! also emits the daemon's Prometheus gauges and counters (`scope_episodes_*`,
-//! `scope_run_queue_depth`).
+//! `scope_run_queue_depth`). When the daemon coordinates a cluster it keeps the table of the
+//! cluster's workers too (`workers`: heartbeats, results recorded, throughput; the
+//! `scope_cluster_worker*` series).
 
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_runtime::live::{LiveFrontier, LiveMap};
@@ -15,11 +17,13 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use tokio::sync::broadcast;
 
 mod sight;
+pub mod workers;
 
 use sight::SightEntry;
 pub use sight::{
     LiveSight, SightDecisionView, SightError, SightFrontierView, SightImage, SightPicture,
 };
+use workers::{BeatChange, WorkerList, WorkerTable};
 
 /// One live event, as sent on the SSE stream (`data:` is its JSON).
 #[derive(Clone, Debug, Serialize)]
@@ -196,6 +200,8 @@ pub struct Hub {
     events: broadcast::Sender<Arc<Event>>,
     max_errors: usize,
     px_per_cell: u32,
+    /// The cluster's workers; `None` unless the daemon coordinates a cluster.
+    workers: Mutex<Option<WorkerTable>>,
 }
 
 impl std::fmt::Debug for Inner {
@@ -223,6 +229,7 @@ impl Hub {
             events: broadcast::channel(event_buffer.max(16)).0,
             max_errors,
             px_per_cell,
+            workers: Mutex::new(None),
         })
     }
 
@@ -407,6 +414,85 @@ impl Hub {
             e.png = Some((map.step, png.clone()));
         }
         Ok(Some(png))
+    }
+
+    fn lock_workers(&self) -> MutexGuard<'_, Option<WorkerTable>> {
+        self.workers.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Starts the table of the cluster's workers, which beat every `heartbeat`
+    /// (`cluster.heartbeat_s`): the daemon coordinates a cluster from now on.
+    pub fn watch_workers(&self, heartbeat: std::time::Duration) {
+        *self.lock_workers() = Some(WorkerTable::new(heartbeat));
+    }
+
+    /// A worker's heartbeat arrived (ignored unless [`Hub::watch_workers`] was called).
+    pub fn worker_beat(&self, beat: scope_cluster::WorkerBeat) {
+        let now = std::time::Instant::now();
+        let id = beat.worker.clone();
+        let (change, view, counts) = {
+            let mut g = self.lock_workers();
+            let Some(t) = g.as_mut() else { return };
+            let change = t.handle_beat(beat, now);
+            (change, t.view(&id, now), t.counts(now))
+        };
+        match change {
+            BeatChange::Joined => tracing::info!(worker = %id, "cluster: worker joined"),
+            BeatChange::Back => tracing::info!(worker = %id, "cluster: lost worker is back"),
+            BeatChange::Restarted => {
+                tracing::info!(worker = %id, "cluster: worker restarted (its counters were reset)");
+            }
+            BeatChange::Beat => {}
+            BeatChange::Ignored(why) => {
+                tracing::debug!(why, "cluster: worker heartbeat ignored");
+            }
+        }
+        if let Some(v) = view {
+            workers::export_metrics(counts, std::slice::from_ref(&v));
+        }
+    }
+
+    /// The coordinator recorded a result that `worker` ran.
+    pub fn worker_recorded(&self, worker: &str) {
+        let counted = match self.lock_workers().as_mut() {
+            Some(t) => t.handle_recorded(worker, std::time::Instant::now()),
+            None => false,
+        };
+        if counted {
+            metrics::counter!("scope_cluster_worker_results_total", "worker" => worker.to_owned())
+                .increment(1);
+        }
+    }
+
+    /// The cluster's workers now (`cluster: false` and none unless the daemon coordinates one).
+    pub fn workers(&self) -> WorkerList {
+        let now = std::time::Instant::now();
+        let g = self.lock_workers();
+        WorkerList {
+            cluster: g.is_some(),
+            lost_after_s: g.as_ref().map(|t| t.lost_after().as_secs_f64()),
+            throughput_window_s: workers::THROUGHPUT_WINDOW.as_secs_f64(),
+            workers: g.as_ref().map(|t| t.views(now)).unwrap_or_default(),
+        }
+    }
+
+    /// Sets every worker series to now (heartbeat ages move) and logs workers that turned lost:
+    /// called every heartbeat period and before `/metrics` renders.
+    pub fn refresh_workers(&self) {
+        let now = std::time::Instant::now();
+        let (lost, views, counts) = {
+            let mut g = self.lock_workers();
+            let Some(t) = g.as_mut() else { return };
+            (t.poll_lost(now), t.views(now), t.counts(now))
+        };
+        for (id, silent) in lost {
+            tracing::warn!(
+                worker = %id,
+                silent_s = silent.as_secs_f64(),
+                "cluster: worker lost (no heartbeat)"
+            );
+        }
+        workers::export_metrics(counts, &views);
     }
 
     /// The progress sink of one run.
