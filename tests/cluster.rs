@@ -229,3 +229,103 @@ fn three_workers_match_one_process_and_survive_sigkill_of_a_worker_and_of_the_co
         );
     }
 }
+
+/// `scope vlm-sim serve` on a free loopback port with calls of `time_scale` × the measured
+/// latencies, logging each request (with the requests in flight at its arrival) to `log`.
+fn vlm_sim(dir: &Path, time_scale: f64) -> (Proc, String, std::path::PathBuf) {
+    let addr = format!("127.0.0.1:{}", free_port());
+    let log = dir.join("vlm-requests.jsonl");
+    let stderr = dir.join("vlm-sim.log");
+    let mut p = Proc(
+        Command::new(BIN)
+            .args(sets(&[&format!("vlm.surrogate.time_scale={time_scale}")]))
+            .args(["vlm-sim", "serve", "--addr", &addr, "--log-requests"])
+            .arg(&log)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&stderr).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    for _ in 0..400 {
+        assert!(p.0.try_wait().unwrap().is_none(), "vlm-sim exited");
+        if std::net::TcpStream::connect(&addr).is_ok() {
+            return (p, addr, log);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    panic!("vlm-sim never listened on {addr}");
+}
+
+#[test]
+fn the_endpoints_in_flight_limit_holds_over_all_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    let nats = LocalServer::start(&dir.path().join("nats"), None).unwrap();
+    let url = nats.url();
+    let (_sim, addr, log) = vlm_sim(dir.path(), 0.01);
+    let limit = 3;
+    let mut args = small(0.0);
+    args.extend(cluster_sets("TC2"));
+    args.extend(sets(&[
+        "vlm.backend=openai",
+        &format!(r#"vlm.openai.base_url="http://{addr}/v1""#),
+        "vlm.openai.send_grounding=true",
+        r#"vlm.openai.model="scope-surrogate""#,
+        &format!("vlm.gateway.max_concurrent={limit}"),
+        "cluster.heartbeat_s=0.2",
+    ]));
+    let mut coord_args = args.clone();
+    coord_args.extend(["--cluster".to_owned(), url.clone()]);
+    let key = [("OPENAI_API_KEY", "sk-test-cluster-limit")];
+    let d = Daemon::start(dir.path(), &coord_args, &key);
+    // Three workers of two slots each: alone, each would allow `limit` calls at once.
+    let _workers: Vec<Proc> = ["l1", "l2", "l3"]
+        .iter()
+        .map(|w| {
+            let log = dir.path().join(format!("worker-{w}.log"));
+            Proc(
+                Command::new(BIN)
+                    .args(["--config", DAEMON_TOML, "worker", "--nats", &url])
+                    .args(["--parallel", "2", "--id", w])
+                    .args(&args)
+                    .envs(key)
+                    .env("RUST_LOG", "info")
+                    .stdout(Stdio::null())
+                    .stderr(std::fs::File::create(log).unwrap())
+                    .spawn()
+                    .unwrap(),
+            )
+        })
+        .collect();
+    let id = submit(&d.addr, r#"{"variant":"scope","episodes":6,"seed":8}"#).remove(0);
+    wait_for(Duration::from_secs(300), "the limited run", || {
+        status_of(&d.addr, &id) == "finished"
+    });
+    assert_eq!(recorded(&d.addr, &id), (0..6).collect::<Vec<u64>>());
+    let lines: Vec<Value> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(lines.len() > 50, "{} requests", lines.len());
+    let peak = lines
+        .iter()
+        .map(|l| l["in_flight"].as_u64().unwrap())
+        .max()
+        .unwrap();
+    assert!(
+        peak <= limit,
+        "{peak} requests in flight at once over the workers, limit {limit}"
+    );
+    assert!(
+        peak >= 2,
+        "the calls never overlapped (peak {peak}): the test shows nothing"
+    );
+    let by: Vec<usize> = ["l1", "l2", "l3"]
+        .iter()
+        .map(|w| started(&worker_log(dir.path(), w), &id).len())
+        .collect();
+    assert!(
+        by.iter().filter(|&&n| n > 0).count() >= 2,
+        "one worker did everything: {by:?}"
+    );
+}

@@ -3,14 +3,21 @@
 //! `run:index:hash`), purging a cancelled run's items, the feed of results (each fetched from
 //! the object store, acked only when the caller says it is committed) and the workers'
 //! heartbeats.
+//!
+//! Each acked result ends with a debug event `result timing` (what `scope bench cluster`
+//! reads): `wait_ms` from the server taking the header to the coordinator holding it; `get_ms`
+//! the object-store get and decode; `commit_ms` the rest until the ack is sent (the caller's
+//! checks and store commit); `ack_ms` the ack until the server confirmed it.
 
 use crate::link::{Link, LinkError};
+use crate::shares::{Allocator, Grants, Patience};
 use crate::wire::{ResultHeader, WireError, WorkItem, WorkerBeat, decode_payload};
 use async_nats::jetstream::{AckKind, Message, consumer::PullConsumer, object_store::ObjectStore};
 use futures_util::StreamExt as _;
 use scope_core::config::ClusterConfig;
 use scope_runtime::record::EpisodeRecord;
-use std::time::Duration;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant, SystemTime};
 use tokio::io::AsyncReadExt as _;
 
 /// How a submission went.
@@ -174,6 +181,9 @@ impl ResultFeed {
         match batch.next().await {
             Some(Ok(msg)) => Ok(Some(Incoming {
                 header: ResultHeader::from_json(&msg.payload),
+                wait_ms: waited_ms(&msg),
+                in_hand: Instant::now(),
+                get_ns: AtomicU64::new(0),
                 msg,
                 objects: self.objects.clone(),
             })),
@@ -195,6 +205,20 @@ pub struct Incoming {
     pub header: Result<ResultHeader, WireError>,
     msg: Message,
     objects: ObjectStore,
+    /// From the server taking the header to it being in hand (ms).
+    wait_ms: f64,
+    in_hand: Instant,
+    /// How long [`Incoming::record`] took (ns).
+    get_ns: AtomicU64,
+}
+
+/// Milliseconds from the server taking `msg` to now (0 when its time is unknown).
+fn waited_ms(msg: &Message) -> f64 {
+    let Ok(info) = msg.info() else { return 0.0 };
+    let now = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i128);
+    (now - info.published.unix_timestamp_nanos()).max(0) as f64 / 1e6
 }
 
 impl std::fmt::Debug for Incoming {
@@ -212,6 +236,7 @@ impl Incoming {
     /// A message naming the object when it is missing or malformed.
     pub async fn record(&self) -> Result<EpisodeRecord, String> {
         let h = self.header.as_ref().map_err(ToString::to_string)?;
+        let t0 = Instant::now();
         let mut obj = self
             .objects
             .get(&h.object)
@@ -221,7 +246,10 @@ impl Incoming {
         obj.read_to_end(&mut bytes)
             .await
             .map_err(|e| format!("result object {}: {e}", h.object))?;
-        decode_payload(&bytes).map_err(|e| format!("result object {}: {e}", h.object))
+        let rec = decode_payload(&bytes).map_err(|e| format!("result object {}: {e}", h.object));
+        self.get_ns
+            .store(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        rec
     }
 
     /// Acks the result (after the store commit, or to drop a duplicate) and removes its object.
@@ -230,10 +258,26 @@ impl Incoming {
     /// [`LinkError::JetStream`] when the ack is not confirmed (the result comes again and is
     /// then a duplicate).
     pub async fn done(self) -> Result<(), LinkError> {
+        let held_ms = self.in_hand.elapsed().as_secs_f64() * 1e3;
+        let t_ack = Instant::now();
         self.msg
             .double_ack()
             .await
             .map_err(|e| LinkError::js("ack a result", e))?;
+        if let Ok(h) = &self.header {
+            let get_ms = self.get_ns.load(Ordering::Relaxed) as f64 / 1e6;
+            tracing::debug!(
+                run = %h.run_id,
+                episode = h.index,
+                worker = %h.worker,
+                delivery = h.delivery,
+                wait_ms = self.wait_ms,
+                get_ms,
+                commit_ms = (held_ms - get_ms).max(0.0),
+                ack_ms = t_ack.elapsed().as_secs_f64() * 1e3,
+                "result timing"
+            );
+        }
         if let Ok(h) = &self.header
             && let Err(e) = self.objects.delete(&h.object).await
         {
@@ -251,5 +295,61 @@ impl Incoming {
     /// Asks for the result again after `delay` (the store could not take it now).
     pub async fn later(self, delay: Duration) {
         let _ = self.msg.ack_with(AckKind::Nak(Some(delay))).await;
+    }
+}
+
+/// Splits the VLM limits of every endpoint the workers report ([`crate::shares`]) until the
+/// process ends: each heartbeat feeds the endpoint's [`Allocator`]; every
+/// `cluster.heartbeat_s` a round of grants goes to the workers (`P.grants.<worker>`), in force
+/// for three heartbeats unless renewed.
+pub async fn share_limits(coord: Coordinator) {
+    let cfg = coord.link.cfg.clone();
+    let lease_s = 3.0 * cfg.heartbeat_s;
+    let mut beats = loop {
+        match coord.heartbeats().await {
+            Ok(s) => break s,
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot follow worker heartbeats; retrying");
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+        }
+    };
+    let mut allocs: std::collections::BTreeMap<String, (Allocator, f64)> = Default::default();
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(cfg.heartbeat_s));
+    loop {
+        tokio::select! {
+            m = beats.next() => {
+                let Some(m) = m else { return };
+                let Ok(b) = beat_of(&m) else { continue };
+                for e in &b.endpoints {
+                    let (a, longest) = allocs
+                        .entry(e.key.clone())
+                        .or_insert_with(|| (Allocator::new(e.limits), e.longest_call_s));
+                    *longest = longest.max(e.longest_call_s);
+                    a.observe(&b.worker, b.parallel, e);
+                }
+            }
+            _ = tick.tick() => {
+                let mut per: std::collections::BTreeMap<String, Grants> = Default::default();
+                for (key, (a, longest)) in &mut allocs {
+                    let patience = Patience::of(cfg.heartbeat_s, lease_s, *longest);
+                    for (w, g) in a.round(patience) {
+                        per.entry(w)
+                            .or_insert_with(|| Grants { grants: Vec::new(), lease_s })
+                            .grants
+                            .push((key.clone(), g));
+                    }
+                    let c = a.committed();
+                    metrics::gauge!("scope_cluster_vlm_committed", "endpoint" => key.clone(), "limit" => "max_concurrent")
+                        .set(f64::from(c.max_concurrent));
+                }
+                for (w, g) in per {
+                    let body = serde_json::to_vec(&g).unwrap_or_default();
+                    if let Err(e) = coord.link.client.publish(coord.link.names.grants(&w), body.into()).await {
+                        tracing::debug!(worker = %w, error = %e, "grant not sent");
+                    }
+                }
+            }
+        }
     }
 }

@@ -11,8 +11,10 @@
 //! `scope-serve`).
 
 pub mod coordinator;
+mod endpoints;
 pub mod link;
 pub mod local;
+pub mod shares;
 pub mod wire;
 pub mod worker;
 

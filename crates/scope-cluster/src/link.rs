@@ -106,6 +106,11 @@ impl Names {
         format!("{}.workers.{}", self.prefix, run_token(worker))
     }
 
+    /// The subject a worker's VLM share grants come on.
+    pub fn grants(&self, worker: &str) -> String {
+        format!("{}.grants.{}", self.prefix, run_token(worker))
+    }
+
     /// Every worker's heartbeat.
     pub fn heartbeats(&self) -> String {
         format!("{}.workers.*", self.prefix)

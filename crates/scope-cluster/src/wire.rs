@@ -188,6 +188,9 @@ pub struct WorkerBeat {
     pub refused: u64,
     /// Seconds since it started.
     pub uptime_s: f64,
+    /// The VLM endpoints it has used, with the share of their limits it applies.
+    #[serde(default)]
+    pub endpoints: Vec<crate::shares::EndpointUse>,
 }
 
 impl WorkerBeat {

@@ -26,7 +26,6 @@ use scope_runtime::driver::NoProgress;
 use scope_runtime::record::{EpisodeRecord, EpisodeStatus};
 use scope_runtime::scheduler::{RunControl, RunPlan, run_in_system};
 use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated};
-use scope_vlm::Gateway;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
@@ -74,7 +73,7 @@ type BundleCell = Arc<OnceCell<Result<Arc<RunBundle>, String>>>;
 #[derive(Default)]
 struct State {
     runs: Mutex<HashMap<String, BundleCell>>,
-    gateways: Mutex<HashMap<String, Arc<Gateway>>>,
+    endpoints: crate::endpoints::Endpoints,
     running: AtomicU32,
     finished: AtomicU64,
     refused: AtomicU64,
@@ -142,10 +141,31 @@ pub async fn run_worker(
                     finished: state.finished.load(Ordering::Relaxed),
                     refused: state.refused.load(Ordering::Relaxed),
                     uptime_s: started.elapsed().as_secs_f64(),
+                    endpoints: {
+                        state.endpoints.lapse();
+                        state.endpoints.report()
+                    },
                 };
                 let subject = link.names.heartbeat(&opts.id);
                 if let Err(e) = link.client.publish(subject, b.to_json().into()).await {
                     tracing::debug!(error = %e, "heartbeat not sent");
+                }
+            }
+        })
+    };
+    // The coordinator's grants of VLM limits (crate::shares).
+    let mut grants = link
+        .client
+        .subscribe(link.names.grants(&opts.id))
+        .await
+        .map_err(|e| LinkError::js("subscribe to VLM share grants", e))?;
+    let grant_task = {
+        let state = state.clone();
+        tokio::spawn(async move {
+            while let Some(m) = grants.next().await {
+                match serde_json::from_slice::<crate::shares::Grants>(&m.payload) {
+                    Ok(g) => state.endpoints.apply(&g),
+                    Err(e) => tracing::debug!(error = %e, "unreadable grant skipped"),
                 }
             }
         })
@@ -206,6 +226,7 @@ pub async fn run_worker(
     );
     while tasks.join_next().await.is_some() {}
     beat.abort();
+    grant_task.abort();
     Ok(WorkerSummary {
         finished: state.finished.load(Ordering::Relaxed),
         refused: state.refused.load(Ordering::Relaxed),
@@ -448,7 +469,7 @@ async fn run_item(
             opts.id, item.index, spec.id, item.episode_id
         ));
     }
-    let gateway = gateway_for(state, &bundle.cfg)?;
+    let gateway = state.endpoints.gateway(&bundle.cfg)?;
     let n = state.counter.fetch_add(1, Ordering::Relaxed);
     let plan = RunPlan {
         cfg: bundle.cfg.clone(),
@@ -523,20 +544,4 @@ async fn bundle(
     })
     .await
     .clone()
-}
-
-/// The worker's gateway for `cfg`'s `[vlm]` settings (one per distinct settings, so its
-/// limits hold across the runs that share them).
-fn gateway_for(state: &State, cfg: &ScopeConfig) -> Result<Arc<Gateway>, String> {
-    let key = toml::to_string(&cfg.vlm).map_err(|e| e.to_string())?;
-    let mut g = state.gateways.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(gw) = g.get(&key) {
-        return Ok(gw.clone());
-    }
-    let gw = Arc::new(
-        Gateway::from_config(&cfg.vlm)
-            .map_err(|e| format!("cannot set up the VLM gateway: {e}"))?,
-    );
-    g.insert(key, gw.clone());
-    Ok(gw)
 }

@@ -23,6 +23,7 @@ mod breaker;
 mod bucket;
 mod cassette;
 mod error;
+mod gate;
 mod stats;
 #[cfg(test)]
 mod tests;
@@ -36,6 +37,7 @@ use crate::parse::ParseError;
 use crate::request::{RequestHash, VlmRequest, VlmResponse};
 use breaker::{Breaker, BreakerState};
 use bucket::TokenBucket;
+use gate::Gate;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use scope_core::config::{CassetteMode, GatewayConfig, ModelPrice, VlmConfig};
@@ -64,13 +66,25 @@ pub struct GatewayAnswer {
     pub latency: Duration,
 }
 
+/// A part of an endpoint's limits (see [`Gateway::set_share`]): calls in flight, requests and
+/// tokens per minute.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct LimitShare {
+    /// Calls in flight.
+    pub max_concurrent: u32,
+    /// Requests per minute (0 where the endpoint has no such limit).
+    pub requests_per_minute: u32,
+    /// Tokens per minute (0 where the endpoint has no such limit).
+    pub tokens_per_minute: u32,
+}
+
 /// The process-wide VLM gateway.
 #[derive(Debug)]
 pub struct Gateway {
     backend: Arc<dyn VlmBackend>,
     cfg: GatewayConfig,
     prices: BTreeMap<String, ModelPrice>,
-    sem: tokio::sync::Semaphore,
+    gate: Gate,
     rpm: Option<TokenBucket>,
     tpm: Option<TokenBucket>,
     breaker: Mutex<Breaker>,
@@ -125,7 +139,7 @@ impl Gateway {
             backend,
             cfg: g.clone(),
             prices: cfg.prices.clone(),
-            sem: tokio::sync::Semaphore::new(g.max_concurrent.max(1) as usize),
+            gate: Gate::new(g.max_concurrent.max(1) as usize),
             rpm: TokenBucket::per_minute(g.requests_per_minute),
             tpm: TokenBucket::per_minute(g.tokens_per_minute),
             breaker: Mutex::new(Breaker {
@@ -141,6 +155,46 @@ impl Gateway {
             jitter: Mutex::new(ChaCha8Rng::seed_from_u64(0x5c0e)),
             warned_price: AtomicBool::new(false),
         })
+    }
+
+    /// The endpoint's limits as configured (`[vlm.gateway]`: `max_concurrent`,
+    /// `requests_per_minute`, `tokens_per_minute`; 0 rates are no limit).
+    pub fn limits(&self) -> LimitShare {
+        LimitShare {
+            max_concurrent: self.cfg.max_concurrent.max(1),
+            requests_per_minute: self.cfg.requests_per_minute,
+            tokens_per_minute: self.cfg.tokens_per_minute,
+        }
+    }
+
+    /// Limits this gateway to `share` of its endpoint's limits (a cluster worker's share, set
+    /// by the coordinator so that the workers' shares never add up to more than the limits).
+    /// A rate the configuration leaves unlimited stays unlimited; a zero share of a limited
+    /// one lets nothing through until it is raised. Calls already running are not cut:
+    /// shrinking the in-flight share takes effect as they return.
+    pub fn set_share(&self, share: LimitShare) {
+        self.gate.resize(share.max_concurrent as usize);
+        if let Some(b) = &self.rpm {
+            b.set_per_minute(share.requests_per_minute);
+        }
+        if let Some(b) = &self.tpm {
+            b.set_per_minute(share.tokens_per_minute);
+        }
+    }
+
+    /// The longest one attempt of a call may run (`vlm.gateway.attempt_timeout_s`).
+    pub fn attempt_timeout(&self) -> Duration {
+        Duration::from_secs_f32(self.cfg.attempt_timeout_s)
+    }
+
+    /// The in-flight share now in force.
+    pub fn in_flight_limit(&self) -> u32 {
+        self.gate.size() as u32
+    }
+
+    /// Calls holding an in-flight slot now (attempts under way, retries' waits excluded).
+    pub fn in_flight(&self) -> u32 {
+        self.gate.in_flight() as u32
     }
 
     /// The gateway `[vlm]` describes: the in-process surrogate or the `openai` client.
@@ -418,7 +472,8 @@ impl Gateway {
                 tokio::time::sleep_until(until).await;
                 continue;
             }
-            let Ok(Ok(permit)) = tokio::time::timeout_at(deadline, self.sem.acquire()).await else {
+            let Ok(Ok(permit)) = tokio::time::timeout_at(deadline, self.gate.acquire()).await
+            else {
                 self.lock_breaker().neutral();
                 return Err(missed(attempt, last));
             };

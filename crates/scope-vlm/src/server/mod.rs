@@ -19,7 +19,9 @@
 //! With [`ServerOptions::log_requests`] it appends one JSON line per chat request it received,
 //! before answering (also when the answer is an injected fault or a 400 for a missing `scope`
 //! field): `{"kind": <call kind from the scope extension, or null>, "prompt": <text with image
-//! placeholders>, "image_hashes": [<SHA-256 of each image's bytes>]}`, as
+//! placeholders>, "image_hashes": [<SHA-256 of each image's bytes>], "in_flight": <chat
+//! requests being handled at its arrival, itself included>, "t_ms": <milliseconds since the
+//! server started>}` (the last two show what the clients' limits let through), as
 //! [`WirePrompt::of`] renders the body — what a transcript can be checked against. A body that
 //! is not a chat request at all (the 400s above) has no prompt and is not logged. Headers are
 //! never logged; a line that cannot be written is a warning, never a failed request.
@@ -98,6 +100,19 @@ impl ServerOptions {
 struct RequestLog {
     path: PathBuf,
     file: Mutex<std::fs::File>,
+    in_flight: std::sync::atomic::AtomicUsize,
+    t0: std::time::Instant,
+}
+
+/// A chat request being handled (counted in [`RequestLog::in_flight`] until dropped).
+struct Handling<'a>(&'a RequestLog, usize);
+
+impl Drop for Handling<'_> {
+    fn drop(&mut self) {
+        self.0
+            .in_flight
+            .fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
 }
 
 impl RequestLog {
@@ -113,16 +128,30 @@ impl RequestLog {
         Ok(Self {
             path: path.to_owned(),
             file: Mutex::new(file),
+            in_flight: std::sync::atomic::AtomicUsize::new(0),
+            t0: std::time::Instant::now(),
         })
     }
 
-    /// Appends the line of `body`; a failure is logged, not returned.
-    fn append(&self, body: &ChatRequest) {
+    /// Counts a chat request in until the returned guard is dropped.
+    fn enter(&self) -> Handling<'_> {
+        let n = self
+            .in_flight
+            .fetch_add(1, std::sync::atomic::Ordering::SeqCst)
+            + 1;
+        Handling(self, n)
+    }
+
+    /// Appends the line of `body`, which arrived with `in_flight` requests being handled
+    /// (itself included); a failure is logged, not returned.
+    fn append(&self, body: &ChatRequest, in_flight: usize) {
         let wire = WirePrompt::of(body);
         let mut line = serde_json::json!({
             "kind": body.scope.as_ref().map(|s| s.kind.as_str()),
             "prompt": wire.prompt,
             "image_hashes": wire.image_hashes,
+            "in_flight": in_flight,
+            "t_ms": self.t0.elapsed().as_millis() as u64,
         })
         .to_string();
         line.push('\n');
@@ -307,8 +336,9 @@ async fn chat(
         Ok(b) => b,
         Err(m) => return error(StatusCode::BAD_REQUEST, "invalid_request_error", &clip(&m)),
     };
-    if let Some(log) = log.as_ref() {
-        log.append(&body);
+    let handling = log.as_ref().as_ref().map(RequestLog::enter);
+    if let Some(h) = &handling {
+        h.0.append(&body, h.1);
     }
     let req = match request_from_wire(&body) {
         Ok(r) => r,

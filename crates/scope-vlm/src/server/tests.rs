@@ -238,9 +238,12 @@ async fn the_request_log_keeps_what_arrived_even_for_faults_and_bad_requests() {
         assert_eq!(line["kind"], kind);
         assert_eq!(line["prompt"], t.prompt.as_str());
         assert_eq!(line["image_hashes"], serde_json::json!(t.image_hashes()));
+        // One request at a time here: each arrived alone.
+        assert_eq!(line["in_flight"], 1, "{line}");
+        assert!(line["t_ms"].is_u64(), "{line}");
         assert_eq!(
             line.as_object().unwrap().len(),
-            3,
+            5,
             "only these fields: {line}"
         );
     }
