@@ -12,7 +12,7 @@
 use scope_core::config::ScopeConfig;
 use scope_core::frame::AgentState;
 use scope_core::world::{BuiltWorld, World, WorldSource};
-use scope_core::{InstanceId, Point3};
+use scope_core::{InstanceId, Point3, SceneId};
 use scope_sim::episodes::goat::GoalType;
 use scope_sim::episodes::goat_gen::instance_of_object_id;
 use scope_sim::episodes::load::{normalise_aeqa, normalise_goat};
@@ -583,4 +583,36 @@ pub fn from_dataset(
         }
     }
     Ok(out)
+}
+
+/// The scenes of a dataset whose episodes run elsewhere (a cluster coordinator plans a run
+/// without loading any world: its workers load them): every scene gets a [`RemoteWorld`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RemoteScenes;
+
+impl SceneWorlds for RemoteScenes {
+    fn source(&mut self, scene: &SceneRef<'_>) -> Result<Arc<dyn WorldSource>, SpecError> {
+        Ok(Arc::new(RemoteWorld(SceneId(scene.scene.to_owned()))))
+    }
+}
+
+/// The world of an episode that runs on another machine: it cannot be acquired here.
+#[derive(Clone, Debug)]
+pub struct RemoteWorld(SceneId);
+
+impl WorldSource for RemoteWorld {
+    fn scene_id(&self) -> &SceneId {
+        &self.0
+    }
+
+    fn acquire(&self) -> Result<Arc<dyn World>, scope_core::world::WorldError> {
+        Err(scope_core::world::WorldError::Bridge {
+            message: format!(
+                "scene {} runs on a cluster worker; this process only plans its episodes",
+                self.0.0
+            ),
+        })
+    }
+
+    fn release(&self, _world: Arc<dyn World>, _healthy: bool) {}
 }

@@ -14,7 +14,7 @@ use scope_core::config::ScopeConfig;
 use scope_eval::store::{RunRow, RunStatus, Store};
 use scope_runtime::record::EpisodeStatus;
 use scope_runtime::scheduler::{RunControl, RunPlan, StopLevel, run_in_system};
-use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated};
+use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, RemoteScenes, from_dataset, generated};
 use scope_vlm::Gateway;
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -559,7 +559,12 @@ async fn prepare(shared: &Arc<Shared>, run: &str) -> Result<Prepared, String> {
     let (benchmark, seed) = (row.benchmark, row.seed);
     let cfg2 = cfg.clone();
     let plan2 = plan.clone();
+    // A coordinator only plans: its workers load the worlds (embedded or habitat-sim).
+    let remote = shared.cluster.is_some();
     let all = tokio::task::spawn_blocking(move || match &plan2.dataset {
+        Some(dir) if remote => {
+            from_dataset(dir, benchmark, &cfg2, &mut RemoteScenes).map_err(|e| e.to_string())
+        }
         Some(dir) => from_dataset(dir, benchmark, &cfg2, &mut EmbeddedScenes::new(dir, &cfg2))
             .map_err(|e| e.to_string()),
         None => generated(benchmark, plan2.episodes as usize, seed, &cfg2)
