@@ -1,8 +1,8 @@
 //! The coordinator's side of the queue: submitting a run's items (an item already queued or
 //! running is not queued twice: at most one item per subject, and JetStream's de-duplication by
 //! `run:index:hash`), purging a cancelled run's items, the feed of results (each fetched from
-//! the object store, acked only when the caller says it is committed) and the workers'
-//! heartbeats.
+//! the object store, acked only when the caller says it is committed), the workers'
+//! heartbeats and the live maps of their episodes.
 //!
 //! Each acked result ends with a debug event `result timing` (what `scope bench cluster`
 //! reads): `wait_ms` from the server taking the header to the coordinator holding it; `get_ms`
@@ -11,7 +11,7 @@
 
 use crate::link::{Link, LinkError};
 use crate::shares::{Allocator, Grants, Patience};
-use crate::wire::{ResultHeader, WireError, WorkItem, WorkerBeat, decode_payload};
+use crate::wire::{LiveFrame, ResultHeader, WireError, WorkItem, WorkerBeat, decode_payload};
 use async_nats::jetstream::{AckKind, Message, consumer::PullConsumer, object_store::ObjectStore};
 use futures_util::StreamExt as _;
 use scope_core::config::ClusterConfig;
@@ -147,6 +147,41 @@ impl Coordinator {
             .subscribe(self.link.names.heartbeats())
             .await
             .map_err(|e| LinkError::js("subscribe to worker heartbeats", e))
+    }
+
+    /// The live maps of the episodes running on the workers as they come (core NATS; none is
+    /// kept: [`crate::remote_live`]).
+    ///
+    /// # Errors
+    /// [`LinkError::JetStream`] when the subscription is refused.
+    pub async fn live_maps(&self) -> Result<async_nats::Subscriber, LinkError> {
+        self.link
+            .client
+            .subscribe(self.link.names.live_all())
+            .await
+            .map_err(|e| LinkError::js("subscribe to live maps", e))
+    }
+
+    /// Reads a live map message of [`Coordinator::live_maps`].
+    ///
+    /// # Errors
+    /// [`WireError::LiveMap`] when the payload is malformed ([`LiveFrame::decode`]) or names
+    /// another run or episode than its subject.
+    pub fn live_frame(&self, msg: &async_nats::Message) -> Result<LiveFrame, WireError> {
+        let frame = LiveFrame::decode(&msg.payload)?;
+        let subject = self
+            .link
+            .names
+            .live(&frame.header.run, frame.header.episode);
+        if msg.subject.as_str() != subject {
+            return Err(WireError::LiveMap {
+                message: format!(
+                    "its header is of {subject}, it came on {}",
+                    msg.subject.as_str()
+                ),
+            });
+        }
+        Ok(frame)
     }
 }
 

@@ -6,17 +6,18 @@
 //! (run, episode, configuration hash), so each episode is in the store exactly once.
 //!
 //! This crate is the cluster's transport: the names and definitions of the JetStream objects
-//! ([`link`]), what crosses them ([`wire`]), the worker ([`worker`]) and the coordinator's
-//! side of the queue ([`coordinator`]); the store commits are the daemon's (crate
-//! `scope-serve`).
+//! ([`link`]), what crosses them ([`wire`]), the worker ([`worker`]) with the live maps it
+//! sends the coordinator's dashboard ([`remote_live`]) and the coordinator's side of the queue
+//! ([`coordinator`]); the store commits are the daemon's (crate `scope-serve`).
 
 pub mod coordinator;
 mod endpoints;
 pub mod link;
 pub mod local;
+pub mod remote_live;
 pub mod shares;
 pub mod wire;
 pub mod worker;
 
 pub use link::{Link, LinkError, Names};
-pub use wire::{ItemSource, ResultHeader, WireError, WorkItem, WorkerBeat};
+pub use wire::{ItemSource, LiveFrame, ResultHeader, WireError, WorkItem, WorkerBeat};

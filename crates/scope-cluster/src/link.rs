@@ -9,6 +9,7 @@
 //! | results consumer | `P_coordinator` (durable, pull) | the coordinator's; acked after the store commit |
 //! | object store | `P_RESULTS_OBJ` | each result's record and images; entries expire after `cluster.result_ttl_s` |
 //! | heartbeats | `P.workers.<id>` (core NATS) | a worker's [`crate::wire::WorkerBeat`] |
+//! | live maps | `P.live.<run>.<index>` (core NATS) | a running episode's map as a [`crate::wire::LiveFrame`], at most every `cluster.live_map_interval_s` ([`crate::remote_live`]); none is kept |
 //!
 //! Everything is created if missing (idempotent: coordinator and workers may start in any
 //! order). Only calls a 2.9 server knows are used (Debian's nats-server is 2.9.10).
@@ -114,6 +115,16 @@ impl Names {
     /// Every worker's heartbeat.
     pub fn heartbeats(&self) -> String {
         format!("{}.workers.*", self.prefix)
+    }
+
+    /// The subject of one running episode's live maps.
+    pub fn live(&self, run: &str, index: u32) -> String {
+        format!("{}.live.{}.{index}", self.prefix, run_token(run))
+    }
+
+    /// Every live map of every run.
+    pub fn live_all(&self) -> String {
+        format!("{}.live.>", self.prefix)
     }
 }
 
@@ -301,5 +312,8 @@ mod tests {
         let n = Names::new("SCOPE");
         assert_eq!(n.item_subject("r1", 3), "SCOPE.work.r1.3");
         assert_eq!(n.run_items("r1"), "SCOPE.work.r1.*");
+        assert_eq!(n.live("r1", 3), "SCOPE.live.r1.3");
+        assert_eq!(n.live("a.b", 0), format!("SCOPE.live.{a}.0"));
+        assert_eq!(n.live_all(), "SCOPE.live.>");
     }
 }

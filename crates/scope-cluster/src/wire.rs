@@ -1,7 +1,10 @@
 //! What crosses the cluster: a [`WorkItem`] per planned episode (JSON, on the work stream), a
 //! [`ResultHeader`] per finished delivery (JSON, on the results stream) and the episode's record
 //! with its transcript images as one object-store entry ([`encode_payload`], a framed binary
-//! layout: images are most of a result and would grow by a third as base64).
+//! layout: images are most of a result and would grow by a third as base64), and a running
+//! episode's live map as a [`LiveFrame`] (core NATS, [`LiveFrame::encode`]: a small framed
+//! payload, the view's fields as JSON and the PNG as it is; NATS headers would have to carry the
+//! goal text, which may hold any character, as a header value).
 
 use scope_eval::store::config_hash;
 use scope_runtime::record::EpisodeRecord;
@@ -44,6 +47,13 @@ pub enum WireError {
         claimed: String,
         /// The hash of the configuration text in the item.
         actual: String,
+    },
+    /// A live map message that is cut short, malformed, too large or on another subject than
+    /// its header names.
+    #[error("a live map message is malformed: {message}")]
+    LiveMap {
+        /// What is wrong.
+        message: String,
     },
 }
 
@@ -323,6 +333,174 @@ impl<'a> Reader<'a> {
     }
 }
 
+/// The first bytes of a [`LiveFrame`].
+const LIVE_MAGIC: &[u8; 4] = b"SCL1";
+/// The longest header a [`LiveFrame`] may carry (bytes of JSON): a goal text and a few thousand
+/// frontiers.
+pub const MAX_LIVE_HEADER_BYTES: usize = 256 * 1024;
+/// The largest PNG a [`LiveFrame`] may carry (bytes): a map of 1000 × 1000 cells at 2 px per
+/// cell is well below it; the server's `max_payload` (1 MiB unless configured) usually binds
+/// first.
+pub const MAX_LIVE_PNG_BYTES: usize = 4 * 1024 * 1024;
+/// The signature every PNG file starts with.
+const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A];
+
+/// One frontier of a live map: stable id, centroid (habitat frame, metres) and value, as the
+/// daemon's live view lists it ([`scope_runtime::live::LiveFrontier`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LiveMapFrontier {
+    /// Stable id (the number drawn on the map).
+    pub id: u32,
+    /// Centroid `[x, y, z]` (habitat frame, metres).
+    #[serde(deserialize_with = "f32x3_or_nan")]
+    pub centroid: [f32; 3],
+    /// The policy's value of the frontier after the step.
+    #[serde(deserialize_with = "f32_or_nan")]
+    pub value: f32,
+}
+
+/// What a live map shows beside its picture: the fields of the daemon's live view (its
+/// `map_url` is the coordinator's to make) and the worker that ran the step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LiveHeader {
+    /// The run.
+    pub run: String,
+    /// The episode's index in the run.
+    pub episode: u32,
+    /// The episode's global step the map is of.
+    pub step: u32,
+    /// Subtask index.
+    pub subtask: u32,
+    /// The goal text.
+    pub goal: String,
+    /// The agent's position `[x, y, z]` (habitat frame, metres).
+    #[serde(deserialize_with = "f32x3_or_nan")]
+    pub agent: [f32; 3],
+    /// The frontiers with their values, in id order.
+    pub frontiers: Vec<LiveMapFrontier>,
+    /// The worker that sent it.
+    pub worker: String,
+}
+
+impl LiveHeader {
+    /// The header of `map`, an episode of `run` running on `worker`.
+    pub fn of(run: &str, worker: &str, map: &scope_runtime::live::LiveMap) -> Self {
+        Self {
+            run: run.to_owned(),
+            episode: map.episode,
+            step: map.step,
+            subtask: map.subtask,
+            goal: map.goal.clone(),
+            agent: [map.agent.x, map.agent.y, map.agent.z],
+            frontiers: map
+                .frontiers
+                .iter()
+                .map(|f| LiveMapFrontier {
+                    id: f.id,
+                    centroid: f.centroid,
+                    value: f.value,
+                })
+                .collect(),
+            worker: worker.to_owned(),
+        }
+    }
+}
+
+/// A running episode's live map as a worker publishes it on `P.live.<run>.<index>`: the header
+/// and the map rendered as a PNG.
+///
+/// The payload ([`LiveFrame::encode`]) is `SCL1`, a little-endian u32 header length, the header
+/// as JSON (at most [`MAX_LIVE_HEADER_BYTES`]), then the PNG to the end (at most
+/// [`MAX_LIVE_PNG_BYTES`]). Numbers that are not finite travel as JSON `null` and come back as
+/// NaN (which the daemon's JSON shows as `null` again, as for a local episode).
+#[derive(Clone, PartialEq)]
+pub struct LiveFrame {
+    /// What the map shows beside its picture.
+    pub header: LiveHeader,
+    /// The map as a PNG.
+    pub png: Vec<u8>,
+}
+
+impl std::fmt::Debug for LiveFrame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LiveFrame")
+            .field("header", &self.header)
+            .field("png_bytes", &self.png.len())
+            .finish()
+    }
+}
+
+impl LiveFrame {
+    /// The frame's payload.
+    pub fn encode(&self) -> Vec<u8> {
+        // A struct of strings and numbers always serialises.
+        let json = serde_json::to_vec(&self.header).unwrap_or_default();
+        let mut out = Vec::with_capacity(8 + json.len() + self.png.len());
+        out.extend_from_slice(LIVE_MAGIC);
+        out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        out.extend_from_slice(&json);
+        out.extend_from_slice(&self.png);
+        out
+    }
+
+    /// Reads a payload [`LiveFrame::encode`] wrote.
+    ///
+    /// # Errors
+    /// [`WireError::LiveMap`] when it is cut short, its header cannot be read or is longer than
+    /// [`MAX_LIVE_HEADER_BYTES`], or its picture is not a PNG or is larger than
+    /// [`MAX_LIVE_PNG_BYTES`].
+    pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
+        let bad = |message: String| WireError::LiveMap { message };
+        if bytes.len() < 8 || &bytes[..4] != LIVE_MAGIC {
+            return Err(bad(format!(
+                "{} bytes that do not start with SCL1 and a length",
+                bytes.len()
+            )));
+        }
+        let n = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]) as usize;
+        if n > MAX_LIVE_HEADER_BYTES {
+            return Err(bad(format!(
+                "a header of {n} bytes (at most {MAX_LIVE_HEADER_BYTES})"
+            )));
+        }
+        let Some(json) = bytes.get(8..8 + n) else {
+            return Err(bad(format!(
+                "a header of {n} bytes is announced, {} are left",
+                bytes.len() - 8
+            )));
+        };
+        let header: LiveHeader = serde_json::from_slice(json)
+            .map_err(|e| bad(format!("the header cannot be read: {e}")))?;
+        let png = &bytes[8 + n..];
+        if png.len() > MAX_LIVE_PNG_BYTES {
+            return Err(bad(format!(
+                "a PNG of {} bytes (at most {MAX_LIVE_PNG_BYTES})",
+                png.len()
+            )));
+        }
+        if !png.starts_with(&PNG_SIGNATURE) {
+            return Err(bad(format!(
+                "the {} bytes after the header are not a PNG",
+                png.len()
+            )));
+        }
+        Ok(Self {
+            header,
+            png: png.to_vec(),
+        })
+    }
+}
+
+/// An `f32` that JSON may carry as `null` (serde_json writes a non-finite float so): NaN.
+fn f32_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f32, D::Error> {
+    Ok(Option::<f32>::deserialize(d)?.unwrap_or(f32::NAN))
+}
+
+/// Three of [`f32_or_nan`].
+fn f32x3_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f32; 3], D::Error> {
+    Ok(<[Option<f32>; 3]>::deserialize(d)?.map(|v| v.unwrap_or(f32::NAN)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -376,8 +554,96 @@ mod tests {
         assert!(WorkItem::from_json(b"{").is_err());
     }
 
+    fn live_frame(goal: String, frontiers: Vec<(u32, f32)>, png_tail: Vec<u8>) -> LiveFrame {
+        let mut png = PNG_SIGNATURE.to_vec();
+        png.extend(png_tail);
+        LiveFrame {
+            header: LiveHeader {
+                run: "scope-goat-s0-1".into(),
+                episode: 2,
+                step: 17,
+                subtask: 1,
+                goal,
+                agent: [1.5, 0.0, -2.25],
+                frontiers: frontiers
+                    .into_iter()
+                    .map(|(id, value)| LiveMapFrontier {
+                        id,
+                        centroid: [value, 0.1, -value],
+                        value,
+                    })
+                    .collect(),
+                worker: "w-1".into(),
+            },
+            png,
+        }
+    }
+
+    #[test]
+    fn a_live_frame_refuses_what_is_not_a_bounded_png_with_a_header() {
+        let f = live_frame("chair".into(), vec![(1, 0.5)], vec![1, 2, 3]);
+        let bytes = f.encode();
+        assert_eq!(&bytes[..4], b"SCL1");
+        assert_eq!(LiveFrame::decode(&bytes).unwrap(), f);
+        let dbg = format!("{f:?}");
+        assert!(
+            dbg.contains("png_bytes: 11") && !dbg.contains("137"),
+            "{dbg}"
+        );
+        // Not a PNG after the header.
+        let mut not_png = f.clone();
+        not_png.png = b"GIF89a..".to_vec();
+        let e = LiveFrame::decode(&not_png.encode())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a PNG"), "{e}");
+        // Too large a PNG, too long a header, another magic, a header that is not one.
+        let mut big = f.clone();
+        big.png.resize(MAX_LIVE_PNG_BYTES + 1, 0);
+        assert!(LiveFrame::decode(&big.encode()).is_err());
+        let mut long = bytes.clone();
+        long[4..8].copy_from_slice(&((MAX_LIVE_HEADER_BYTES + 1) as u32).to_le_bytes());
+        let e = LiveFrame::decode(&long).unwrap_err().to_string();
+        assert!(e.contains("at most"), "{e}");
+        let mut magic = bytes.clone();
+        magic[3] = b'2';
+        assert!(LiveFrame::decode(&magic).is_err());
+        let mut garbled = bytes.clone();
+        garbled[8] = b'[';
+        assert!(LiveFrame::decode(&garbled).is_err());
+    }
+
+    #[test]
+    fn non_finite_numbers_of_a_live_frame_come_back_as_nan() {
+        let mut f = live_frame("x".into(), vec![(4, f32::NAN), (5, f32::INFINITY)], vec![]);
+        f.header.agent = [f32::NAN, 1.0, 2.0];
+        let back = LiveFrame::decode(&f.encode()).unwrap();
+        assert!(back.header.agent[0].is_nan() && back.header.agent[1] == 1.0);
+        assert!(back.header.frontiers.iter().all(|fr| fr.value.is_nan()));
+        assert_eq!(back.header.frontiers[1].id, 5);
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
+        /// Any live frame comes back as it went; any truncation of it is an error, never a
+        /// panic.
+        #[test]
+        fn live_frame_round_trips_and_truncations_fail(
+            goal in "\\PC{0,40}",
+            frontiers in prop::collection::vec((any::<u32>(), -1e6f32..1e6), 0..20),
+            png_tail in prop::collection::vec(any::<u8>(), 0..300),
+            cut in any::<prop::sample::Index>(),
+        ) {
+            let f = live_frame(goal, frontiers, png_tail);
+            let bytes = f.encode();
+            prop_assert_eq!(LiveFrame::decode(&bytes).unwrap(), f);
+            // Every cut before the end of the PNG's signature is refused (the PNG runs to the
+            // end of the message: a cut inside it is the PNG decoder's to notice).
+            let header = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]) as usize;
+            let n = cut.index(8 + header + PNG_SIGNATURE.len());
+            prop_assert!(LiveFrame::decode(&bytes[..n]).is_err());
+        }
+
         /// Any record with any images comes back as it went, images and hashes included; any
         /// truncation of it is an error, never a panic.
         #[test]

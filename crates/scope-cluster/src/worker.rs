@@ -22,7 +22,6 @@ use crate::wire::{ItemSource, ResultHeader, WorkItem, WorkerBeat, encode_payload
 use async_nats::jetstream::{AckKind, Message};
 use futures_util::StreamExt as _;
 use scope_core::config::{ClusterConfig, ScopeConfig};
-use scope_runtime::driver::NoProgress;
 use scope_runtime::record::{EpisodeRecord, EpisodeStatus};
 use scope_runtime::scheduler::{RunControl, RunPlan, run_in_system};
 use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated};
@@ -299,7 +298,7 @@ async fn handle_item(
             })
         };
         tracing::info!(worker = %opts.id, "episode started");
-        let r = run_item(state, opts, &item).await;
+        let r = run_item(link, state, opts, &item).await;
         renew.abort();
         match r {
             Ok((rec, vlm)) => (rec, vlm, false),
@@ -445,6 +444,7 @@ fn failed(item: &WorkItem, reason: String) -> EpisodeRecord {
 
 /// Runs the item's episode; `Err` names why it could not be set up on this worker.
 async fn run_item(
+    link: &Link,
     state: &Arc<State>,
     opts: &WorkerOptions,
     item: &WorkItem,
@@ -481,7 +481,14 @@ async fn run_item(
         vec![spec],
         &plan,
         gateway,
-        Arc::new(NoProgress),
+        // The live maps go to the coordinator's dashboard (at most every
+        // cluster.live_map_interval_s).
+        crate::remote_live::RemoteLive::sink(
+            link,
+            &item.run_id,
+            &opts.id,
+            bundle.cfg.daemon.map_px_per_cell,
+        ),
         &mut |_| Ok(()),
         &control,
     )

@@ -203,6 +203,11 @@ pub fn start(
                                 shared.hub.clone(),
                                 beat,
                             ));
+                            // The live maps of the episodes the workers run (the dashboard's).
+                            actix::spawn(crate::hub::remote::follow_live_maps(
+                                c.clone(),
+                                shared.hub.clone(),
+                            ));
                             shared.cluster = Some(ClusterSide::new(c));
                         }
                         Err(e) => {

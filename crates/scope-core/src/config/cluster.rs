@@ -29,6 +29,10 @@ pub struct ClusterConfig {
     /// server (seconds): a bound on what a coordinator that died between commit and clean-up
     /// leaves behind.
     pub result_ttl_s: f64,
+    /// How often a worker sends the live map of each running episode to the coordinator's
+    /// dashboard (seconds; at most one PNG per episode per period, skipped while the previous
+    /// one is still rendering). 0 sends none.
+    pub live_map_interval_s: f64,
 }
 
 impl Default for ClusterConfig {
@@ -40,6 +44,7 @@ impl Default for ClusterConfig {
             max_deliveries: 3,
             heartbeat_s: 2.0,
             result_ttl_s: 7.0 * 24.0 * 3600.0,
+            live_map_interval_s: 1.0,
         }
     }
 }
@@ -89,6 +94,35 @@ impl ClusterConfig {
             self.result_ttl_s,
             self.result_ttl_s.is_finite() && self.result_ttl_s >= 60.0,
             "must be at least 60 seconds",
+        )?;
+        check(
+            "cluster.live_map_interval_s",
+            self.live_map_interval_s,
+            self.live_map_interval_s == 0.0
+                || (self.live_map_interval_s.is_finite()
+                    && (0.05..=3600.0).contains(&self.live_map_interval_s)),
+            "must be 0 (no remote live maps) or in 0.05..=3600 seconds",
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ClusterConfig;
+
+    #[test]
+    fn live_map_interval_is_zero_or_a_sane_period() {
+        let with = |s: f64| ClusterConfig {
+            live_map_interval_s: s,
+            ..ClusterConfig::default()
+        };
+        assert_eq!(ClusterConfig::default().live_map_interval_s, 1.0);
+        for ok in [0.0, 0.05, 1.0, 3600.0] {
+            assert!(with(ok).validate().is_ok(), "{ok}");
+        }
+        for bad in [-1.0, 0.01, 3601.0, f64::NAN, f64::INFINITY] {
+            let e = with(bad).validate().unwrap_err().to_string();
+            assert!(e.contains("cluster.live_map_interval_s"), "{bad}: {e}");
+        }
     }
 }

@@ -6,7 +6,9 @@
 //! also emits the daemon's Prometheus gauges and counters (`scope_episodes_*`,
 //! `scope_run_queue_depth`). When the daemon coordinates a cluster it keeps the table of the
 //! cluster's workers too (`workers`: heartbeats, results recorded, throughput; the
-//! `scope_cluster_worker*` series).
+//! `scope_cluster_worker*` series), and the live maps of the episodes they run beside the local
+//! ones (`remote`: PNGs rendered by the workers, bounded, dropped when their episode is
+//! recorded or silent too long).
 
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_runtime::live::{LiveFrontier, LiveMap};
@@ -16,6 +18,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
 use tokio::sync::broadcast;
 
+pub(crate) mod remote;
 mod sight;
 pub mod workers;
 
@@ -187,6 +190,9 @@ struct LiveEntry {
 struct Inner {
     runs: BTreeMap<String, RunProgress>,
     live: BTreeMap<(String, u32), LiveEntry>,
+    /// The maps of episodes running on the cluster's workers (`None` unless the daemon
+    /// coordinates a cluster).
+    remote: Option<remote::RemoteMaps>,
     sights: BTreeMap<(String, u32), SightEntry>,
     latency: BTreeMap<String, KindLatency>,
     errors: VecDeque<ErrorEntry>,
@@ -209,6 +215,7 @@ impl std::fmt::Debug for Inner {
         f.debug_struct("Inner")
             .field("runs", &self.runs.len())
             .field("live", &self.live.len())
+            .field("remote", &self.remote.as_ref().map(|r| r.maps().count()))
             .field("sights", &self.sights.len())
             .finish_non_exhaustive()
     }
@@ -277,6 +284,11 @@ impl Hub {
             }
             g.live.retain(|(r, _), _| r != run);
             g.sights.retain(|(r, _), _| r != run);
+            if let Some(t) = g.remote.as_mut() {
+                t.handle_run_stopped(run);
+            }
+        } else if let Some(t) = self.lock().remote.as_mut() {
+            t.handle_run_running(run);
         }
         self.publish(Event::RunStatus {
             run: run.to_owned(),
@@ -327,6 +339,9 @@ impl Hub {
             }
             g.live.remove(&(run.to_owned(), rec.index));
             g.sights.remove(&(run.to_owned(), rec.index));
+            if let Some(t) = g.remote.as_mut() {
+                t.handle_recorded(run, rec.index);
+            }
         }
         metrics::gauge!("scope_episodes_running").decrement(1.0);
         if let Some(r) = &reason {
@@ -369,21 +384,41 @@ impl Hub {
         self.lock().errors.iter().cloned().collect()
     }
 
-    /// The live views of every running episode.
+    /// The live views of every running episode (local and, in cluster mode, remote), by run
+    /// and episode.
     pub fn live_views(&self) -> Vec<LiveView> {
-        self.lock()
-            .live
+        let mut g = self.lock();
+        let Inner {
+            live,
+            remote: table,
+            ..
+        } = &mut *g;
+        let mut views: Vec<LiveView> = live
             .iter()
             .map(|((run, ep), e)| view(run, *ep, &e.map))
-            .collect()
+            .collect();
+        if let Some(t) = table.as_mut() {
+            t.poll_stale(std::time::Instant::now());
+            // A local map of the same episode wins (none is expected: a coordinator runs none).
+            let remote_views = t
+                .maps()
+                .map(remote::RemoteMap::view)
+                .filter(|v| !live.contains_key(&(v.run.clone(), v.episode)));
+            views.extend(remote_views);
+            views.sort_by(|a, b| (&a.run, a.episode).cmp(&(&b.run, b.episode)));
+        }
+        views
     }
 
     /// The live view of one episode.
     pub fn live_view(&self, run: &str, episode: u32) -> Option<LiveView> {
-        self.lock()
-            .live
-            .get(&(run.to_owned(), episode))
-            .map(|e| view(run, episode, &e.map))
+        let mut g = self.lock();
+        if let Some(e) = g.live.get(&(run.to_owned(), episode)) {
+            return Some(view(run, episode, &e.map));
+        }
+        let t = g.remote.as_mut()?;
+        t.poll_stale(std::time::Instant::now());
+        t.get(run, episode).map(remote::RemoteMap::view)
     }
 
     /// The live map image of one episode (PNG), rendered once per step.
@@ -393,9 +428,14 @@ impl Hub {
     pub fn live_png(&self, run: &str, episode: u32) -> Result<Option<Arc<Vec<u8>>>, String> {
         let key = (run.to_owned(), episode);
         let map = {
-            let g = self.lock();
+            let mut g = self.lock();
             let Some(e) = g.live.get(&key) else {
-                return Ok(None);
+                // A remote episode's map comes rendered.
+                let Some(t) = g.remote.as_mut() else {
+                    return Ok(None);
+                };
+                t.poll_stale(std::time::Instant::now());
+                return Ok(t.get(run, episode).map(remote::RemoteMap::png));
             };
             if let Some((step, png)) = &e.png
                 && *step == e.map.step
@@ -414,6 +454,29 @@ impl Hub {
             e.png = Some((map.step, png.clone()));
         }
         Ok(Some(png))
+    }
+
+    /// Starts keeping the live maps the cluster's workers send ([`remote`]): the daemon
+    /// coordinates a cluster from now on.
+    fn watch_remote_maps(&self) {
+        self.lock().remote.get_or_insert_with(Default::default);
+    }
+
+    /// A live map of an episode running on a worker arrived (dropped unless
+    /// [`Hub::watch_remote_maps`] was called, its run is running and its episode not recorded).
+    fn remote_map(&self, frame: scope_cluster::LiveFrame) {
+        let (run, episode, step) = (
+            frame.header.run.clone(),
+            frame.header.episode,
+            frame.header.step,
+        );
+        let taken = match self.lock().remote.as_mut() {
+            Some(t) => t.handle_map(frame, std::time::Instant::now()),
+            None => remote::Taken::Ignored("the daemon coordinates no cluster"),
+        };
+        if let remote::Taken::Ignored(why) = taken {
+            tracing::debug!(run, episode, step, why, "cluster: live map dropped");
+        }
     }
 
     fn lock_workers(&self) -> MutexGuard<'_, Option<WorkerTable>> {
@@ -513,8 +576,13 @@ fn view(run: &str, episode: u32, m: &LiveMap) -> LiveView {
         goal: m.goal.clone(),
         agent: [m.agent.x, m.agent.y, m.agent.z],
         frontiers: m.frontiers.clone(),
-        map_url: format!("/api/runs/{run}/episodes/{episode}/map.png?step={}", m.step),
+        map_url: map_url(run, episode, m.step),
     }
+}
+
+/// The path of an episode's live map at `step` (the step makes each step's URL its own).
+fn map_url(run: &str, episode: u32, step: u32) -> String {
+    format!("/api/runs/{run}/episodes/{episode}/map.png?step={step}")
 }
 
 /// The [`Progress`] of one run: updates the hub and the metrics.
