@@ -231,7 +231,7 @@ fn the_coordinator_lists_its_workers_counts_their_results_and_sees_one_lost() {
     let run = submit(&d.addr, r#"{"variant":"scope","episodes":2,"seed":3}"#).remove(0);
     wait(
         dir.path(),
-        Duration::from_secs(60),
+        Duration::from_secs(240),
         "the run to finish",
         || status_of(&d.addr, &run) == "finished",
     );

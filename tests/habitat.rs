@@ -1,10 +1,13 @@
 //! `scope eval --world habitat` end to end, the bridge being the real Python server on the
 //! stand-in `habitat_sim` (interpreter from `SCOPE_BRIDGE_PYTHON`, which `bash .ci/run` sets):
 //! scene resolution and `--check` against HM3D trees with files missing, bad command lines,
-//! and (real-data suite) the real GOAT-Bench scenes and A-EQA list resolving to their HM3D
-//! paths.
+//! a cluster worker (`scope worker --world habitat`) running a dataset run of a coordinator
+//! through its bridge, and (real-data suite) the real GOAT-Bench scenes and A-EQA list
+//! resolving to their HM3D paths.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test fails loudly on a broken setup
+
+mod support;
 
 use scope_sim::episodes::fixture::{FIXTURE_SCENE_A, FIXTURE_SCENE_B, write_fixture};
 use std::path::{Path, PathBuf};
@@ -662,4 +665,82 @@ fn a_bridge_with_another_iceoryx2_is_refused_at_start() {
     assert_eq!(o.status.code(), Some(2), "{out}\n{err}");
     assert!(err.contains("iceoryx2 0.9.3"), "{err}");
     assert!(!db.exists(), "no run was created");
+}
+
+#[test]
+fn a_cluster_worker_runs_a_coordinators_dataset_run_through_its_habitat_bridge() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (d, hm3d) = generated_hm3d(tmp.path());
+    let nats = scope_cluster::local::LocalServer::start(&tmp.path().join("nats"), None).unwrap();
+    let args = support::sets(&[
+        "agent.image_width=96",
+        "agent.image_height=96",
+        "cluster.prefix=TH1",
+        &format!("daemon.datasets_dir=\"{}\"", s(tmp.path())),
+        &format!("world.habitat.python=\"{}\"", python()),
+    ]);
+    // The coordinator plans the dataset without any world (it has no HM3D tree).
+    let cdir = tmp.path().join("coordinator");
+    std::fs::create_dir_all(&cdir).unwrap();
+    let mut cargs = args.clone();
+    cargs.extend(["--cluster".to_owned(), nats.url()]);
+    let daemon = support::Daemon::start(&cdir, &cargs, &[]);
+    // Bad worker command lines are exit 2, naming what is missing.
+    let o = Command::new(support::BIN)
+        .args(["worker", "--nats", &nats.url(), "--world", "habitat"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).1.contains("--scenes"), "{:?}", text(&o));
+    let log = tmp.path().join("worker.log");
+    let _worker = support::Proc(
+        Command::new(support::BIN)
+            .args([
+                "--config",
+                support::DAEMON_TOML,
+                "worker",
+                "--nats",
+                &nats.url(),
+            ])
+            .args([
+                "--world",
+                "habitat",
+                "--scenes",
+                s(&hm3d),
+                "--datasets",
+                s(tmp.path()),
+            ])
+            .args(&args)
+            .env("PYTHONPATH", standin())
+            .env("RUST_LOG", "info")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let name = d.file_name().unwrap().to_str().unwrap();
+    let id = support::submit(
+        &daemon.addr,
+        &format!(r#"{{"dataset":"{name}","benchmark":"goat"}}"#),
+    )
+    .remove(0);
+    support::wait_for(
+        std::time::Duration::from_secs(300),
+        "the habitat run",
+        || support::status_of(&daemon.addr, &id) == "finished",
+    );
+    assert_eq!(support::recorded(&daemon.addr, &id), [0, 1]);
+    let (_, v) = support::json(
+        &daemon.addr,
+        "GET",
+        &format!("/api/runs/{id}/episodes/0"),
+        None,
+    );
+    assert_eq!(v["episode"]["status"]["status"], "finished");
+    assert!(v["episode"]["steps"].as_u64().unwrap() > 0);
+    let wlog = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        wlog.contains("habitat"),
+        "the worker checked its bridge: {wlog}"
+    );
 }

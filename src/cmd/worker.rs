@@ -6,7 +6,7 @@
 
 use super::{CmdResult, bad_input, failed};
 use scope_cluster::LinkError;
-use scope_cluster::worker::{WorkerOptions, run_worker_blocking};
+use scope_cluster::worker::{DatasetWorlds, WorkerOptions, run_worker_blocking};
 use scope_core::ScopeConfig;
 use std::path::PathBuf;
 
@@ -26,6 +26,53 @@ pub struct WorkerArgs {
     /// `daemon.datasets_dir` of the configuration).
     #[arg(long, value_name = "DIR")]
     pub datasets: Option<PathBuf>,
+    /// The world of dataset episodes: `embedded` (the scenes a generated dataset carries) or
+    /// `habitat` (real HM3D scenes through habitat-sim bridges on this machine; needs
+    /// `--scenes`). Generated runs always use the embedded simulator.
+    #[arg(long, value_enum, default_value = "embedded")]
+    pub world: WorkerWorld,
+    /// The HM3D tree (`--world habitat`), as for `scope eval --world habitat --scenes`.
+    #[arg(long, value_name = "DIR")]
+    pub scenes: Option<PathBuf>,
+}
+
+/// The worlds a worker runs dataset episodes in.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WorkerWorld {
+    /// The embedded simulator.
+    Embedded,
+    /// habitat-sim through the bridge.
+    Habitat,
+}
+
+/// Dataset episodes in real HM3D scenes through this machine's habitat-sim bridges: the run's
+/// configuration, with this worker's own machine settings of `[world.habitat]` (interpreter,
+/// timeouts, pool size).
+#[derive(Debug)]
+struct HabitatWorlds {
+    scenes: PathBuf,
+    local: scope_core::config::HabitatConfig,
+}
+
+impl DatasetWorlds for HabitatWorlds {
+    fn episodes(
+        &self,
+        dir: &std::path::Path,
+        benchmark: scope_runtime::spec::Benchmark,
+        seed: u64,
+        cfg: &ScopeConfig,
+    ) -> Result<Vec<scope_runtime::spec::EpisodeSpec>, String> {
+        let mut cfg = cfg.clone();
+        let h = &mut cfg.world.habitat;
+        h.python = self.local.python.clone();
+        h.request_timeout_s = self.local.request_timeout_s;
+        h.start_timeout_s = self.local.start_timeout_s;
+        h.pool_size = self.local.pool_size;
+        h.stop_grace_s = self.local.stop_grace_s;
+        let pool = super::habitat::pool(&cfg);
+        super::habitat::episodes(dir, &self.scenes, benchmark, seed, &cfg, pool)
+            .map_err(|e| format!("{:#}", e.error))
+    }
 }
 
 /// Runs `scope worker` until a signal.
@@ -46,6 +93,28 @@ pub fn run(args: WorkerArgs, cfg: &ScopeConfig) -> CmdResult {
             args.nats
         )));
     }
+    let worlds: Option<std::sync::Arc<dyn DatasetWorlds>> = match (args.world, &args.scenes) {
+        (WorkerWorld::Embedded, None) => None,
+        (WorkerWorld::Embedded, Some(_)) => {
+            return Err(bad_input(anyhow::anyhow!(
+                "--scenes belongs to --world habitat"
+            )));
+        }
+        (WorkerWorld::Habitat, None) => {
+            return Err(bad_input(anyhow::anyhow!(
+                "--world habitat needs --scenes HM3D_ROOT"
+            )));
+        }
+        (WorkerWorld::Habitat, Some(dir)) => {
+            // The bridge this machine will start, checked before taking any item.
+            let line = super::habitat::preflight(cfg).map_err(|e| bad_input(anyhow::anyhow!(e)))?;
+            tracing::info!("{line}");
+            Some(std::sync::Arc::new(HabitatWorlds {
+                scenes: dir.clone(),
+                local: cfg.world.habitat.clone(),
+            }))
+        }
+    };
     let host = hostname();
     let datasets = args.datasets.clone().or_else(|| {
         let d = &cfg.daemon.datasets_dir;
@@ -61,6 +130,7 @@ pub fn run(args: WorkerArgs, cfg: &ScopeConfig) -> CmdResult {
             .unwrap_or_else(|| format!("{host}-{}", std::process::id())),
         host,
         datasets_dir: datasets,
+        worlds,
     };
     let summary = run_worker_blocking(opts, stop_signal());
     match summary {

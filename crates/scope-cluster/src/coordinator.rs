@@ -350,6 +350,10 @@ pub async fn share_limits(coord: Coordinator) {
         }
     };
     let mut allocs: std::collections::BTreeMap<String, (Allocator, f64)> = Default::default();
+    // Grants of this process are newer than any earlier coordinator's.
+    let base = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64);
     let mut tick = tokio::time::interval(Duration::from_secs_f64(cfg.heartbeat_s));
     loop {
         tokio::select! {
@@ -359,7 +363,7 @@ pub async fn share_limits(coord: Coordinator) {
                 for e in &b.endpoints {
                     let (a, longest) = allocs
                         .entry(e.key.clone())
-                        .or_insert_with(|| (Allocator::new(e.limits), e.longest_call_s));
+                        .or_insert_with(|| (Allocator::new(e.limits, base), e.longest_call_s));
                     *longest = longest.max(e.longest_call_s);
                     a.observe(&b.worker, b.parallel, e);
                 }

@@ -17,6 +17,8 @@ struct Endpoint {
     gw: Arc<Gateway>,
     /// The epoch applied (0: none, or lapsed).
     epoch: u64,
+    /// The share applied.
+    share: LimitShare,
     /// When a grant last renewed it.
     at: Instant,
     /// How long it stays in force without one.
@@ -58,6 +60,7 @@ impl Endpoints {
             Endpoint {
                 gw: gw.clone(),
                 epoch: 0,
+                share: LimitShare::default(),
                 at: Instant::now(),
                 lease: Duration::ZERO,
             },
@@ -76,6 +79,7 @@ impl Endpoints {
             if g.epoch > e.epoch {
                 e.gw.set_share(g.share);
                 e.epoch = g.epoch;
+                e.share = g.share;
                 tracing::debug!(endpoint = %key, epoch = g.epoch, share = ?g.share, "VLM share applied");
             }
         }
@@ -89,6 +93,7 @@ impl Endpoints {
                 tracing::warn!(endpoint = %key, "VLM share lapsed: no grant from the coordinator");
                 e.gw.set_share(LimitShare::default());
                 e.epoch = 0;
+                e.share = LimitShare::default();
             }
         }
     }
@@ -101,6 +106,7 @@ impl Endpoints {
                 key: key.clone(),
                 limits: e.gw.limits(),
                 epoch: e.epoch,
+                share: e.share,
                 in_flight: e.gw.in_flight(),
                 longest_call_s: e.gw.attempt_timeout().as_secs_f64(),
             })

@@ -39,6 +39,9 @@ pub struct EndpointUse {
     pub limits: LimitShare,
     /// The epoch of the grant it applies (0: none yet, or lapsed).
     pub epoch: u64,
+    /// The share it applies (what a restarted coordinator learns outstanding grants from).
+    #[serde(default)]
+    pub share: LimitShare,
     /// Calls in flight now.
     pub in_flight: u32,
     /// The longest one call attempt may run (seconds: the gateway's attempt timeout): how
@@ -132,6 +135,8 @@ pub struct Allocator {
     limits: LimitShare,
     slots: BTreeMap<String, Slot>,
     round: u64,
+    /// Its grants' epochs start above this: above every earlier coordinator's.
+    base: u64,
 }
 
 fn sum(slots: &BTreeMap<String, Slot>, f: impl Fn(&LimitShare) -> u32) -> u64 {
@@ -173,12 +178,18 @@ fn split(total: u32, weights: &[u32], offset: usize) -> Vec<u32> {
 }
 
 impl Allocator {
-    /// An endpoint with `limits` and no workers yet.
-    pub fn new(limits: LimitShare) -> Self {
+    /// An endpoint with `limits` and no workers yet, whose grants' epochs start above `base`
+    /// (a coordinator passes its start time in microseconds, so a restarted coordinator's
+    /// grants are newer than the ones of the process before it). For its first
+    /// `renew_within + 1` rounds it renews and shrinks but grows no share: until every live
+    /// worker has reported what it applies (an earlier coordinator's grants included), what is
+    /// free is not known.
+    pub fn new(limits: LimitShare, base: u64) -> Self {
         Self {
             limits,
             slots: BTreeMap::new(),
             round: 0,
+            base,
         }
     }
 
@@ -187,29 +198,31 @@ impl Allocator {
         self.limits
     }
 
-    /// A heartbeat of `worker` (weight: its `--parallel`) for this endpoint: the epoch of the
-    /// grant it applies and its calls in flight. A new worker starts with nothing.
+    /// A heartbeat of `worker` (weight: its `--parallel`) for this endpoint: the grant it
+    /// applies and its calls in flight. What it reports applying counts as in use (a grant of
+    /// an earlier coordinator included) until it reports this allocator's latest grant.
     pub fn observe(&mut self, worker: &str, weight: u32, used: &EndpointUse) {
-        let round = self.round;
+        let (round, base) = (self.round, self.base);
         let slot = self.slots.entry(worker.to_owned()).or_insert(Slot {
             weight,
-            settled: LimitShare::default(),
+            settled: used.share,
             pending: None,
-            peak: LimitShare::default(),
-            epoch: 0,
+            peak: used.share,
+            epoch: base,
             in_flight: used.in_flight,
             seen: round,
         });
         slot.weight = weight;
         slot.in_flight = used.in_flight;
         slot.seen = round;
-        if let Some(p) = slot.pending
-            && used.epoch >= p.epoch
-        {
-            // It applies the latest grant (it ignores older ones that arrive late).
-            slot.settled = p.share;
-            slot.peak = p.share;
-            slot.pending = None;
+        match slot.pending {
+            Some(p) if used.epoch >= p.epoch => {
+                // It applies the latest grant and ignores older ones from now on.
+                slot.settled = p.share;
+                slot.peak = p.share;
+                slot.pending = None;
+            }
+            _ => slot.peak = max_share(slot.peak, used.share),
         }
     }
 
@@ -235,7 +248,9 @@ impl Allocator {
             .iter()
             .map(|&t| split(t, &weights, now as usize))
             .collect();
-        // Shrinks first (they free nothing until reported), then growth into what is free.
+        // Shrinks first (they free nothing until reported), then growth into what is free,
+        // once every live worker has reported.
+        let settled_in = now > patience.renew_within + 1;
         for grow in [false, true] {
             for (k, id) in live.iter().enumerate() {
                 let free: Vec<u64> = (0..3)
@@ -250,7 +265,7 @@ impl Allocator {
                     let want = targets[c][k];
                     if want < have[c] {
                         next[c] = want;
-                    } else if grow && want > have[c] {
+                    } else if grow && settled_in && want > have[c] {
                         next[c] = have[c] + (u64::from(want - have[c]).min(free[c]) as u32);
                     }
                 }
@@ -315,6 +330,7 @@ mod tests {
             key: "k".into(),
             limits: limits(),
             epoch,
+            share: LimitShare::default(),
             in_flight,
             longest_call_s: 1.0,
         }
@@ -333,7 +349,12 @@ mod tests {
 
     #[test]
     fn a_joining_worker_gets_its_part_only_after_the_others_gave_theirs_back() {
-        let mut a = Allocator::new(limits());
+        let mut a = Allocator::new(limits(), 0);
+        // Nothing grows until every live worker had its chance to report.
+        for _ in 0..=PATIENCE.renew_within {
+            a.observe("w1", 1, &use_(0, 0));
+            assert_eq!(a.round(PATIENCE)[0].1.share.max_concurrent, 0);
+        }
         a.observe("w1", 1, &use_(0, 0));
         let g = a.round(PATIENCE);
         assert_eq!(g[0].1.share.max_concurrent, 5);
@@ -394,10 +415,12 @@ mod tests {
         /// exceed the limits.
         #[test]
         fn the_workers_never_use_more_than_the_limits(
-            events in prop::collection::vec((0u8..7, 0usize..4, 1u32..4), 1..300)
+            events in prop::collection::vec((0u8..8, 0usize..4, 1u32..4), 1..300)
         ) {
             let l = limits();
-            let mut a = Allocator::new(l);
+            let mut restarts = 0u64;
+            let mut since_restart = 0u64;
+            let mut a = Allocator::new(l, 0);
             let mut sims: Vec<Sim> = vec![Sim::default(); 4];
             let mut weights = [1u32; 4];
             for (ev, w, x) in events {
@@ -427,9 +450,20 @@ mod tests {
                     4 => sims[w].in_flight = sims[w].in_flight.saturating_sub(1),
                     5 => {
                         if sims[w].alive {
-                            let epoch = sims[w].applied.map_or(0, |g| g.epoch);
-                            a.observe(&format!("w{w}"), weights[w], &use_(epoch, sims[w].in_flight));
+                            let used = EndpointUse {
+                                epoch: sims[w].applied.map_or(0, |g| g.epoch),
+                                share: sims[w].applied.map(|g| g.share).unwrap_or_default(),
+                                ..use_(0, sims[w].in_flight)
+                            };
+                            a.observe(&format!("w{w}"), weights[w], &used);
                         }
+                    }
+                    6 if x == 1 => {
+                        // The coordinator dies and restarts: it remembers nothing, and grants
+                        // of the old one may still be on their way.
+                        restarts += 1;
+                        a = Allocator::new(l, restarts * 1_000_000);
+                        since_restart = 0;
                     }
                     _ => {
                         // A round: a grant not delivered by now is lost; leases age.
@@ -449,6 +483,20 @@ mod tests {
                                 sims[k].inbox = Some(g);
                             }
                         }
+                        // Live workers beat every round while a new coordinator takes over
+                        // (the assumption: no worker is cut off from NATS across a restart);
+                        // their beats of this round come after its grants went out.
+                        if since_restart <= PATIENCE.renew_within {
+                            for (k, sm) in sims.iter().enumerate().filter(|(_, s)| s.alive) {
+                                let used = EndpointUse {
+                                    epoch: sm.applied.map_or(0, |g| g.epoch),
+                                    share: sm.applied.map(|g| g.share).unwrap_or_default(),
+                                    ..use_(0, sm.in_flight)
+                                };
+                                a.observe(&format!("w{k}"), weights[k], &used);
+                            }
+                        }
+                        since_restart += 1;
                     }
                 }
                 let calls: u32 = sims.iter().map(|s| s.in_flight).sum();

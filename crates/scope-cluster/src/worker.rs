@@ -49,6 +49,26 @@ pub struct WorkerOptions {
     /// Where datasets named by items are looked up (relative paths below it); `None`: items
     /// of dataset runs are recorded failed, naming the missing setting.
     pub datasets_dir: Option<PathBuf>,
+    /// Where dataset episodes get their worlds; `None`: the embedded simulator (the scenes a
+    /// dataset written by `scope episodes generate` carries).
+    pub worlds: Option<Arc<dyn DatasetWorlds>>,
+}
+
+/// A world other than the embedded simulator's for the episodes of dataset runs (the binary's
+/// `scope worker --world habitat --scenes HM3D_ROOT`: habitat-sim bridges on this machine).
+pub trait DatasetWorlds: Send + Sync + std::fmt::Debug {
+    /// The episodes of the dataset at `dir` for `benchmark`, run under `cfg` with seed `seed`,
+    /// their worlds from this source.
+    ///
+    /// # Errors
+    /// Why the dataset or its scenes cannot be loaded here (each missing file named).
+    fn episodes(
+        &self,
+        dir: &std::path::Path,
+        benchmark: scope_runtime::spec::Benchmark,
+        seed: u64,
+        cfg: &ScopeConfig,
+    ) -> Result<Vec<EpisodeSpec>, String>;
 }
 
 /// What a worker did, when it stops.
@@ -518,6 +538,7 @@ async fn bundle(
         .clone();
     let item = item.clone();
     let datasets = opts.datasets_dir.clone();
+    let worlds = opts.worlds.clone();
     let id = opts.id.clone();
     cell.get_or_init(|| async move {
         let cfg: ScopeConfig = toml::from_str(&item.config_toml)
@@ -539,9 +560,24 @@ async fn bundle(
                         path.display()
                     ));
                 };
+                // The coordinator checked it at submission; a worker does not trust the network.
+                let plain = path
+                    .components()
+                    .all(|c| matches!(c, std::path::Component::Normal(_)));
+                if !plain || path.as_os_str().is_empty() {
+                    return Err(format!(
+                        "the dataset path `{}` is not a relative path of plain components",
+                        path.display()
+                    ));
+                }
                 let dir = root.join(path);
-                from_dataset(&dir, item.benchmark, &c, &mut EmbeddedScenes::new(&dir, &c))
-                    .map_err(|e| e.to_string())
+                match &worlds {
+                    Some(w) => w.episodes(&dir, item.benchmark, item.seed, &c),
+                    None => {
+                        from_dataset(&dir, item.benchmark, &c, &mut EmbeddedScenes::new(&dir, &c))
+                            .map_err(|e| e.to_string())
+                    }
+                }
             }
         })
         .await

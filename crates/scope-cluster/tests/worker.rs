@@ -77,6 +77,7 @@ async fn unverifiable_items_are_refused_and_spent_deliveries_given_up() {
         id: "wt".into(),
         host: "test".into(),
         datasets_dir: None,
+        worlds: None,
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let worker = std::thread::spawn(move || {
