@@ -274,7 +274,7 @@ async fn commit_one(side: &ClusterSide, store: &SharedStore, hub: &Hub, inc: Inc
             let written = lock_store(store).record_episode(&h.run_id, &rec, &rec.exchanges);
             match written {
                 Ok(()) => {
-                    hub.episode_recorded(&h.run_id, &rec);
+                    hub.remote_episode_recorded(&h.run_id, &rec);
                     hub.worker_recorded(&h.worker);
                     Commit::Recorded
                 }

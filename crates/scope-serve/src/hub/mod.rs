@@ -324,6 +324,16 @@ impl Hub {
 
     /// An episode ended and was recorded.
     pub fn episode_recorded(&self, run: &str, rec: &EpisodeRecord) {
+        self.recorded(run, rec, true);
+    }
+
+    /// An episode a cluster worker ran was committed: as [`Hub::episode_recorded`], but the
+    /// process-wide running gauge was never raised for it here.
+    pub fn remote_episode_recorded(&self, run: &str, rec: &EpisodeRecord) {
+        self.recorded(run, rec, false);
+    }
+
+    fn recorded(&self, run: &str, rec: &EpisodeRecord, local: bool) {
         let (status, reason) = match &rec.status {
             EpisodeStatus::Finished => ("finished", None),
             EpisodeStatus::Failed(r) => ("failed", Some(r.clone())),
@@ -343,7 +353,9 @@ impl Hub {
                 t.handle_recorded(run, rec.index);
             }
         }
-        metrics::gauge!("scope_episodes_running").decrement(1.0);
+        if local {
+            metrics::gauge!("scope_episodes_running").decrement(1.0);
+        }
         if let Some(r) = &reason {
             metrics::counter!("scope_episodes_failed_total").increment(1);
             self.error(Some(run), format!("episode {} failed: {r}", rec.index));
