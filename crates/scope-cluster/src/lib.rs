@@ -16,6 +16,7 @@ pub mod link;
 pub mod local;
 pub mod remote_live;
 pub mod shares;
+pub mod trace;
 pub mod wire;
 pub mod worker;
 

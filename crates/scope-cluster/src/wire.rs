@@ -97,6 +97,10 @@ pub struct WorkItem {
     pub config_toml: String,
     /// SHA-256 of `config_toml`, lower-case hex: the store's `runs.config_hash`.
     pub config_hash: String,
+    /// The W3C `traceparent` of the coordinator's span of the run, when it exports traces
+    /// ([`crate::trace`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub traceparent: Option<String>,
 }
 
 impl WorkItem {
@@ -544,6 +548,7 @@ mod tests {
             seed: 0,
             source: ItemSource::Generated { episodes: 4 },
             config_hash: config_hash(&toml),
+            traceparent: None,
             config_toml: toml,
         };
         assert!(item.verify().is_ok());

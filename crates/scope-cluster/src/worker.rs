@@ -271,6 +271,11 @@ async fn handle(
         }
     };
     let span = tracing::info_span!("work_item", run = %item.run_id, episode = item.index, delivery);
+    if let Some(tp) = &item.traceparent
+        && !crate::trace::adopt(&span, tp)
+    {
+        tracing::debug!(traceparent = %tp, "malformed traceparent ignored");
+    }
     handle_item(link, state, opts, &msg, item, delivery, fetched)
         .instrument(span)
         .await;

@@ -23,6 +23,7 @@ fn item(run: &str, index: u32) -> WorkItem {
         seed: 0,
         source: ItemSource::Generated { episodes: 8 },
         config_hash: scope_eval::store::config_hash(&toml),
+        traceparent: None,
         config_toml: toml,
     }
 }

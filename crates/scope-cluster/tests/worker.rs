@@ -24,6 +24,7 @@ fn item(run: &str, index: u32, toml: &str, hash: &str) -> WorkItem {
         source: ItemSource::Generated { episodes: 4 },
         config_toml: toml.into(),
         config_hash: hash.into(),
+        traceparent: None,
     }
 }
 

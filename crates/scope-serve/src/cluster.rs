@@ -23,6 +23,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::mpsc;
+use tracing::Instrument as _;
 
 /// What the result task tells a run's task.
 #[derive(Debug)]
@@ -85,6 +86,8 @@ pub(crate) async fn execute(
         .lock()
         .unwrap_or_else(|e| e.into_inner())
         .insert(run.clone(), tx);
+    // The run's span: workers' spans of its episodes join its trace (scope_cluster::trace).
+    let span = tracing::info_span!("cluster_run", run = %run, episodes = pending.len());
     let end = wait_run(
         side,
         store,
@@ -94,7 +97,9 @@ pub(crate) async fn execute(
         pending,
         control,
         &mut rx,
+        scope_cluster::trace::traceparent(&span),
     )
+    .instrument(span)
     .await;
     side.waiters
         .lock()
@@ -113,6 +118,7 @@ async fn wait_run(
     pending: &[EpisodeSpec],
     control: &RunControl,
     rx: &mut mpsc::UnboundedReceiver<RunEvent>,
+    traceparent: Option<String>,
 ) -> ClusterEnd {
     let run = &row.run_id;
     let source = match dataset {
@@ -133,6 +139,7 @@ async fn wait_run(
             source: source.clone(),
             config_toml: row.config_toml.clone(),
             config_hash: row.config_hash.clone(),
+            traceparent: traceparent.clone(),
         })
         .collect();
     match side.coord.submit(&items).await {
