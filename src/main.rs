@@ -43,7 +43,7 @@ enum Command {
     /// surrogate VLM) and report SR/SPL, VLM calls, tokens and wall time.
     Eval(cmd::eval::EvalArgs),
     /// Benchmarks of the whole runtime (`throughput`: serial vs concurrent, lower bound,
-    /// memory, projection).
+    /// memory, projection; `cluster`: the cluster on loopback against one process).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCmd),
     /// A run's report: Markdown, JSON, plots and trajectory maps.
@@ -109,7 +109,7 @@ fn run_other(command: Command, config: Option<&std::path::Path>, set: &[String])
         Command::Scene(c) => cmd::scene::run(c, &cfg),
         Command::Episodes(c) => cmd::episodes::run(c, &cfg),
         Command::Config(c) => cmd::config::run(c, &cfg),
-        Command::Bench(c) => cmd::bench::run_bench(c, &cfg),
+        Command::Bench(c) => cmd::bench::run_bench(c, &cfg, config, set),
         Command::Report(a) => cmd::report::report(a, &cfg),
         Command::Compare(a) => cmd::report::compare(a),
         Command::Transcript(a) => cmd::transcript::run(a),

@@ -7,7 +7,8 @@
 //! workload's lower bound on wall time with the measured time as a multiple of it, and the
 //! projection of a full GOAT-Bench-sized workload at real latencies (its bounds, including the
 //! provider's request and token rates, and its simulated wall time). Every figure with a target
-//! is printed next to it with `met` or `NOT met`.
+//! is printed next to it with `met` or `NOT met`. `scope bench cluster` is in
+//! [`super::bench_cluster`].
 
 use super::{Classify as _, CmdResult, bad_input};
 use scope_core::ScopeConfig;
@@ -28,6 +29,9 @@ use std::sync::Arc;
 pub enum BenchCmd {
     /// Serial vs concurrent on the same episodes, lower bound, memory, projection.
     Throughput(ThroughputArgs),
+    /// The cluster on loopback (nats-server, coordinator, N workers) against one process at the
+    /// same total K: throughput and the queue's overhead per episode.
+    Cluster(super::bench_cluster::ClusterArgs),
 }
 
 /// Arguments of `scope bench throughput`.
@@ -144,12 +148,21 @@ fn calls(o: &RunOutcome) -> u64 {
         .sum()
 }
 
-/// Runs `scope bench throughput`.
+/// Runs `scope bench throughput` or `scope bench cluster` (which passes the global `--config`
+/// `file` and `--set`s to the processes it starts).
 ///
 /// # Errors
 /// Bad arguments (exit 2) or a run that cannot start (exit 1).
-pub fn run_bench(cmd: BenchCmd, cfg: &ScopeConfig) -> CmdResult {
-    let BenchCmd::Throughput(a) = cmd;
+pub fn run_bench(
+    cmd: BenchCmd,
+    cfg: &ScopeConfig,
+    file: Option<&std::path::Path>,
+    sets: &[String],
+) -> CmdResult {
+    let a = match cmd {
+        BenchCmd::Throughput(a) => a,
+        BenchCmd::Cluster(c) => return super::bench_cluster::run_bench_cluster(c, file, sets),
+    };
     if a.episodes == 0 || a.parallel == 0 || a.subtasks == 0 || a.steps == 0 {
         return Err(bad_input(anyhow::anyhow!(
             "--episodes, --parallel, --subtasks and --steps must be at least 1"

@@ -1,6 +1,7 @@
 //! The subcommands. Each module owns one command group and only calls library crates.
 
 pub mod bench;
+pub mod bench_cluster;
 pub mod config;
 pub mod episodes;
 pub mod eval;
