@@ -13,6 +13,7 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
+use support::cluster::{worker as spawn_worker, worker_log};
 use support::*;
 
 /// The cluster settings of a test (prefix `prefix`, 2 s leases, fast heartbeats).
@@ -22,40 +23,6 @@ fn cluster_sets(prefix: &str) -> Vec<String> {
         "cluster.ack_wait_s=2",
         "cluster.heartbeat_s=0.5",
     ])
-}
-
-/// Starts `scope worker` with the test's settings, stderr to `dir/worker-<id>.log`.
-fn worker(dir: &Path, url: &str, args: &[String], id: &str, parallel: u32) -> Proc {
-    let log = dir.join(format!("worker-{id}.log"));
-    let child = Command::new(BIN)
-        .args(["--config", DAEMON_TOML, "worker", "--nats", url])
-        .args(["--parallel", &parallel.to_string(), "--id", id])
-        .args(args)
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(log).unwrap())
-        .spawn()
-        .unwrap();
-    Proc(child)
-}
-
-/// A worker's log without its colour codes.
-fn worker_log(dir: &Path, id: &str) -> String {
-    let raw = std::fs::read_to_string(dir.join(format!("worker-{id}.log"))).unwrap_or_default();
-    let mut out = String::with_capacity(raw.len());
-    let mut chars = raw.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for d in chars.by_ref() {
-                if d == 'm' {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
 }
 
 /// Per episode: its index, status and steps, and per subtask what the agent did and scored
@@ -116,7 +83,7 @@ fn three_workers_match_one_process_and_survive_sigkill_of_a_worker_and_of_the_co
     let mut d = Daemon::start(&cdir, &coord_args, &[]);
     let mut workers: Vec<Option<Proc>> = ["w1", "w2", "w3"]
         .iter()
-        .map(|w| Some(worker(dir.path(), &url, &args, w, 2)))
+        .map(|w| Some(spawn_worker(dir.path(), &url, &args, w, 2, &[])))
         .collect();
 
     // 1. Twelve episodes through the cluster, and the same run in one process.
@@ -280,21 +247,7 @@ fn the_endpoints_in_flight_limit_holds_over_all_workers() {
     // Three workers of two slots each: alone, each would allow `limit` calls at once.
     let _workers: Vec<Proc> = ["l1", "l2", "l3"]
         .iter()
-        .map(|w| {
-            let log = dir.path().join(format!("worker-{w}.log"));
-            Proc(
-                Command::new(BIN)
-                    .args(["--config", DAEMON_TOML, "worker", "--nats", &url])
-                    .args(["--parallel", "2", "--id", w])
-                    .args(&args)
-                    .envs(key)
-                    .env("RUST_LOG", "info")
-                    .stdout(Stdio::null())
-                    .stderr(std::fs::File::create(log).unwrap())
-                    .spawn()
-                    .unwrap(),
-            )
-        })
+        .map(|w| spawn_worker(dir.path(), &url, &args, w, 2, &key))
         .collect();
     let id = submit(&d.addr, r#"{"variant":"scope","episodes":6,"seed":8}"#).remove(0);
     wait_for(Duration::from_secs(300), "the limited run", || {

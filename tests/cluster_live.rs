@@ -14,10 +14,10 @@ mod support;
 use scope_cluster::LiveFrame;
 use scope_cluster::local::LocalServer;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use support::cluster::wait_logged;
 use support::*;
 
 const PREFIX: &str = "TL1";
@@ -88,52 +88,10 @@ fn publish_raw(url: &str, messages: Vec<(String, Vec<u8>)>) {
     });
 }
 
-/// `scope --config config/daemon.toml --set … worker --nats URL --parallel K --id ID`, stderr to
-/// `dir/worker-ID.log`.
+/// `scope worker` with this test's cluster settings (and the cluster crate's debug log).
 fn worker(dir: &Path, url: &str, id: &str, parallel: u32) -> Proc {
-    let child = Command::new(BIN)
-        .args(["--config", DAEMON_TOML])
-        .args(cluster_sets())
-        .args(["worker", "--nats", url, "--parallel", &parallel.to_string()])
-        .args(["--id", id])
-        .env("RUST_LOG", "info,scope_cluster=debug")
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join(format!("worker-{id}.log"))).unwrap())
-        .spawn()
-        .unwrap();
-    Proc(child)
-}
-
-/// The last lines of the daemon's and the worker's logs in `dir` (for a failure's message).
-fn logs(dir: &Path) -> String {
-    let mut out = String::new();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "log"))
-        .collect();
-    files.sort();
-    for f in files {
-        let text = std::fs::read_to_string(&f).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        out.push_str(&format!("--- {}\n", f.display()));
-        out.push_str(&lines[lines.len().saturating_sub(15)..].join("\n"));
-        out.push('\n');
-    }
-    out
-}
-
-/// [`wait_for`] that names the logs of `dir` when it times out.
-fn wait(dir: &Path, limit: Duration, what: &str, mut f: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !f() {
-        assert!(
-            t.elapsed() < limit,
-            "timed out after {limit:?} waiting for {what}\n{}",
-            logs(dir)
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let env = [("RUST_LOG", "info,scope_cluster=debug")];
+    support::cluster::worker(dir, url, &cluster_sets(), id, parallel, &env)
 }
 
 /// The live views of `run` that `/api/live` lists now.
@@ -183,7 +141,7 @@ fn the_coordinator_shows_the_live_map_of_an_episode_running_on_a_worker() {
 
     // The worker's first episode shows on the coordinator, past its first step.
     let mut first = Value::Null;
-    wait(
+    wait_logged(
         dir.path(),
         Duration::from_secs(40),
         "a remote episode in /api/live",
@@ -261,7 +219,7 @@ fn the_coordinator_shows_the_live_map_of_an_episode_running_on_a_worker() {
 
     // The step advances (a new map came); each step's map is a PNG of its own.
     let mut second = Value::Null;
-    wait(
+    wait_logged(
         dir.path(),
         Duration::from_secs(30),
         "the remote episode's step to advance",
@@ -292,7 +250,7 @@ fn the_coordinator_shows_the_live_map_of_an_episode_running_on_a_worker() {
     }
 
     // The run finishes: nothing of it is left in the live table.
-    wait(
+    wait_logged(
         dir.path(),
         Duration::from_secs(90),
         "the run to finish",

@@ -15,10 +15,16 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use support::cluster::wait_logged;
 use support::*;
 
 const PREFIX: &str = "TW1";
 const HEARTBEAT_S: f64 = 0.3;
+
+/// `scope worker` with this test's cluster settings.
+fn worker(dir: &Path, url: &str, id: &str, parallel: u32) -> Proc {
+    support::cluster::worker(dir, url, &cluster_sets(), id, parallel, &[])
+}
 
 /// The cluster settings both sides use.
 fn cluster_sets() -> Vec<String> {
@@ -26,54 +32,6 @@ fn cluster_sets() -> Vec<String> {
         &format!("cluster.prefix={PREFIX}"),
         &format!("cluster.heartbeat_s={HEARTBEAT_S}"),
     ])
-}
-
-/// `scope --config config/daemon.toml --set … worker --nats URL --parallel K --id ID`, stderr to
-/// `dir/worker-ID.log`.
-fn worker(dir: &Path, url: &str, id: &str, parallel: u32) -> Proc {
-    let child = Command::new(BIN)
-        .args(["--config", DAEMON_TOML])
-        .args(cluster_sets())
-        .args(["worker", "--nats", url, "--parallel", &parallel.to_string()])
-        .args(["--id", id])
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join(format!("worker-{id}.log"))).unwrap())
-        .spawn()
-        .unwrap();
-    Proc(child)
-}
-
-/// The last lines of the daemon's and the workers' logs in `dir` (for a failure's message).
-fn logs(dir: &Path) -> String {
-    let mut out = String::new();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "log"))
-        .collect();
-    files.sort();
-    for f in files {
-        let text = std::fs::read_to_string(&f).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        out.push_str(&format!("--- {}\n", f.display()));
-        out.push_str(&lines[lines.len().saturating_sub(15)..].join("\n"));
-        out.push('\n');
-    }
-    out
-}
-
-/// [`wait_for`] that names the logs of `dir` when it times out.
-fn wait(dir: &Path, limit: Duration, what: &str, mut f: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !f() {
-        assert!(
-            t.elapsed() < limit,
-            "timed out after {limit:?} waiting for {what}\n{}",
-            logs(dir)
-        );
-        std::thread::sleep(Duration::from_millis(150));
-    }
 }
 
 /// `GET /api/workers`; asserts 200.
@@ -211,7 +169,7 @@ fn the_coordinator_lists_its_workers_counts_their_results_and_sees_one_lost() {
     let _wa = worker(dir.path(), &url, "wa", 1);
     let mut wb = Some(worker(dir.path(), &url, "wb", 2));
     let mut list = Value::Null;
-    wait(
+    wait_logged(
         dir.path(),
         Duration::from_secs(20),
         "both workers alive",
@@ -229,7 +187,7 @@ fn the_coordinator_lists_its_workers_counts_their_results_and_sees_one_lost() {
 
     // A 2-episode run through the cluster: the results recorded per worker sum to 2.
     let run = submit(&d.addr, r#"{"variant":"scope","episodes":2,"seed":3}"#).remove(0);
-    wait(
+    wait_logged(
         dir.path(),
         Duration::from_secs(240),
         "the run to finish",
@@ -241,7 +199,7 @@ fn the_coordinator_lists_its_workers_counts_their_results_and_sees_one_lost() {
             .map(|id| entry(list, id).unwrap()[key].as_u64().unwrap_or(0))
             .sum()
     };
-    wait(
+    wait_logged(
         dir.path(),
         Duration::from_secs(10),
         "2 results recorded and 2 deliveries finished by the workers",
@@ -287,7 +245,7 @@ fn the_coordinator_lists_its_workers_counts_their_results_and_sees_one_lost() {
 
     // SIGKILL wb: it turns lost after three silent periods; wa stays alive.
     drop(wb.take());
-    wait(dir.path(), Duration::from_secs(10), "wb lost", || {
+    wait_logged(dir.path(), Duration::from_secs(10), "wb lost", || {
         list = workers(&d.addr);
         state(&list, "wb") == "lost"
     });
@@ -335,7 +293,7 @@ fn the_coordinator_lists_its_workers_counts_their_results_and_sees_one_lost() {
         "fake",
         vec![b"{not a beat".to_vec(), beat.to_string().into_bytes()],
     );
-    wait(
+    wait_logged(
         dir.path(),
         Duration::from_secs(10),
         "the fake worker listed",

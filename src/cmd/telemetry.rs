@@ -63,6 +63,9 @@ const OUR_CRATES: &[&str] = &[
     "scope_agent",
     "scope_runtime",
     "scope_eval",
+    "scope_serve",
+    "scope_cluster",
+    "scope_habitat",
 ];
 
 /// Keeps the exporters alive; dropping it flushes them (see the module doc).

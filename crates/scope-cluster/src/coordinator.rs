@@ -11,7 +11,9 @@
 
 use crate::link::{Link, LinkError};
 use crate::shares::{Allocator, Grants, Patience};
-use crate::wire::{LiveFrame, ResultHeader, WireError, WorkItem, WorkerBeat, decode_payload};
+use crate::wire::{
+    LiveFrame, RESULT_HEADER, ResultHeader, WireError, WorkItem, WorkerBeat, decode_payload,
+};
 use async_nats::jetstream::{AckKind, Message, consumer::PullConsumer, object_store::ObjectStore};
 use futures_util::StreamExt as _;
 use scope_core::config::ClusterConfig;
@@ -215,7 +217,7 @@ impl ResultFeed {
             .map_err(|e| LinkError::js("fetch a result", e))?;
         match batch.next().await {
             Some(Ok(msg)) => Ok(Some(Incoming {
-                header: ResultHeader::from_json(&msg.payload),
+                header: header_of(&msg),
                 wait_ms: waited_ms(&msg),
                 in_hand: Instant::now(),
                 get_ns: AtomicU64::new(0),
@@ -247,6 +249,15 @@ pub struct Incoming {
     get_ns: AtomicU64,
 }
 
+/// A result message's header: in its [`RESULT_HEADER`] when the record is its payload, else
+/// its payload.
+fn header_of(msg: &Message) -> Result<ResultHeader, WireError> {
+    match msg.headers.as_ref().and_then(|h| h.get(RESULT_HEADER)) {
+        Some(v) => ResultHeader::from_json(v.as_str().as_bytes()),
+        None => ResultHeader::from_json(&msg.payload),
+    }
+}
+
 /// Milliseconds from the server taking `msg` to now (0 when its time is unknown).
 fn waited_ms(msg: &Message) -> f64 {
     let Ok(info) = msg.info() else { return 0.0 };
@@ -265,23 +276,29 @@ impl std::fmt::Debug for Incoming {
 }
 
 impl Incoming {
-    /// The record with its images, from the object store.
+    /// The record with its images: the message's payload, or from the object store.
     ///
     /// # Errors
-    /// A message naming the object when it is missing or malformed.
+    /// A message naming the object (or the message) when it is missing or malformed.
     pub async fn record(&self) -> Result<EpisodeRecord, String> {
         let h = self.header.as_ref().map_err(ToString::to_string)?;
         let t0 = Instant::now();
-        let mut obj = self
-            .objects
-            .get(&h.object)
-            .await
-            .map_err(|e| format!("result object {}: {e}", h.object))?;
-        let mut bytes = Vec::new();
-        obj.read_to_end(&mut bytes)
-            .await
-            .map_err(|e| format!("result object {}: {e}", h.object))?;
-        let rec = decode_payload(&bytes).map_err(|e| format!("result object {}: {e}", h.object));
+        let rec = match &h.object {
+            None => decode_payload(&self.msg.payload)
+                .map_err(|e| format!("the result of {}/{}: {e}", h.run_id, h.index)),
+            Some(name) => {
+                let mut obj = self
+                    .objects
+                    .get(name)
+                    .await
+                    .map_err(|e| format!("result object {name}: {e}"))?;
+                let mut bytes = Vec::new();
+                obj.read_to_end(&mut bytes)
+                    .await
+                    .map_err(|e| format!("result object {name}: {e}"))?;
+                decode_payload(&bytes).map_err(|e| format!("result object {name}: {e}"))
+            }
+        };
         self.get_ns
             .store(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
         rec
@@ -313,11 +330,13 @@ impl Incoming {
                 "result timing"
             );
         }
-        if let Ok(h) = &self.header
-            && let Err(e) = self.objects.delete(&h.object).await
+        if let Ok(ResultHeader {
+            object: Some(name), ..
+        }) = &self.header
+            && let Err(e) = self.objects.delete(name).await
         {
             // It expires after cluster.result_ttl_s anyway.
-            tracing::debug!(object = %h.object, error = %e, "result object not deleted");
+            tracing::debug!(object = %name, error = %e, "result object not deleted");
         }
         Ok(())
     }
@@ -350,44 +369,68 @@ pub async fn share_limits(coord: Coordinator) {
         }
     };
     let mut allocs: std::collections::BTreeMap<String, (Allocator, f64)> = Default::default();
+    // An earlier coordinator may have granted shares still in force when the streams were
+    // there before this process connected.
+    let successor = coord.link.existed;
     // Grants of this process are newer than any earlier coordinator's.
     let base = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_micros() as u64);
     let mut tick = tokio::time::interval(Duration::from_secs_f64(cfg.heartbeat_s));
     loop {
-        tokio::select! {
+        let mut ticked = false;
+        let round_now = tokio::select! {
             m = beats.next() => {
                 let Some(m) = m else { return };
                 let Ok(b) = beat_of(&m) else { continue };
+                let mut joined = false;
                 for e in &b.endpoints {
-                    let (a, longest) = allocs
-                        .entry(e.key.clone())
-                        .or_insert_with(|| (Allocator::new(e.limits, base), e.longest_call_s));
+                    let (a, longest) = allocs.entry(e.key.clone()).or_insert_with(|| {
+                        (Allocator::new(e.limits, base, successor), e.longest_call_s)
+                    });
                     *longest = longest.max(e.longest_call_s);
+                    let before = a.workers();
                     a.observe(&b.worker, b.parallel, e);
+                    joined |= a.workers() > before;
                 }
+                joined
             }
             _ = tick.tick() => {
-                let mut per: std::collections::BTreeMap<String, Grants> = Default::default();
-                for (key, (a, longest)) in &mut allocs {
-                    let patience = Patience::of(cfg.heartbeat_s, lease_s, *longest);
-                    for (w, g) in a.round(patience) {
-                        per.entry(w)
-                            .or_insert_with(|| Grants { grants: Vec::new(), lease_s })
-                            .grants
-                            .push((key.clone(), g));
-                    }
-                    let c = a.committed();
-                    metrics::gauge!("scope_cluster_vlm_committed", "endpoint" => key.clone(), "limit" => "max_concurrent")
-                        .set(f64::from(c.max_concurrent));
-                }
-                for (w, g) in per {
-                    let body = serde_json::to_vec(&g).unwrap_or_default();
-                    if let Err(e) = coord.link.client.publish(coord.link.names.grants(&w), body.into()).await {
-                        tracing::debug!(worker = %w, error = %e, "grant not sent");
-                    }
-                }
+                ticked = true;
+                true
+            }
+        };
+        // A round every heartbeat period, and grants at once (without a round's time passing)
+        // when a worker starts using an endpoint: its calls wait for a grant.
+        if !round_now {
+            continue;
+        }
+        let mut per: std::collections::BTreeMap<String, Grants> = Default::default();
+        for (key, (a, longest)) in &mut allocs {
+            let patience = Patience::of(cfg.heartbeat_s, lease_s, *longest);
+            let grants = if ticked {
+                a.round(patience)
+            } else {
+                a.regrant(patience)
+            };
+            for (w, g) in grants {
+                per.entry(w)
+                    .or_insert_with(|| Grants {
+                        grants: Vec::new(),
+                        lease_s,
+                    })
+                    .grants
+                    .push((key.clone(), g));
+            }
+            let c = a.committed();
+            metrics::gauge!("scope_cluster_vlm_committed", "endpoint" => key.clone(), "limit" => "max_concurrent")
+                .set(f64::from(c.max_concurrent));
+        }
+        for (w, g) in per {
+            let body = serde_json::to_vec(&g).unwrap_or_default();
+            let subject = coord.link.names.grants(&w);
+            if let Err(e) = coord.link.client.publish(subject, body.into()).await {
+                tracing::debug!(worker = %w, error = %e, "grant not sent");
             }
         }
     }

@@ -29,6 +29,9 @@ struct Endpoint {
 #[derive(Default)]
 pub(crate) struct Endpoints {
     map: Mutex<HashMap<String, Endpoint>>,
+    /// Woken when an endpoint is first used: the worker announces it at once (its calls
+    /// wait for the coordinator's first grant).
+    pub(crate) created: tokio::sync::Notify,
 }
 
 impl std::fmt::Debug for Endpoints {
@@ -65,6 +68,8 @@ impl Endpoints {
                 lease: Duration::ZERO,
             },
         );
+        drop(m);
+        self.created.notify_one();
         Ok(gw)
     }
 

@@ -153,6 +153,16 @@ pub fn run_token(run: &str) -> String {
     format!("{clean}-{}", &scope_vlm::request::hex(&digest)[..8])
 }
 
+/// The object store, looked up once per connection.
+#[derive(Clone, Default)]
+struct ObjectsCache(std::sync::Arc<tokio::sync::OnceCell<object_store::ObjectStore>>);
+
+impl std::fmt::Debug for ObjectsCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ObjectsCache")
+    }
+}
+
 /// A connection to the cluster's server with its JetStream context and names.
 #[derive(Clone, Debug)]
 pub struct Link {
@@ -164,6 +174,10 @@ pub struct Link {
     pub names: Names,
     /// The settings it was made with.
     pub cfg: ClusterConfig,
+    /// Whether this connection found the cluster's work stream already there (an earlier
+    /// coordinator or worker made it), rather than creating it.
+    pub existed: bool,
+    objects: ObjectsCache,
 }
 
 impl Link {
@@ -190,12 +204,15 @@ impl Link {
             message: e.to_string(),
         })?;
         let js = jetstream::new(client.clone());
-        let link = Self {
+        let mut link = Self {
             client,
             js,
             names: Names::new(&cfg.prefix),
             cfg: cfg.clone(),
+            existed: false,
+            objects: ObjectsCache::default(),
         };
+        link.existed = link.js.get_stream(link.names.work_stream()).await.is_ok();
         link.ensure().await?;
         Ok(link)
     }
@@ -259,6 +276,14 @@ impl Link {
     /// # Errors
     /// [`LinkError::JetStream`].
     pub async fn objects(&self) -> Result<object_store::ObjectStore, LinkError> {
+        self.objects
+            .0
+            .get_or_try_init(|| self.open_objects())
+            .await
+            .cloned()
+    }
+
+    async fn open_objects(&self) -> Result<object_store::ObjectStore, LinkError> {
         let bucket = self.names.bucket();
         if let Ok(s) = self.js.get_object_store(&bucket).await {
             return Ok(s);

@@ -137,6 +137,8 @@ pub struct Allocator {
     round: u64,
     /// Its grants' epochs start above this: above every earlier coordinator's.
     base: u64,
+    /// Whether an earlier coordinator may have granted shares still in force.
+    successor: bool,
 }
 
 fn sum(slots: &BTreeMap<String, Slot>, f: impl Fn(&LimitShare) -> u32) -> u64 {
@@ -180,16 +182,18 @@ fn split(total: u32, weights: &[u32], offset: usize) -> Vec<u32> {
 impl Allocator {
     /// An endpoint with `limits` and no workers yet, whose grants' epochs start above `base`
     /// (a coordinator passes its start time in microseconds, so a restarted coordinator's
-    /// grants are newer than the ones of the process before it). For its first
-    /// `renew_within + 1` rounds it renews and shrinks but grows no share: until every live
-    /// worker has reported what it applies (an earlier coordinator's grants included), what is
-    /// free is not known.
-    pub fn new(limits: LimitShare, base: u64) -> Self {
+    /// grants are newer than the ones of the process before it). A `successor` (a coordinator
+    /// that found the cluster's streams already there, so an earlier one may have granted
+    /// shares still in force) renews and shrinks but grows no share for its first
+    /// `renew_within + 1` rounds: until every live worker has reported what it applies, what
+    /// is free is not known.
+    pub fn new(limits: LimitShare, base: u64, successor: bool) -> Self {
         Self {
             limits,
             slots: BTreeMap::new(),
             round: 0,
             base,
+            successor,
         }
     }
 
@@ -233,6 +237,12 @@ impl Allocator {
     /// until forgotten.
     pub fn round(&mut self, patience: Patience) -> Vec<(String, Grant)> {
         self.round += 1;
+        self.regrant(patience)
+    }
+
+    /// A round's grants without the time of a round passing (the coordinator's answer to a
+    /// worker that just started using the endpoint: its calls wait for a grant).
+    pub fn regrant(&mut self, patience: Patience) -> Vec<(String, Grant)> {
         let now = self.round;
         self.slots
             .retain(|_, s| now.saturating_sub(s.seen) <= patience.forget_after);
@@ -250,7 +260,7 @@ impl Allocator {
             .collect();
         // Shrinks first (they free nothing until reported), then growth into what is free,
         // once every live worker has reported.
-        let settled_in = now > patience.renew_within + 1;
+        let settled_in = !self.successor || now > patience.renew_within + 1;
         for grow in [false, true] {
             for (k, id) in live.iter().enumerate() {
                 let free: Vec<u64> = (0..3)
@@ -349,8 +359,8 @@ mod tests {
 
     #[test]
     fn a_joining_worker_gets_its_part_only_after_the_others_gave_theirs_back() {
-        let mut a = Allocator::new(limits(), 0);
-        // Nothing grows until every live worker had its chance to report.
+        let mut a = Allocator::new(limits(), 0, true);
+        // A successor grows nothing until every live worker had its chance to report.
         for _ in 0..=PATIENCE.renew_within {
             a.observe("w1", 1, &use_(0, 0));
             assert_eq!(a.round(PATIENCE)[0].1.share.max_concurrent, 0);
@@ -420,7 +430,7 @@ mod tests {
             let l = limits();
             let mut restarts = 0u64;
             let mut since_restart = 0u64;
-            let mut a = Allocator::new(l, 0);
+            let mut a = Allocator::new(l, 0, false);
             let mut sims: Vec<Sim> = vec![Sim::default(); 4];
             let mut weights = [1u32; 4];
             for (ev, w, x) in events {
@@ -462,7 +472,7 @@ mod tests {
                         // The coordinator dies and restarts: it remembers nothing, and grants
                         // of the old one may still be on their way.
                         restarts += 1;
-                        a = Allocator::new(l, restarts * 1_000_000);
+                        a = Allocator::new(l, restarts * 1_000_000, true);
                         since_restart = 0;
                     }
                     _ => {

@@ -115,10 +115,7 @@ impl WorkItem {
     /// # Errors
     /// [`WireError::Json`].
     pub fn from_json(bytes: &[u8]) -> Result<Self, WireError> {
-        serde_json::from_slice(bytes).map_err(|e| WireError::Json {
-            what: "work item",
-            message: e.to_string(),
-        })
+        read_json("work item", bytes)
     }
 
     /// Checks that the configuration hashes to the hash the item carries.
@@ -160,8 +157,11 @@ pub struct ResultHeader {
     pub worker: String,
     /// Which delivery of the item this was (1 = first).
     pub delivery: u32,
-    /// The object-store entry holding the record and its images ([`encode_payload`]).
-    pub object: String,
+    /// The object-store entry holding the record and its images ([`encode_payload`]); `None`
+    /// when they travel in the result message itself (whose header then carries this header
+    /// as [`RESULT_HEADER`]): every record that fits in the server's message limit.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object: Option<String>,
     /// Set when the episode's VLM calls failed beyond what `[eval]` allows: the run fails.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vlm_failure: Option<String>,
@@ -178,12 +178,12 @@ impl ResultHeader {
     /// # Errors
     /// [`WireError::Json`].
     pub fn from_json(bytes: &[u8]) -> Result<Self, WireError> {
-        serde_json::from_slice(bytes).map_err(|e| WireError::Json {
-            what: "result header",
-            message: e.to_string(),
-        })
+        read_json("result header", bytes)
     }
 }
+
+/// The NATS header that carries a [`ResultHeader`] when the record is the message's payload.
+pub const RESULT_HEADER: &str = "Scope-Result";
 
 /// A worker's announcement, published every `cluster.heartbeat_s`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -218,11 +218,19 @@ impl WorkerBeat {
     /// # Errors
     /// [`WireError::Json`].
     pub fn from_json(bytes: &[u8]) -> Result<Self, WireError> {
-        serde_json::from_slice(bytes).map_err(|e| WireError::Json {
-            what: "worker heartbeat",
-            message: e.to_string(),
-        })
+        read_json("worker heartbeat", bytes)
     }
+}
+
+/// `bytes` as the JSON of a `what`.
+fn read_json<T: serde::de::DeserializeOwned>(
+    what: &'static str,
+    bytes: &[u8],
+) -> Result<T, WireError> {
+    serde_json::from_slice(bytes).map_err(|e| WireError::Json {
+        what,
+        message: e.to_string(),
+    })
 }
 
 const MAGIC: &[u8; 4] = b"SCR1";

@@ -151,7 +151,10 @@ pub async fn run_worker(
             let mut tick =
                 tokio::time::interval(Duration::from_secs_f64(link.cfg.heartbeat_s.max(0.1)));
             loop {
-                tick.tick().await;
+                tokio::select! {
+                    _ = tick.tick() => {}
+                    () = state.endpoints.created.notified() => {}
+                }
                 let b = WorkerBeat {
                     worker: opts.id.clone(),
                     host: opts.host.clone(),
@@ -369,8 +372,9 @@ async fn handle_item(
     }
 }
 
-/// Publishes a delivery's record: the payload to the object store, then the header. Returns the
-/// payload's size and how long its put took.
+/// Publishes a delivery's record: in the result message itself when it fits in the server's
+/// message limit, else the payload to the object store and then the header. Returns the
+/// payload's size and how long its object-store put took (zero when inline).
 async fn publish(
     link: &Link,
     opts: &WorkerOptions,
@@ -379,39 +383,52 @@ async fn publish(
     record: &EpisodeRecord,
     vlm_failure: Option<String>,
 ) -> Result<(usize, Duration), LinkError> {
-    let t_put = Instant::now();
-    let objects = link.objects().await?;
-    let name = format!(
-        "{}.{}.{}.{}",
-        crate::link::run_token(&item.run_id),
-        item.index,
-        crate::link::run_token(&opts.id),
-        delivery
-    );
     let payload = encode_payload(record);
-    let mut reader: &[u8] = &payload;
-    objects
-        .put(name.as_str(), &mut reader)
-        .await
-        .map_err(|e| LinkError::js(format!("put result object {name}"), e))?;
-    let put = t_put.elapsed();
-    let header = ResultHeader {
+    let mut header = ResultHeader {
         run_id: item.run_id.clone(),
         index: item.index,
         config_hash: item.config_hash.clone(),
         worker: opts.id.clone(),
         delivery,
-        object: name,
+        object: None,
         vlm_failure,
     };
     let subject = link.names.result_subject(&item.run_id);
-    let ack = link
-        .js
-        .publish(subject, header.to_json().into())
+    // Room for the header and NATS's own framing.
+    let inline = payload.len() + 16 * 1024 <= link.client.server_info().max_payload;
+    let t_put = Instant::now();
+    let ack = if inline {
+        let json = String::from_utf8(header.to_json()).unwrap_or_default();
+        let mut headers = async_nats::HeaderMap::new();
+        headers.insert(crate::wire::RESULT_HEADER, json.as_str());
+        link.js
+            .publish_with_headers(subject, headers, payload.clone().into())
+            .await
+    } else {
+        let objects = link.objects().await?;
+        let name = format!(
+            "{}.{}.{}.{}",
+            crate::link::run_token(&item.run_id),
+            item.index,
+            crate::link::run_token(&opts.id),
+            delivery
+        );
+        let mut reader: &[u8] = &payload;
+        objects
+            .put(name.as_str(), &mut reader)
+            .await
+            .map_err(|e| LinkError::js(format!("put result object {name}"), e))?;
+        header.object = Some(name);
+        link.js.publish(subject, header.to_json().into()).await
+    };
+    let put = if inline {
+        Duration::ZERO
+    } else {
+        t_put.elapsed()
+    };
+    ack.map_err(|e| LinkError::js("publish a result", e))?
         .await
-        .map_err(|e| LinkError::js("publish a result header", e))?;
-    ack.await
-        .map_err(|e| LinkError::js("the results stream did not take a header", e))?;
+        .map_err(|e| LinkError::js("the results stream did not take a result", e))?;
     Ok((payload.len(), put))
 }
 
@@ -451,20 +468,13 @@ impl Fetched {
 
 /// A failed record of `item`, not run.
 fn failed(item: &WorkItem, reason: String) -> EpisodeRecord {
-    EpisodeRecord {
-        index: item.index,
-        id: item.episode_id.clone(),
-        scene: item.scene.clone(),
-        benchmark: item.benchmark,
-        status: EpisodeStatus::Failed(reason),
-        subtasks: Vec::new(),
-        steps: 0,
-        wall_s: 0.0,
-        map_bytes: 0,
-        exchanges: Vec::new(),
-        views: Vec::new(),
-        images: Vec::new(),
-    }
+    EpisodeRecord::empty(
+        item.index,
+        &item.episode_id,
+        &item.scene,
+        item.benchmark,
+        EpisodeStatus::Failed(reason),
+    )
 }
 
 /// Runs the item's episode; `Err` names why it could not be set up on this worker.

@@ -120,7 +120,7 @@ async fn queue_lease_redelivery_results_and_purge_on_a_real_server() {
         config_hash: it.config_hash.clone(),
         worker: "w".into(),
         delivery: 1,
-        object: "run-a.1.w.1".into(),
+        object: Some("run-a.1.w.1".into()),
         vlm_failure: None,
     };
     coord

@@ -269,6 +269,31 @@ pub struct EpisodeRecord {
 }
 
 impl EpisodeRecord {
+    /// The record of an episode that ran no step: `status` (a failure's reason, or finished
+    /// for a start), no subtasks, views or exchanges.
+    pub fn empty(
+        index: u32,
+        id: &str,
+        scene: &str,
+        benchmark: Benchmark,
+        status: EpisodeStatus,
+    ) -> Self {
+        Self {
+            index,
+            id: id.to_owned(),
+            scene: scene.to_owned(),
+            benchmark,
+            status,
+            subtasks: Vec::new(),
+            steps: 0,
+            wall_s: 0.0,
+            map_bytes: 0,
+            exchanges: Vec::new(),
+            views: Vec::new(),
+            images: Vec::new(),
+        }
+    }
+
     /// VLM accounting over the subtasks.
     pub fn vlm(&self) -> VlmUsage {
         let mut u = VlmUsage::default();

@@ -90,20 +90,13 @@ pub struct RunOutcome {
 pub type EpisodeSink<'a> = dyn FnMut(&EpisodeRecord) -> Result<(), String> + 'a;
 
 fn failed_record(spec: &EpisodeSpec, reason: String) -> EpisodeRecord {
-    EpisodeRecord {
-        index: spec.index,
-        id: spec.id.clone(),
-        scene: spec.scene.clone(),
-        benchmark: spec.benchmark,
-        status: EpisodeStatus::Failed(reason),
-        subtasks: Vec::new(),
-        steps: 0,
-        wall_s: 0.0,
-        map_bytes: 0,
-        exchanges: Vec::new(),
-        views: Vec::new(),
-        images: Vec::new(),
-    }
+    EpisodeRecord::empty(
+        spec.index,
+        &spec.id,
+        &spec.scene,
+        spec.benchmark,
+        EpisodeStatus::Failed(reason),
+    )
 }
 
 /// How far a run has been asked to stop.

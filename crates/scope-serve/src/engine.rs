@@ -473,28 +473,12 @@ async fn execute(shared: &Arc<Shared>, run: &str, control: &RunControl) {
             control,
         )
         .await;
-        let shutting_down = shared
-            .shutting_down
-            .load(std::sync::atomic::Ordering::SeqCst);
-        match end {
-            ClusterEnd::Done => {
-                let wall = started.elapsed().as_secs_f64();
-                match finish_metrics(shared, run, &cfg, &gateway, wall).await {
-                    Ok(()) => set_status(shared, run, RunStatus::Finished, None),
-                    Err(e) => set_status(
-                        shared,
-                        run,
-                        RunStatus::Failed,
-                        Some(format!("cannot compute the run's metrics: {e}")),
-                    ),
-                }
-            }
-            ClusterEnd::Failed(why) => set_status(shared, run, RunStatus::Failed, Some(why)),
-            ClusterEnd::Stopped if shutting_down => {
-                shared.hub.run_status(run, "interrupted", None);
-            }
-            ClusterEnd::Stopped => set_status(shared, run, RunStatus::Cancelled, None),
-        }
+        let end = match end {
+            ClusterEnd::Done => RunEnd::Done(started.elapsed().as_secs_f64()),
+            ClusterEnd::Failed(why) => RunEnd::Failed(why),
+            ClusterEnd::Stopped => RunEnd::Stopped,
+        };
+        conclude(shared, run, &cfg, &gateway, end).await;
         return;
     }
     let n = shared
@@ -518,34 +502,51 @@ async fn execute(shared: &Arc<Shared>, run: &str, control: &RunControl) {
     };
     let outcome = run_in_system(specs, &plan, gateway.clone(), progress, &mut sink, control).await;
     shared.hub.episodes_dropped(run);
-    match outcome {
-        Err(e) => set_status(shared, run, RunStatus::Failed, Some(e.to_string())),
-        Ok(o) if o.vlm_failure.is_some() => {
-            // The run's VLM calls kept failing: a failed run, never a result.
-            set_status(shared, run, RunStatus::Failed, o.vlm_failure);
-        }
-        Ok(o) => {
-            let shutting_down = shared
-                .shutting_down
-                .load(std::sync::atomic::Ordering::SeqCst);
-            match o.stopped {
-                StopLevel::Run => {
-                    let wall = started.elapsed().as_secs_f64();
-                    match finish_metrics(shared, run, &cfg, &gateway, wall).await {
-                        Ok(()) => set_status(shared, run, RunStatus::Finished, None),
-                        Err(e) => set_status(
-                            shared,
-                            run,
-                            RunStatus::Failed,
-                            Some(format!("cannot compute the run's metrics: {e}")),
-                        ),
-                    }
-                }
-                // Shutdown: the run stays `running` in the store and resumes on restart.
-                _ if shutting_down => shared.hub.run_status(run, "interrupted", None),
-                _ => set_status(shared, run, RunStatus::Cancelled, None),
-            }
-        }
+    let end = match outcome {
+        Err(e) => RunEnd::Failed(e.to_string()),
+        // The run's VLM calls kept failing: a failed run, never a result.
+        Ok(o) if o.vlm_failure.is_some() => RunEnd::Failed(o.vlm_failure.unwrap_or_default()),
+        Ok(o) if o.stopped == StopLevel::Run => RunEnd::Done(started.elapsed().as_secs_f64()),
+        Ok(_) => RunEnd::Stopped,
+    };
+    conclude(shared, run, &cfg, &gateway, end).await;
+}
+
+/// How a run's execution ended, local or on the cluster.
+enum RunEnd {
+    /// Every episode is recorded, after this wall time (seconds).
+    Done(f64),
+    /// It failed: why.
+    Failed(String),
+    /// Stopped by a cancel or by the daemon's shutdown.
+    Stopped,
+}
+
+/// Records how a run ended: metrics and `finished`, `failed` with the reason, `cancelled`, or
+/// (on shutdown) still `running` in the store, to resume on restart.
+async fn conclude(
+    shared: &Arc<Shared>,
+    run: &str,
+    cfg: &ScopeConfig,
+    gateway: &Gateway,
+    end: RunEnd,
+) {
+    let shutting_down = shared
+        .shutting_down
+        .load(std::sync::atomic::Ordering::SeqCst);
+    match end {
+        RunEnd::Done(wall) => match finish_metrics(shared, run, cfg, gateway, wall).await {
+            Ok(()) => set_status(shared, run, RunStatus::Finished, None),
+            Err(e) => set_status(
+                shared,
+                run,
+                RunStatus::Failed,
+                Some(format!("cannot compute the run's metrics: {e}")),
+            ),
+        },
+        RunEnd::Failed(why) => set_status(shared, run, RunStatus::Failed, Some(why)),
+        RunEnd::Stopped if shutting_down => shared.hub.run_status(run, "interrupted", None),
+        RunEnd::Stopped => set_status(shared, run, RunStatus::Cancelled, None),
     }
 }
 

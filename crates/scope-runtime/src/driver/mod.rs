@@ -124,20 +124,13 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
     let fault = FaultPlan::for_episode(&ctx.cfg.runtime.fault, spec.index);
     ctx.progress
         .event(ProgressEvent::EpisodeStarted { index: spec.index });
-    let mut record = EpisodeRecord {
-        index: spec.index,
-        id: spec.id.clone(),
-        scene: spec.scene.clone(),
-        benchmark: spec.benchmark,
-        status: EpisodeStatus::Finished,
-        subtasks: Vec::new(),
-        steps: 0,
-        wall_s: 0.0,
-        map_bytes: 0,
-        exchanges: Vec::new(),
-        views: Vec::new(),
-        images: Vec::new(),
-    };
+    let mut record = EpisodeRecord::empty(
+        spec.index,
+        &spec.id,
+        &spec.scene,
+        spec.benchmark,
+        EpisodeStatus::Finished,
+    );
     let span = tracing::info_span!("episode", index = spec.index, id = %spec.id);
     let world = match acquire_world(&mut spec).instrument(span.clone()).await {
         Ok(w) => w,
