@@ -305,15 +305,16 @@ impl Incoming {
     }
 
     /// Acks the result (after the store commit, or to drop a duplicate) and removes its object.
+    /// The ack is not awaited: a lost one brings the result again, and it is then a duplicate
+    /// the store already has.
     ///
     /// # Errors
-    /// [`LinkError::JetStream`] when the ack is not confirmed (the result comes again and is
-    /// then a duplicate).
+    /// [`LinkError::JetStream`] when the ack cannot be sent.
     pub async fn done(self) -> Result<(), LinkError> {
         let held_ms = self.in_hand.elapsed().as_secs_f64() * 1e3;
         let t_ack = Instant::now();
         self.msg
-            .double_ack()
+            .ack()
             .await
             .map_err(|e| LinkError::js("ack a result", e))?;
         if let Ok(h) = &self.header {

@@ -247,6 +247,10 @@ pub async fn run_worker(
         "worker stopping: finishing the running episodes"
     );
     while tasks.join_next().await.is_some() {}
+    // Acks are sent without waiting for the server: let them out before leaving.
+    if let Err(e) = link.client.flush().await {
+        tracing::debug!(error = %e, "acks not flushed");
+    }
     beat.abort();
     grant_task.abort();
     Ok(WorkerSummary {
@@ -339,8 +343,9 @@ async fn handle_item(
         Ok((payload_bytes, put)) => {
             let publish_ms = ms(t_publish.elapsed());
             let t_ack = Instant::now();
-            if let Err(e) = msg.double_ack().await {
-                // The result is published: a redelivery makes a duplicate the coordinator drops.
+            // Not awaited: the result is published, and a lost ack only brings the item again,
+            // whose result is then a duplicate the coordinator drops.
+            if let Err(e) = msg.ack().await {
                 tracing::warn!(error = %e, "item not acked after its result was published");
             }
             tracing::debug!(
