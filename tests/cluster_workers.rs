@@ -12,9 +12,9 @@ mod support;
 
 use scope_cluster::local::LocalServer;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::Path;
 use std::time::{Duration, Instant};
+use support::chromium::dump_dom;
 use support::cluster::wait_logged;
 use support::*;
 
@@ -84,69 +84,6 @@ fn publish_beats(url: &str, worker: &str, payloads: Vec<Vec<u8>>) {
         }
         link.client.flush().await.unwrap();
     });
-}
-
-/// The Chromium binary on PATH (`chromium` or `chromium-browser`); fails, never skips.
-fn chromium() -> PathBuf {
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    for name in ["chromium", "chromium-browser"] {
-        for dir in std::env::split_paths(&path) {
-            let p = dir.join(name);
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    panic!("headless Chromium is required (Debian: `apt-get install -y chromium`; `.ci/run` does)");
-}
-
-/// The DOM of `url` after 2 s of (virtual) time for its script, in a fresh profile.
-fn dump_dom(url: &str) -> String {
-    let profile = tempfile::tempdir().unwrap();
-    let out = profile.path().join("stdout");
-    let err = profile.path().join("stderr");
-    let mut p = Proc(
-        Command::new(chromium())
-            .args([
-                "--headless",
-                "--no-sandbox",
-                "--disable-gpu",
-                "--no-first-run",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--dump-dom",
-                "--virtual-time-budget=2000",
-            ])
-            .arg(format!(
-                "--user-data-dir={}",
-                profile.path().join("profile").display()
-            ))
-            .arg(url)
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(&out).unwrap())
-            .stderr(std::fs::File::create(&err).unwrap())
-            .spawn()
-            .unwrap(),
-    );
-    let t = Instant::now();
-    let status = loop {
-        if let Some(s) = p.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            t.elapsed() < Duration::from_secs(40),
-            "chromium did not exit within 40 s: {}",
-            std::fs::read_to_string(&err).unwrap_or_default()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    assert!(
-        status.success(),
-        "chromium {url}: {status:?}: {}",
-        std::fs::read_to_string(&err).unwrap_or_default()
-    );
-    std::fs::read_to_string(&out).unwrap()
 }
 
 #[test]

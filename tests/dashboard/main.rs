@@ -29,6 +29,7 @@ mod support;
 mod episode;
 mod leak;
 
+use support::chromium::{CHROMIUM_FLAGS, chromium, run_chromium, tail};
 use support::{Proc, free_port, sets};
 
 const BIN: &str = env!("CARGO_BIN_EXE_scope");
@@ -130,52 +131,9 @@ impl Daemon {
     }
 }
 
-fn tail(p: &Path) -> String {
-    let b = std::fs::read(p).unwrap_or_default();
-    String::from_utf8_lossy(&b[b.len().saturating_sub(4000)..]).into_owned()
-}
-
 /// One HTTP/1.1 request over a fresh connection; returns the status and the (de-chunked) body.
 fn http(addr: &str, method: &str, path: &str, body: Option<&str>) -> (u16, Vec<u8>) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
-    if let Some(b) = body {
-        req.push_str(&format!(
-            "Content-Type: application/json\r\nContent-Length: {}\r\n",
-            b.len()
-        ));
-    }
-    req.push_str("\r\n");
-    s.write_all(req.as_bytes()).unwrap();
-    if let Some(b) = body {
-        s.write_all(b.as_bytes()).unwrap();
-    }
-    let mut raw = Vec::new();
-    let _ = s.read_to_end(&mut raw);
-    let split = raw
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("an HTTP response");
-    let head = String::from_utf8_lossy(&raw[..split]).to_lowercase();
-    let status: u16 = head.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let mut rest = raw[split + 4..].to_vec();
-    if head.contains("transfer-encoding: chunked") {
-        let mut out = Vec::new();
-        let mut i = 0;
-        while let Some(eol) = rest[i..].windows(2).position(|w| w == b"\r\n") {
-            let size = usize::from_str_radix(String::from_utf8_lossy(&rest[i..i + eol]).trim(), 16)
-                .unwrap_or(0);
-            if size == 0 {
-                break;
-            }
-            let start = i + eol + 2;
-            out.extend_from_slice(&rest[start..start + size]);
-            i = start + size + 2;
-        }
-        rest = out;
-    }
-    (status, rest)
+    support::http(addr, method, path, body, &[])
 }
 
 fn json(addr: &str, method: &str, path: &str, body: Option<&str>) -> (u16, Value) {
@@ -252,72 +210,6 @@ fn pixel_diff(a: &image::RgbaImage, b: &image::RgbaImage) -> usize {
     }
     let total = |i: &image::RgbaImage| (i.width() * i.height()) as usize;
     n + total(a).max(total(b)) - (w * h) as usize
-}
-
-/// The Chromium binary: `chromium`, else `chromium-browser`, on PATH. Fails (does not skip).
-fn chromium() -> PathBuf {
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    for name in ["chromium", "chromium-browser"] {
-        for dir in std::env::split_paths(&path) {
-            let p = dir.join(name);
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    panic!(
-        "headless Chromium is required for the dashboard test but neither `chromium` nor \
-         `chromium-browser` is on PATH; `.ci/run` installs it (Debian: `apt-get install -y chromium`)"
-    );
-}
-
-/// The flags of every headless Chromium the tests start.
-const CHROMIUM_FLAGS: &[&str] = &[
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-];
-
-/// Runs headless Chromium with the fixed flags plus `extra`, in a fresh profile; returns stdout.
-fn run_chromium(bin: &Path, extra: &[String], url: &str) -> Vec<u8> {
-    let profile = tempfile::tempdir().unwrap();
-    let out_file = profile.path().join("stdout");
-    let err_file = profile.path().join("stderr");
-    let mut cmd = Command::new(bin);
-    cmd.args(CHROMIUM_FLAGS)
-        .arg(format!(
-            "--user-data-dir={}",
-            profile.path().join("profile").display()
-        ))
-        .arg("--window-size=1280,1000")
-        .args(extra)
-        .arg(url)
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(&out_file).unwrap())
-        .stderr(std::fs::File::create(&err_file).unwrap());
-    let mut p = Proc(cmd.spawn().unwrap());
-    let t = Instant::now();
-    let status = loop {
-        if let Some(s) = p.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            t.elapsed() < Duration::from_secs(40),
-            "chromium {extra:?} {url} did not exit within 40 s; stderr: {}",
-            tail(&err_file)
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    assert!(
-        status.success(),
-        "chromium {extra:?} {url}: {status:?}; stderr: {}",
-        tail(&err_file)
-    );
-    std::fs::read(&out_file).unwrap()
 }
 
 /// A screenshot of `url` (1280×1000), after the page had 2 s of (virtual) time to load images

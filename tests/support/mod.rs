@@ -13,6 +13,7 @@
 #![allow(clippy::expect_used, clippy::unwrap_used)] // the harness fails loudly on a broken setup
 
 pub mod catcher;
+pub mod chromium;
 pub mod cluster;
 
 use serde_json::Value;

@@ -149,6 +149,14 @@ impl RunControl {
         *self.tx.borrow()
     }
 
+    /// Waits until the run is asked to stop ([`StopLevel::Drain`] or above) and returns the
+    /// level.
+    pub async fn stopped(&self) -> StopLevel {
+        let mut rx = self.subscribe();
+        reached(&mut rx, StopLevel::Drain).await;
+        self.level()
+    }
+
     fn subscribe(&self) -> tokio::sync::watch::Receiver<StopLevel> {
         self.tx.subscribe()
     }

@@ -61,9 +61,14 @@ impl ClusterSide {
         })
     }
 
+    fn waiters(
+        &self,
+    ) -> std::sync::MutexGuard<'_, HashMap<String, mpsc::UnboundedSender<RunEvent>>> {
+        self.waiters.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     fn notify(&self, run: &str, ev: RunEvent) {
-        let w = self.waiters.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(tx) = w.get(run) {
+        if let Some(tx) = self.waiters().get(run) {
             let _ = tx.send(ev);
         }
     }
@@ -82,10 +87,7 @@ pub(crate) async fn execute(
 ) -> ClusterEnd {
     let run = row.run_id.clone();
     let (tx, mut rx) = mpsc::unbounded_channel();
-    side.waiters
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .insert(run.clone(), tx);
+    side.waiters().insert(run.clone(), tx);
     // The run's span: workers' spans of its episodes join its trace (scope_cluster::trace).
     let span = tracing::info_span!("cluster_run", run = %run, episodes = pending.len());
     let end = wait_run(
@@ -101,10 +103,7 @@ pub(crate) async fn execute(
     )
     .instrument(span)
     .await;
-    side.waiters
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .remove(&run);
+    side.waiters().remove(&run);
     end
 }
 
@@ -152,7 +151,6 @@ async fn wait_run(
         Err(e) => return ClusterEnd::Failed(format!("cannot queue the run's episodes: {e}")),
     }
     let mut remaining: BTreeSet<u32> = pending.iter().map(|s| s.index).collect();
-    let mut stop = control.clone();
     let mut tick = tokio::time::interval(Duration::from_secs(2));
     loop {
         if remaining.is_empty() {
@@ -167,7 +165,7 @@ async fn wait_run(
                 }
                 None => return ClusterEnd::Failed("the coordinator's result task ended".into()),
             },
-            level = stopped(&mut stop) => {
+            level = control.stopped() => {
                 if level == StopLevel::Abort {
                     purge(side, run).await;
                 }
@@ -181,16 +179,6 @@ async fn wait_run(
                 }
             }
         }
-    }
-}
-
-async fn stopped(control: &mut RunControl) -> StopLevel {
-    loop {
-        let l = control.level();
-        if l != StopLevel::Run {
-            return l;
-        }
-        tokio::time::sleep(Duration::from_millis(200)).await;
     }
 }
 

@@ -82,17 +82,7 @@ async fn openai_client_against_the_http_surrogate_matches_in_process_answers() {
     }
     // Without the extension the server says what is missing.
     let plain = client(&srv.base_url(), false);
-    let req = set
-        .request(
-            &JudgePrompt {
-                question: "q".into(),
-                reference: "a".into(),
-                extra_answers: vec![],
-                candidate: "a".into(),
-            },
-            Sampling::default(),
-        )
-        .unwrap();
+    let req = judge();
     let e = plain.call(&req).await.unwrap_err();
     assert!(
         matches!(&e, BackendError::BadRequest { status: 400, snippet, .. } if snippet.contains("scope")),
@@ -108,18 +98,7 @@ async fn injected_faults_arrive_as_real_http_errors() {
     c.faults.retry_after_s = 3.0;
     let srv = spawn(&c, "127.0.0.1:0".parse().unwrap(), 1).unwrap();
     let b = client(&srv.base_url(), true);
-    let set = PromptSet::embedded().unwrap();
-    let req = set
-        .request(
-            &JudgePrompt {
-                question: "q".into(),
-                reference: "a".into(),
-                extra_answers: vec![],
-                candidate: "a".into(),
-            },
-            Sampling::default(),
-        )
-        .unwrap();
+    let req = judge();
     let e = b.call(&req).await.unwrap_err();
     assert!(
         matches!(e, BackendError::RateLimited { retry_after: Some(d), .. } if d == std::time::Duration::from_secs(3)),
