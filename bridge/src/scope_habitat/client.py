@@ -251,6 +251,10 @@ class BridgeClient:
         listener = self._ports["listener"]
         deadline = time.monotonic() + (self.request_timeout if timeout is None else timeout)
         while True:
+            # The state is read before looking for the reply: the server answers and then lets go
+            # of the request, so a state read after an empty look could find the request dropped
+            # while its reply already waits in the buffer.
+            connected = pending.is_connected
             response = pending.receive()
             if response is not None:
                 rh = response.user_header().contents
@@ -266,7 +270,7 @@ class BridgeClient:
                 )
                 del response
                 return reply
-            if not pending.is_connected:
+            if not connected:
                 raise BridgeDisconnected(
                     int(Status.INTERNAL), f"the bridge went away during request {request_id}"
                 )

@@ -322,6 +322,11 @@ impl BridgeClient {
             tracing::debug!(prefix = %self.prefix, error = ?e, "wake notification failed");
         }
         loop {
+            // The state is read before looking for the reply: a server answers and then lets
+            // go of the request, so a state read after an empty look could find the request
+            // dropped while its reply already waits in the buffer.
+            let connected = pending.is_connected();
+            let dead = self.server_pid.filter(|&pid| !process_alive(pid));
             let received = pending
                 .receive()
                 .map_err(|e| iox(&self.prefix, format!("receive a {kind} reply"))(&e))?;
@@ -340,18 +345,16 @@ impl BridgeClient {
                 }
                 return Ok(RawReply { header, body });
             }
-            if !pending.is_connected() {
-                return Err(BridgeError::Disconnected {
-                    kind,
-                    detail: format!("the server dropped request {request_id}"),
-                });
-            }
-            if let Some(pid) = self.server_pid
-                && !process_alive(pid)
-            {
+            if let Some(pid) = dead {
                 return Err(BridgeError::Disconnected {
                     kind,
                     detail: format!("bridge process {pid} is no longer running"),
+                });
+            }
+            if !connected {
+                return Err(BridgeError::Disconnected {
+                    kind,
+                    detail: format!("the server dropped request {request_id}"),
                 });
             }
             let elapsed = start.elapsed();
