@@ -14,7 +14,7 @@ use crate::shares::{Allocator, Grants, Patience};
 use crate::wire::{
     LiveFrame, RESULT_HEADER, ResultHeader, WireError, WorkItem, WorkerBeat, decode_payload,
 };
-use async_nats::jetstream::{AckKind, Message, consumer::PullConsumer, object_store::ObjectStore};
+use async_nats::jetstream::{AckKind, Message, object_store::ObjectStore};
 use futures_util::StreamExt as _;
 use scope_core::config::ClusterConfig;
 use scope_runtime::record::EpisodeRecord;
@@ -133,8 +133,17 @@ impl Coordinator {
     /// # Errors
     /// [`LinkError::JetStream`].
     pub async fn results(&self) -> Result<ResultFeed, LinkError> {
+        let consumer = self.link.results_consumer().await?;
+        let messages = consumer
+            .stream()
+            .max_messages_per_batch(RESULTS_IN_FLIGHT)
+            .expires(Duration::from_secs(30))
+            .heartbeat(Duration::from_secs(5))
+            .messages()
+            .await
+            .map_err(|e| LinkError::js("consume results", e))?;
         Ok(ResultFeed {
-            consumer: self.link.results_consumer().await?,
+            messages,
             objects: self.link.objects().await?,
         })
     }
@@ -195,9 +204,15 @@ pub fn beat_of(msg: &async_nats::Message) -> Result<WorkerBeat, WireError> {
     WorkerBeat::from_json(&msg.payload)
 }
 
-/// The coordinator's consumer of results.
+/// Results the server may hand the coordinator ahead of its commits: the next ones are in
+/// hand while one commits (each is acked after its own commit; one held past the consumer's
+/// ack wait comes again and is a duplicate the store refuses).
+const RESULTS_IN_FLIGHT: usize = 8;
+
+/// The coordinator's consumer of results: one continuous pull, so a result reaches the
+/// coordinator without a request of its own.
 pub struct ResultFeed {
-    consumer: PullConsumer,
+    messages: async_nats::jetstream::consumer::pull::Stream,
     objects: ObjectStore,
 }
 
@@ -205,17 +220,15 @@ impl ResultFeed {
     /// The next result, waiting up to `wait`; `None` when none came.
     ///
     /// # Errors
-    /// [`LinkError::JetStream`] when the server cannot be asked (the caller retries).
+    /// [`LinkError::JetStream`] when the pull fails or the feed ended (the consumer is gone):
+    /// the caller makes a new feed ([`Coordinator::results`]).
     pub async fn next(&mut self, wait: Duration) -> Result<Option<Incoming>, LinkError> {
-        let mut batch = self
-            .consumer
-            .batch()
-            .max_messages(1)
-            .expires(wait)
-            .messages()
-            .await
-            .map_err(|e| LinkError::js("fetch a result", e))?;
-        match batch.next().await {
+        let next = match tokio::time::timeout(wait, self.messages.next()).await {
+            Err(_) => return Ok(None),
+            Ok(n) => n,
+        };
+        match next {
+            None => Err(LinkError::js("fetch a result", "the results feed ended")),
             Some(Ok(msg)) => Ok(Some(Incoming {
                 header: header_of(&msg),
                 wait_ms: waited_ms(&msg),
@@ -225,7 +238,6 @@ impl ResultFeed {
                 objects: self.objects.clone(),
             })),
             Some(Err(e)) => Err(LinkError::js("fetch a result", e)),
-            None => Ok(None),
         }
     }
 }
@@ -384,17 +396,19 @@ pub async fn share_limits(coord: Coordinator) {
             m = beats.next() => {
                 let Some(m) = m else { return };
                 let Ok(b) = beat_of(&m) else { continue };
-                let mut joined = false;
+                // A worker that joins, or that applied its latest grant (a share it gave up is
+                // free now), gets the others' grants moving at once.
+                let mut now = false;
                 for e in &b.endpoints {
                     let (a, longest) = allocs.entry(e.key.clone()).or_insert_with(|| {
                         (Allocator::new(e.limits, base, successor), e.longest_call_s)
                     });
                     *longest = longest.max(e.longest_call_s);
                     let before = a.workers();
-                    a.observe(&b.worker, b.parallel, e);
-                    joined |= a.workers() > before;
+                    now |= a.observe(&b.worker, b.parallel, e);
+                    now |= a.workers() > before;
                 }
-                joined
+                now
             }
             _ = tick.tick() => {
                 ticked = true;
@@ -402,7 +416,8 @@ pub async fn share_limits(coord: Coordinator) {
             }
         };
         // A round every heartbeat period, and grants at once (without a round's time passing)
-        // when a worker starts using an endpoint: its calls wait for a grant.
+        // when a worker starts using an endpoint (its calls wait for a grant) or gave up a
+        // share another one waits for.
         if !round_now {
             continue;
         }

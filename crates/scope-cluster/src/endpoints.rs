@@ -29,9 +29,10 @@ struct Endpoint {
 #[derive(Default)]
 pub(crate) struct Endpoints {
     map: Mutex<HashMap<String, Endpoint>>,
-    /// Woken when an endpoint is first used: the worker announces it at once (its calls
-    /// wait for the coordinator's first grant).
-    pub(crate) created: tokio::sync::Notify,
+    /// Woken when the worker should beat at once: an endpoint is first used (its calls wait
+    /// for the coordinator's first grant), or a new grant was applied (a share given up is
+    /// free for the other workers only once the coordinator hears it was applied).
+    pub(crate) report_now: tokio::sync::Notify,
 }
 
 impl std::fmt::Debug for Endpoints {
@@ -69,13 +70,15 @@ impl Endpoints {
             },
         );
         drop(m);
-        self.created.notify_one();
+        self.report_now.notify_one();
         Ok(gw)
     }
 
-    /// Applies the grants of a round (those newer than what each endpoint applies).
+    /// Applies the grants of a round (those newer than what each endpoint applies); a new one
+    /// wakes [`Endpoints::report_now`].
     pub(crate) fn apply(&self, grants: &Grants) {
         let now = Instant::now();
+        let mut applied = false;
         let mut m = self.lock();
         for (key, g) in &grants.grants {
             let Some(e) = m.get_mut(key) else { continue };
@@ -85,8 +88,13 @@ impl Endpoints {
                 e.gw.set_share(g.share);
                 e.epoch = g.epoch;
                 e.share = g.share;
+                applied = true;
                 tracing::debug!(endpoint = %key, epoch = g.epoch, share = ?g.share, "VLM share applied");
             }
+        }
+        drop(m);
+        if applied {
+            self.report_now.notify_one();
         }
     }
 

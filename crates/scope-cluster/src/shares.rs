@@ -204,8 +204,10 @@ impl Allocator {
 
     /// A heartbeat of `worker` (weight: its `--parallel`) for this endpoint: the grant it
     /// applies and its calls in flight. What it reports applying counts as in use (a grant of
-    /// an earlier coordinator included) until it reports this allocator's latest grant.
-    pub fn observe(&mut self, worker: &str, weight: u32, used: &EndpointUse) {
+    /// an earlier coordinator included) until it reports this allocator's latest grant. Returns
+    /// whether this beat reports that grant applied for the first time (what the worker held
+    /// beyond it may now go to others: worth a [`Allocator::regrant`] at once).
+    pub fn observe(&mut self, worker: &str, weight: u32, used: &EndpointUse) -> bool {
         let (round, base) = (self.round, self.base);
         let slot = self.slots.entry(worker.to_owned()).or_insert(Slot {
             weight,
@@ -225,8 +227,12 @@ impl Allocator {
                 slot.settled = p.share;
                 slot.peak = p.share;
                 slot.pending = None;
+                true
             }
-            _ => slot.peak = max_share(slot.peak, used.share),
+            _ => {
+                slot.peak = max_share(slot.peak, used.share);
+                false
+            }
         }
     }
 
@@ -465,7 +471,15 @@ mod tests {
                                 share: sims[w].applied.map(|g| g.share).unwrap_or_default(),
                                 ..use_(0, sims[w].in_flight)
                             };
-                            a.observe(&format!("w{w}"), weights[w], &used);
+                            // A beat that settles a grant is answered at once.
+                            if a.observe(&format!("w{w}"), weights[w], &used) {
+                                for (to, g) in a.regrant(PATIENCE) {
+                                    let k: usize = to[1..].parse().unwrap();
+                                    if sims[k].alive {
+                                        sims[k].inbox = Some(g);
+                                    }
+                                }
+                            }
                         }
                     }
                     6 if x == 1 => {
@@ -474,6 +488,18 @@ mod tests {
                         restarts += 1;
                         a = Allocator::new(l, restarts * 1_000_000, true);
                         since_restart = 0;
+                    }
+                    6 if x == 2 => {
+                        // Grants at once, as the coordinator answers a beat that joined or
+                        // settled a grant: they replace one still on its way (the worker
+                        // applies only newer epochs, so skipping the older one is a case of
+                        // delivering both).
+                        for (to, g) in a.regrant(PATIENCE) {
+                            let k: usize = to[1..].parse().unwrap();
+                            if sims[k].alive {
+                                sims[k].inbox = Some(g);
+                            }
+                        }
                     }
                     _ => {
                         // A round: a grant not delivered by now is lost; leases age.

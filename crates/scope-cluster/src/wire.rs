@@ -8,7 +8,7 @@
 
 use scope_eval::store::config_hash;
 use scope_runtime::record::EpisodeRecord;
-use scope_runtime::spec::Benchmark;
+use scope_runtime::spec::{Benchmark, GeneratedOrigin};
 use scope_vlm::encode::EncodedImage;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -66,6 +66,11 @@ pub enum ItemSource {
     Generated {
         /// Episodes of the run.
         episodes: u32,
+        /// The episode's house and rank: a worker generates that house alone
+        /// ([`scope_runtime::spec::generated_one`]); without it (an older coordinator), the
+        /// run's houses.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        house: Option<GeneratedOrigin>,
     },
     /// A dataset: a relative path below the worker's datasets directory (the coordinator's
     /// `daemon.datasets_dir` on the coordinator's machine, `scope worker --datasets` on the
@@ -554,7 +559,10 @@ mod tests {
             scene: "gen-2".into(),
             benchmark: Benchmark::Goat,
             seed: 0,
-            source: ItemSource::Generated { episodes: 4 },
+            source: ItemSource::Generated {
+                episodes: 4,
+                house: None,
+            },
             config_hash: config_hash(&toml),
             traceparent: None,
             config_toml: toml,

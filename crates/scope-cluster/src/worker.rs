@@ -24,13 +24,13 @@ use futures_util::StreamExt as _;
 use scope_core::config::{ClusterConfig, ScopeConfig};
 use scope_runtime::record::{EpisodeRecord, EpisodeStatus};
 use scope_runtime::scheduler::{RunControl, RunPlan, run_in_system};
-use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated};
+use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated, generated_one};
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
-use tokio::sync::{OnceCell, Semaphore, watch};
+use tokio::sync::{OnceCell, OwnedSemaphorePermit, Semaphore, watch};
 use tracing::Instrument as _;
 
 /// How a worker runs.
@@ -153,7 +153,7 @@ pub async fn run_worker(
             loop {
                 tokio::select! {
                     _ = tick.tick() => {}
-                    () = state.endpoints.created.notified() => {}
+                    () = state.endpoints.report_now.notified() => {}
                 }
                 let b = WorkerBeat {
                     worker: opts.id.clone(),
@@ -228,10 +228,8 @@ pub async fn run_worker(
                 let fetched = Fetched::of(slot_free, &m);
                 let (link, state, opts) = (link.clone(), state.clone(), opts.clone());
                 tasks.spawn_local(async move {
-                    state.running.fetch_add(1, Ordering::Relaxed);
-                    handle(&link, &state, &opts, Arc::new(m), fetched).await;
-                    state.running.fetch_sub(1, Ordering::Relaxed);
-                    drop(permit);
+                    let slot = SlotHeld::take(permit, &state);
+                    handle(&link, &state, &opts, Arc::new(m), fetched, slot).await;
                 });
             }
             Ok(None) => {}
@@ -259,13 +257,38 @@ pub async fn run_worker(
     })
 }
 
+/// A worker slot held by one delivery, counted as running, until its episode ends: the
+/// result's publication then goes on beside the slot's next item.
+struct SlotHeld {
+    _permit: OwnedSemaphorePermit,
+    state: Arc<State>,
+}
+
+impl SlotHeld {
+    fn take(permit: OwnedSemaphorePermit, state: &Arc<State>) -> Self {
+        state.running.fetch_add(1, Ordering::Relaxed);
+        Self {
+            _permit: permit,
+            state: state.clone(),
+        }
+    }
+}
+
+impl Drop for SlotHeld {
+    fn drop(&mut self) {
+        self.state.running.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 /// One delivery of one item, to its published result (or a nak when it cannot be published).
+/// The slot is let go when the episode ends, before the result is published.
 async fn handle(
     link: &Link,
     state: &Arc<State>,
     opts: &WorkerOptions,
     msg: Arc<Message>,
     fetched: Fetched,
+    slot: SlotHeld,
 ) {
     let delivery = msg.info().map_or(1, |i| i.delivered.max(1) as u32);
     let item = match WorkItem::from_json(&msg.payload) {
@@ -283,11 +306,12 @@ async fn handle(
     {
         tracing::debug!(traceparent = %tp, "malformed traceparent ignored");
     }
-    handle_item(link, state, opts, &msg, item, delivery, fetched)
+    handle_item(link, state, opts, &msg, item, delivery, fetched, slot)
         .instrument(span)
         .await;
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn handle_item(
     link: &Link,
     state: &Arc<State>,
@@ -296,6 +320,7 @@ async fn handle_item(
     item: WorkItem,
     delivery: u32,
     fetched: Fetched,
+    slot: SlotHeld,
 ) {
     let max = link.cfg.max_deliveries;
     let t_run = Instant::now();
@@ -338,6 +363,7 @@ async fn handle_item(
         }
     };
     let run_ms = ms(t_run.elapsed());
+    drop(slot);
     let t_publish = Instant::now();
     match publish(link, opts, &item, delivery, &record, vlm_failure).await {
         Ok((payload_bytes, put)) => {
@@ -490,19 +516,38 @@ async fn run_item(
     item: &WorkItem,
 ) -> Result<(EpisodeRecord, Option<String>), String> {
     let bundle = bundle(state, opts, item).await?;
-    let spec = bundle
-        .specs
-        .iter()
-        .find(|s| s.index == item.index)
-        .cloned()
-        .ok_or_else(|| {
-            format!(
-                "worker {}: the run has no episode {} ({} episodes built)",
-                opts.id,
-                item.index,
-                bundle.specs.len()
-            )
-        })?;
+    let spec = match &item.source {
+        // This episode's house alone.
+        ItemSource::Generated {
+            house: Some(origin),
+            ..
+        } => {
+            let (cfg, origin, benchmark, index) =
+                (bundle.cfg.clone(), *origin, item.benchmark, item.index);
+            tokio::task::spawn_blocking(move || generated_one(benchmark, origin, index, &cfg))
+                .await
+                .map_err(|e| format!("episode preparation panicked: {e}"))?
+                .map_err(|e| {
+                    format!(
+                        "worker {}: cannot generate episode {}: {e}",
+                        opts.id, item.index
+                    )
+                })?
+        }
+        _ => bundle
+            .specs
+            .iter()
+            .find(|s| s.index == item.index)
+            .cloned()
+            .ok_or_else(|| {
+                format!(
+                    "worker {}: the run has no episode {} ({} episodes built)",
+                    opts.id,
+                    item.index,
+                    bundle.specs.len()
+                )
+            })?,
+    };
     if spec.id != item.episode_id {
         return Err(format!(
             "worker {}: episode {} is `{}` here, `{}` for the coordinator (different data?)",
@@ -568,10 +613,13 @@ async fn bundle(
         let cfg = Arc::new(cfg);
         let c = cfg.clone();
         let specs = tokio::task::spawn_blocking(move || match &item.source {
-            ItemSource::Generated { episodes } => {
-                generated(item.benchmark, *episodes as usize, item.seed, &c)
-                    .map_err(|e| format!("cannot generate the episodes: {e}"))
-            }
+            // Each item generates its own house (run_item).
+            ItemSource::Generated { house: Some(_), .. } => Ok(Vec::new()),
+            ItemSource::Generated {
+                episodes,
+                house: None,
+            } => generated(item.benchmark, *episodes as usize, item.seed, &c)
+                .map_err(|e| format!("cannot generate the episodes: {e}")),
             ItemSource::Dataset { path } => {
                 let Some(root) = datasets else {
                     return Err(format!(

@@ -21,7 +21,10 @@ fn item(run: &str, index: u32) -> WorkItem {
         scene: format!("gen-{index}"),
         benchmark: Benchmark::Goat,
         seed: 0,
-        source: ItemSource::Generated { episodes: 8 },
+        source: ItemSource::Generated {
+            episodes: 8,
+            house: None,
+        },
         config_hash: scope_eval::store::config_hash(&toml),
         traceparent: None,
         config_toml: toml,

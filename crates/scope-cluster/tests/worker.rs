@@ -21,7 +21,10 @@ fn item(run: &str, index: u32, toml: &str, hash: &str) -> WorkItem {
         scene: format!("gen-{index}"),
         benchmark: Benchmark::Goat,
         seed: 0,
-        source: ItemSource::Generated { episodes: 4 },
+        source: ItemSource::Generated {
+            episodes: 4,
+            house: None,
+        },
         config_toml: toml.into(),
         config_hash: hash.into(),
         traceparent: None,

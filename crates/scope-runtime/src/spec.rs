@@ -16,7 +16,7 @@ use scope_core::{InstanceId, Point3, SceneId};
 use scope_sim::episodes::goat::GoalType;
 use scope_sim::episodes::goat_gen::instance_of_object_id;
 use scope_sim::episodes::load::{normalise_aeqa, normalise_goat};
-use scope_sim::episodes::write::{GeneratedHouse, generate_house};
+use scope_sim::episodes::write::{GeneratedHouse, generate_house_with_world};
 use scope_sim::episodes::{EqaQuestion, GoatEpisode, ImageGoal, Subtask};
 use scope_sim::sim_world::SimWorld;
 use serde::{Deserialize, Serialize};
@@ -35,6 +35,16 @@ pub enum SpecError {
         scene: String,
         /// Why.
         message: String,
+    },
+    /// A generated house has no episode of the rank asked for ([`generated_one`]).
+    #[error("generated house gen-{house_seed} holds {episodes} episodes, none of rank {rank}")]
+    NotInHouse {
+        /// The house's seed.
+        house_seed: u64,
+        /// The rank asked for.
+        rank: u32,
+        /// The house's episodes.
+        episodes: usize,
     },
     /// The generator gave fewer episodes than asked for.
     #[error("asked for {wanted} episodes but the generated houses hold only {got}")]
@@ -187,6 +197,19 @@ pub struct EpisodeSpec {
     pub start: AgentState,
     /// The subtasks, in order.
     pub subtasks: Vec<SubtaskSpec>,
+    /// Where a generated episode comes from (`None` for a dataset's).
+    pub generated: Option<GeneratedOrigin>,
+}
+
+/// Where a generated episode comes from: its house and its rank among that house's episodes.
+/// With these alone a cluster worker rebuilds the episode ([`generated_one`]) without
+/// generating the run's other houses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GeneratedOrigin {
+    /// The house's seed (its scene is `gen-<seed>`).
+    pub house_seed: u64,
+    /// The episode's rank among the house's episodes, from 0.
+    pub rank: u32,
 }
 
 /// GOAT step budget of a house: max(`step_budget_min`, `factor`·√area).
@@ -308,12 +331,9 @@ impl EpisodeSpec {
     }
 }
 
-fn world_of(house: &GeneratedHouse, cfg: &ScopeConfig) -> Result<Arc<dyn WorldSource>, SpecError> {
-    let world = SimWorld::new(house.scene.clone(), cfg).map_err(|e| SpecError::World {
-        scene: house.scene.scene_id.0.clone(),
-        message: e.to_string(),
-    })?;
-    Ok(Arc::new(BuiltWorld::new(Arc::new(world))))
+/// The world a generated house was generated with, as an episode's world source.
+fn world_of(world: SimWorld) -> Arc<dyn WorldSource> {
+    Arc::new(BuiltWorld::new(Arc::new(world)))
 }
 
 /// One episode before it gets its queue index: id, scene, start, subtasks, world.
@@ -325,9 +345,45 @@ type Candidate = (
     Arc<dyn WorldSource>,
 );
 
+/// The candidate episodes of one generated house, in the house's order.
+fn house_candidates(
+    h: &GeneratedHouse,
+    world: Arc<dyn WorldSource>,
+    benchmark: Benchmark,
+    cfg: &ScopeConfig,
+) -> Result<Vec<Candidate>, SpecError> {
+    let scene = h.scene.scene_id.0.clone();
+    Ok(match benchmark {
+        Benchmark::Goat => {
+            let origin = format!("generated house {scene}");
+            let load = normalise_goat(&h.goat, &origin, &cfg.episodes)?;
+            goat_episodes(&load.episodes)
+                .into_iter()
+                .map(|(id, start, subs)| (id, scene.clone(), start, subs, world.clone()))
+                .collect()
+        }
+        Benchmark::Aeqa => {
+            let origin = format!("generated questions of {scene}");
+            normalise_aeqa(&h.aeqa, &origin)?
+                .iter()
+                .map(|q| {
+                    (
+                        q.id.0.clone(),
+                        scene.clone(),
+                        q.start,
+                        vec![question_subtask(q, cfg)],
+                        world.clone(),
+                    )
+                })
+                .collect()
+        }
+    })
+}
+
 /// Generates houses `seed, seed+1, ...` until `n` episodes of `benchmark` exist and returns
 /// the first `n` (GOAT: one episode per house first, so a small run spans several houses;
-/// A-EQA: one question per house first). Houses are generated in parallel.
+/// A-EQA: one question per house first). Houses are generated in parallel. Each episode names
+/// its house and rank ([`EpisodeSpec::generated`]).
 ///
 /// # Errors
 /// [`SpecError`] when a house cannot be generated, or [`SpecError::TooFew`].
@@ -340,47 +396,20 @@ pub fn generated(
     use rayon::prelude::*;
     let houses_needed = n.max(1);
     let seeds: Vec<u64> = (0..houses_needed as u64).map(|i| seed + i).collect();
-    let houses: Vec<GeneratedHouse> = seeds
+    let houses: Vec<(GeneratedHouse, SimWorld)> = seeds
         .par_iter()
-        .map(|&s| generate_house(s, cfg))
+        .map(|&s| generate_house_with_world(s, cfg))
         .collect::<Result<_, _>>()?;
     // Per house: its candidate episodes, then interleave (round robin over houses).
-    let mut per_house: Vec<Vec<Candidate>> = Vec::new();
-    for h in &houses {
-        let world = world_of(h, cfg)?;
-        let scene = h.scene.scene_id.0.clone();
-        let list = match benchmark {
-            Benchmark::Goat => {
-                let origin = format!("generated house {scene}");
-                let load = normalise_goat(&h.goat, &origin, &cfg.episodes)?;
-                goat_episodes(&load.episodes)
-                    .into_iter()
-                    .map(|(id, start, subs)| (id, scene.clone(), start, subs, world.clone()))
-                    .collect()
-            }
-            Benchmark::Aeqa => {
-                let origin = format!("generated questions of {scene}");
-                normalise_aeqa(&h.aeqa, &origin)?
-                    .iter()
-                    .map(|q| {
-                        (
-                            q.id.0.clone(),
-                            scene.clone(),
-                            q.start,
-                            vec![question_subtask(q, cfg)],
-                            world.clone(),
-                        )
-                    })
-                    .collect()
-            }
-        };
-        per_house.push(list);
-    }
+    let per_house: Vec<Vec<Candidate>> = houses
+        .into_iter()
+        .map(|(h, world)| house_candidates(&h, world_of(world), benchmark, cfg))
+        .collect::<Result<_, _>>()?;
     let mut out = Vec::with_capacity(n);
     let mut round = 0;
     while out.len() < n {
         let mut any = false;
-        for list in &per_house {
+        for (list, &house_seed) in per_house.iter().zip(&seeds) {
             if let Some((id, scene, start, subtasks, world)) = list.get(round) {
                 any = true;
                 if out.len() < n {
@@ -392,6 +421,10 @@ pub fn generated(
                         world: world.clone(),
                         start: *start,
                         subtasks: subtasks.clone(),
+                        generated: Some(GeneratedOrigin {
+                            house_seed,
+                            rank: round as u32,
+                        }),
                     });
                 }
             }
@@ -408,6 +441,42 @@ pub fn generated(
         });
     }
     Ok(out)
+}
+
+/// One episode of a generated run, rebuilt from where it comes from: house `origin.house_seed`
+/// alone is generated, and its episode of rank `origin.rank` gets queue position `index`. The
+/// same episode as [`generated`]'s of that origin.
+///
+/// # Errors
+/// [`SpecError`] when the house cannot be generated, [`SpecError::NotInHouse`] when it has no
+/// episode of that rank.
+pub fn generated_one(
+    benchmark: Benchmark,
+    origin: GeneratedOrigin,
+    index: u32,
+    cfg: &ScopeConfig,
+) -> Result<EpisodeSpec, SpecError> {
+    let (house, world) = generate_house_with_world(origin.house_seed, cfg)?;
+    let list = house_candidates(&house, world_of(world), benchmark, cfg)?;
+    let episodes = list.len();
+    let (id, scene, start, subtasks, world) =
+        list.into_iter()
+            .nth(origin.rank as usize)
+            .ok_or(SpecError::NotInHouse {
+                house_seed: origin.house_seed,
+                rank: origin.rank,
+                episodes,
+            })?;
+    Ok(EpisodeSpec {
+        index,
+        id,
+        scene,
+        benchmark,
+        world,
+        start,
+        subtasks,
+        generated: Some(origin),
+    })
 }
 
 /// How a dataset file names the scene of an episode.
@@ -557,6 +626,7 @@ pub fn from_dataset(
                             .map(|(i, s)| goat_subtask(i, s))
                             .collect(),
                         world,
+                        generated: None,
                     });
                 }
             }
@@ -577,6 +647,7 @@ pub fn from_dataset(
                         start: q.start,
                         subtasks: vec![question_subtask(&q, cfg)],
                         world,
+                        generated: None,
                     });
                 }
             }
@@ -615,4 +686,49 @@ impl WorldSource for RemoteWorld {
     }
 
     fn release(&self, _world: Arc<dyn World>, _healthy: bool) {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every episode of a generated run, rebuilt alone from its origin, is that episode.
+    #[test]
+    fn one_generated_episode_rebuilt_from_its_origin_is_the_runs() {
+        let cfg = ScopeConfig::default();
+        for (benchmark, n) in [(Benchmark::Goat, 3), (Benchmark::Aeqa, 2)] {
+            let all = generated(benchmark, n, 4, &cfg).unwrap();
+            assert_eq!(all.len(), n);
+            for spec in &all {
+                let origin = spec
+                    .generated
+                    .expect("a generated episode names its origin");
+                assert_eq!(spec.scene, format!("gen-{}", origin.house_seed));
+                let one = generated_one(benchmark, origin, spec.index, &cfg).unwrap();
+                assert_eq!(one.index, spec.index);
+                assert_eq!(one.id, spec.id);
+                assert_eq!(one.scene, spec.scene);
+                assert_eq!(one.start, spec.start);
+                assert_eq!(
+                    format!("{:?}", one.subtasks),
+                    format!("{:?}", spec.subtasks)
+                );
+                assert_eq!(one.generated, spec.generated);
+            }
+        }
+        let e = generated_one(
+            Benchmark::Goat,
+            GeneratedOrigin {
+                house_seed: 4,
+                rank: 10_000,
+            },
+            0,
+            &cfg,
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("gen-4") && e.to_string().contains("rank 10000"),
+            "{e}"
+        );
+    }
 }

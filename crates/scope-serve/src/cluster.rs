@@ -120,10 +120,11 @@ async fn wait_run(
     traceparent: Option<String>,
 ) -> ClusterEnd {
     let run = &row.run_id;
-    let source = match dataset {
-        Some(path) => ItemSource::Dataset { path },
+    let source = |s: &EpisodeSpec| match &dataset {
+        Some(path) => ItemSource::Dataset { path: path.clone() },
         None => ItemSource::Generated {
             episodes: episodes_planned,
+            house: s.generated,
         },
     };
     let items: Vec<WorkItem> = pending
@@ -135,7 +136,7 @@ async fn wait_run(
             scene: s.scene.clone(),
             benchmark: row.benchmark,
             seed: row.seed,
-            source: source.clone(),
+            source: source(s),
             config_toml: row.config_toml.clone(),
             config_hash: row.config_hash.clone(),
             traceparent: traceparent.clone(),
@@ -192,22 +193,26 @@ async fn purge(side: &ClusterSide, run: &str) {
 /// Commits results until the process ends: the coordinator's one consumer of the results
 /// stream.
 pub(crate) async fn commit_results(side: Arc<ClusterSide>, store: SharedStore, hub: Arc<Hub>) {
-    let mut feed = loop {
-        match side.coord.results().await {
-            Ok(f) => break f,
-            Err(e) => {
-                hub.error(None, format!("cluster: cannot consume results: {e}"));
-                tokio::time::sleep(Duration::from_secs(2)).await;
-            }
-        }
-    };
     loop {
-        match feed.next(Duration::from_secs(5)).await {
-            Ok(Some(inc)) => commit_one(&side, &store, &hub, inc).await,
-            Ok(None) => {}
-            Err(e) => {
-                tracing::warn!(error = %e, "cluster: cannot fetch results; retrying");
-                tokio::time::sleep(Duration::from_secs(1)).await;
+        let mut feed = loop {
+            match side.coord.results().await {
+                Ok(f) => break f,
+                Err(e) => {
+                    hub.error(None, format!("cluster: cannot consume results: {e}"));
+                    tokio::time::sleep(Duration::from_secs(2)).await;
+                }
+            }
+        };
+        loop {
+            match feed.next(Duration::from_secs(5)).await {
+                Ok(Some(inc)) => commit_one(&side, &store, &hub, inc).await,
+                Ok(None) => {}
+                Err(e) => {
+                    // A new feed: results its old pull held come again after the ack wait.
+                    tracing::warn!(error = %e, "cluster: cannot fetch results; consuming anew");
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    break;
+                }
             }
         }
     }

@@ -65,6 +65,18 @@ pub struct GeneratedHouse {
 /// [`EpisodeError::Generate`] naming the scene when the house, its world or its episodes cannot
 /// be built.
 pub fn generate_house(seed: u64, cfg: &ScopeConfig) -> Result<GeneratedHouse, EpisodeError> {
+    generate_house_with_world(seed, cfg).map(|(house, _)| house)
+}
+
+/// As [`generate_house`], and the house's world, built to generate the episodes (the same as
+/// `SimWorld::new(house.scene, cfg)`): a run keeps it rather than building it again.
+///
+/// # Errors
+/// As [`generate_house`].
+pub fn generate_house_with_world(
+    seed: u64,
+    cfg: &ScopeConfig,
+) -> Result<(GeneratedHouse, SimWorld), EpisodeError> {
     let name = scene_id(seed).0;
     let fail = |message: String| EpisodeError::Generate {
         scene: name.clone(),
@@ -75,7 +87,7 @@ pub fn generate_house(seed: u64, cfg: &ScopeConfig) -> Result<GeneratedHouse, Ep
     let goat = generate_goat(&scene, &world, world.nav(), cfg)?;
     let aeqa = generate_aeqa(&scene, world.nav(), &cfg.episodes);
     tracing::debug!(scene = %name, episodes = goat.episodes.len(), questions = aeqa.len(), "house generated");
-    Ok(GeneratedHouse { scene, goat, aeqa })
+    Ok((GeneratedHouse { scene, goat, aeqa }, world))
 }
 
 /// The scene file of a generated scene in a dataset directory: `<root>/scenes/<scene>.json`.
