@@ -57,6 +57,16 @@ fn summary(addr: &str, id: &str) -> Value {
     run_of(addr, id)["run"]["metrics"]["summary"]["overall"].clone()
 }
 
+/// Every image the exchanges and step views of `run` name.
+fn named_images(store: &scope_eval::store::Store, run: &str) -> std::collections::BTreeSet<String> {
+    store
+        .episodes(run)
+        .unwrap()
+        .iter()
+        .flat_map(|e| e.image_refs())
+        .collect()
+}
+
 /// Episodes of `log` (a worker's) that it started for `run`, in order.
 fn started(log: &str, run: &str) -> Vec<u64> {
     log.lines()
@@ -183,6 +193,25 @@ fn three_workers_match_one_process_and_survive_sigkill_of_a_worker_and_of_the_co
     drop(workers);
     let store = scope_eval::store::Store::open(cdir.join("daemon.db")).unwrap();
     assert!(store.integrity_check().unwrap());
+    // The transcript images went ahead of the results (crate scope-cluster's `images`): the
+    // store has every image the runs name, and the first run names the one process's images.
+    let one = scope_eval::store::Store::open(ldir.join("daemon.db")).unwrap();
+    let (ours, theirs) = (named_images(&store, &id), named_images(&one, &lid));
+    assert!(!ours.is_empty(), "the run's transcripts name no image");
+    assert_eq!(
+        ours, theirs,
+        "the cluster's images differ from one process's"
+    );
+    for run in [&id, &id2, &id3] {
+        let missing: Vec<String> = named_images(&store, run)
+            .into_iter()
+            .filter(|h| store.image(run, h).unwrap().is_none())
+            .collect();
+        assert!(
+            missing.is_empty(),
+            "{run}: images named but not stored: {missing:?}"
+        );
+    }
     for run in [&id, &id2, &id3] {
         let eps = store.episodes(run).unwrap();
         let mut ix: Vec<u32> = eps.iter().map(|e| e.index).collect();

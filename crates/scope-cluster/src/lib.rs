@@ -12,6 +12,7 @@
 
 pub mod coordinator;
 mod endpoints;
+pub mod images;
 pub mod link;
 pub mod local;
 pub mod remote_live;

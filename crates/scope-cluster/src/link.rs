@@ -7,7 +7,9 @@
 //! | work consumer | `P_workers` (durable, pull) | shared by every worker; explicit acks, `ack_wait` = `cluster.ack_wait_s`, `max_deliver` = `cluster.max_deliveries + 1` (the last delivery only records the failure) |
 //! | results stream | `P_RESULTS`, subjects `P.results.<run>` | one header per finished delivery; work-queue retention |
 //! | results consumer | `P_coordinator` (durable, pull) | the coordinator's; acked after the store commit |
-//! | object store | `P_RESULTS_OBJ` | each result's record and images; entries expire after `cluster.result_ttl_s` |
+//! | object store | `P_RESULTS_OBJ` | a result too large for a message: its record and images; entries expire after `cluster.result_ttl_s` |
+//! | images stream | `P_IMAGES`, subjects `P.images.<run>.<sha256>` | transcript images sent while their episode runs ([`crate::images`]); one message per subject, expiring after `cluster.result_ttl_s` |
+//! | images consumer | `P_image_writer` (durable, pull) | the coordinator's; acked after the images are in the store |
 //! | heartbeats | `P.workers.<id>` (core NATS) | a worker's [`crate::wire::WorkerBeat`] |
 //! | live maps | `P.live.<run>.<index>` (core NATS) | a running episode's map as a [`crate::wire::LiveFrame`], at most every `cluster.live_map_interval_s` ([`crate::remote_live`]); none is kept |
 //!
@@ -95,6 +97,27 @@ impl Names {
     /// The subject of a run's results.
     pub fn result_subject(&self, run: &str) -> String {
         format!("{}.results.{}", self.prefix, run_token(run))
+    }
+
+    /// The stream of transcript images sent ahead of their episodes' results.
+    pub fn images_stream(&self) -> String {
+        format!("{}_IMAGES", self.prefix)
+    }
+
+    /// The coordinator's consumer of images sent ahead.
+    pub fn images_consumer(&self) -> String {
+        format!("{}_image_writer", self.prefix)
+    }
+
+    /// The subject of one image of a run (its SHA-256 in hex): the stream keeps one message
+    /// per subject, so an image sent twice is kept once.
+    pub fn image_subject(&self, run: &str, hash: &str) -> String {
+        format!(
+            "{}.images.{}.{}",
+            self.prefix,
+            run_token(run),
+            run_token(hash)
+        )
     }
 
     /// The object-store bucket of results in transit.
@@ -267,6 +290,29 @@ impl Link {
             )
             .await
             .map_err(|e| LinkError::js(format!("consumer {}", n.results_consumer()), e))?;
+        let images = self
+            .js
+            .get_or_create_stream(stream::Config {
+                name: n.images_stream(),
+                subjects: vec![format!("{}.images.>", self.cfg.prefix)],
+                max_messages_per_subject: 1,
+                max_age: Duration::from_secs_f64(self.cfg.result_ttl_s),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| LinkError::js(format!("stream {}", n.images_stream()), e))?;
+        images
+            .get_or_create_consumer(
+                &n.images_consumer(),
+                consumer::pull::Config {
+                    durable_name: Some(n.images_consumer()),
+                    ack_policy: consumer::AckPolicy::Explicit,
+                    ack_wait: Duration::from_secs(60),
+                    ..Default::default()
+                },
+            )
+            .await
+            .map_err(|e| LinkError::js(format!("consumer {}", n.images_consumer()), e))?;
         self.objects().await?;
         Ok(())
     }
@@ -310,6 +356,18 @@ impl Link {
             .map_err(|e| LinkError::js(format!("consumer {}", n.work_consumer()), e))
     }
 
+    /// The coordinator's consumer of images sent ahead.
+    ///
+    /// # Errors
+    /// [`LinkError::JetStream`].
+    pub async fn images_consumer(&self) -> Result<consumer::PullConsumer, LinkError> {
+        let n = &self.names;
+        self.js
+            .get_consumer_from_stream(&n.images_consumer(), &n.images_stream())
+            .await
+            .map_err(|e| LinkError::js(format!("consumer {}", n.images_consumer()), e))
+    }
+
     /// The coordinator's consumer of results.
     ///
     /// # Errors
@@ -340,5 +398,6 @@ mod tests {
         assert_eq!(n.live("r1", 3), "SCOPE.live.r1.3");
         assert_eq!(n.live("a.b", 0), format!("SCOPE.live.{a}.0"));
         assert_eq!(n.live_all(), "SCOPE.live.>");
+        assert_eq!(n.image_subject("r1", "ab12"), "SCOPE.images.r1.ab12");
     }
 }

@@ -293,15 +293,11 @@ pub fn decode_payload(bytes: &[u8]) -> Result<EpisodeRecord, WireError> {
             at,
             message: "an image's MIME type is not UTF-8".into(),
         })?;
-        let mime: &'static str = match mime {
-            "image/jpeg" => "image/jpeg",
-            "image/png" => "image/png",
-            other => {
-                return Err(WireError::Payload {
-                    at,
-                    message: format!("unknown image type `{other}`"),
-                });
-            }
+        let Some(mime) = known_mime(mime) else {
+            return Err(WireError::Payload {
+                at,
+                message: format!("unknown image type `{mime}`"),
+            });
         };
         let len = r.u32()? as usize;
         let data = r.take(len)?.to_vec();
@@ -315,6 +311,16 @@ pub fn decode_payload(bytes: &[u8]) -> Result<EpisodeRecord, WireError> {
     }
     record.images = images;
     Ok(record)
+}
+
+/// The MIME types of transcript images, as the `'static` names [`EncodedImage`] keeps
+/// (`None` for any other).
+pub fn known_mime(mime: &str) -> Option<&'static str> {
+    match mime {
+        "image/jpeg" => Some("image/jpeg"),
+        "image/png" => Some("image/png"),
+        _ => None,
+    }
 }
 
 struct Reader<'a> {

@@ -2,9 +2,10 @@
 //! (it asks for one item only when a slot is free, so idle workers get the next item, not a
 //! worker whose slots are full), runs each episode in its own actor runtime
 //! ([`scope_runtime::scheduler::run_in_system`]: its own iceoryx2 node and arbiters), renews the
-//! item's lease while the episode runs, and publishes the record: the record and its images to
-//! the object store, then the header to the results stream (awaiting JetStream's ack), then acks
-//! the item. A worker that dies at any point leaves the item to be redelivered; the coordinator
+//! item's lease while the episode runs, sends its transcript images ahead as the episode names
+//! them ([`crate::images`]), and when it ends publishes the record (in the result message, or
+//! through the object store when too large) to the results stream (awaiting JetStream's ack),
+//! then acks the item. The item's slot takes the next item as soon as the episode ends. A worker that dies at any point leaves the item to be redelivered; the coordinator
 //! drops the duplicate a redelivery can make.
 //!
 //! An item whose configuration does not hash to its hash is refused (recorded failed, naming
@@ -13,15 +14,19 @@
 //!
 //! Each delivery ends with a debug event `queue timing` (what `scope bench cluster` reads):
 //! `fetch_ms` from the loop taking a free slot, or from the item's publication if later, to the
-//! item in hand; `run_ms` the episode with its set-up; `put_ms` the object-store put;
-//! `publish_ms` the put and the header until the results stream acked it; `ack_ms` the item's
-//! ack; `queued_unix_ms` when the server took the item; `payload_bytes` the object's size.
+//! item in hand; `run_ms` the episode with its set-up; `put_ms` the wait, after the episode,
+//! for its images sent ahead ([`crate::images`]) and the object-store put of a result too large
+//! for a message; `publish_ms` that and the header until the results stream acked it;
+//! `ack_ms` the item's ack; `queued_unix_ms` when the server took the item; `payload_bytes`
+//! the result's size; `ahead_images` and `ahead_bytes` the images sent ahead and their size.
 
+use crate::images::ImagesAhead;
 use crate::link::{Link, LinkError};
 use crate::wire::{ItemSource, ResultHeader, WorkItem, WorkerBeat, encode_payload};
 use async_nats::jetstream::{AckKind, Message};
 use futures_util::StreamExt as _;
 use scope_core::config::{ClusterConfig, ScopeConfig};
+use scope_runtime::driver::BothProgress;
 use scope_runtime::record::{EpisodeRecord, EpisodeStatus};
 use scope_runtime::scheduler::{RunControl, RunPlan, run_in_system};
 use scope_runtime::spec::{EmbeddedScenes, EpisodeSpec, from_dataset, generated, generated_one};
@@ -324,12 +329,13 @@ async fn handle_item(
 ) {
     let max = link.cfg.max_deliveries;
     let t_run = Instant::now();
-    let (record, vlm_failure, refused) = if let Err(e) = item.verify() {
+    let (record, vlm_failure, refused, ahead) = if let Err(e) = item.verify() {
         tracing::warn!(error = %e, "work item refused");
         (
             failed(&item, format!("refused by worker {}: {e}", opts.id)),
             None,
             true,
+            None,
         )
     } else if delivery > max {
         let why = format!(
@@ -337,7 +343,7 @@ async fn handle_item(
              lease (cluster.ack_wait_s = {} s) before publishing a result",
             link.cfg.ack_wait_s
         );
-        (failed(&item, why), None, true)
+        (failed(&item, why), None, true, None)
     } else {
         // Renew the lease while the episode runs.
         let every = Duration::from_secs_f64((link.cfg.ack_wait_s / 3.0).max(0.2));
@@ -355,18 +361,32 @@ async fn handle_item(
             })
         };
         tracing::info!(worker = %opts.id, "episode started");
-        let r = run_item(link, state, opts, &item).await;
+        let ahead = ImagesAhead::new(link, &item.run_id);
+        let r = run_item(link, state, opts, &item, ahead.clone()).await;
         renew.abort();
         match r {
-            Ok((rec, vlm)) => (rec, vlm, false),
-            Err(why) => (failed(&item, why), None, false),
+            Ok((rec, vlm)) => (rec, vlm, false, ahead),
+            Err(why) => (failed(&item, why), None, false, ahead),
         }
     };
     let run_ms = ms(t_run.elapsed());
     drop(slot);
     let t_publish = Instant::now();
+    // The images the stream stored while the episode ran stay out of the result.
+    let mut record = record;
+    let (mut ahead_images, mut ahead_bytes) = (0usize, 0usize);
+    if let Some(a) = &ahead {
+        let sent = a.settle().await;
+        for i in record.images.iter().filter(|i| sent.contains(&i.hash())) {
+            ahead_images += 1;
+            ahead_bytes += i.len();
+        }
+        record.images.retain(|i| !sent.contains(&i.hash()));
+    }
+    let settle = t_publish.elapsed();
     match publish(link, opts, &item, delivery, &record, vlm_failure).await {
         Ok((payload_bytes, put)) => {
+            let put = put + settle;
             let publish_ms = ms(t_publish.elapsed());
             let t_ack = Instant::now();
             // Not awaited: the result is published, and a lost ack only brings the item again,
@@ -386,6 +406,8 @@ async fn handle_item(
                 publish_ms,
                 ack_ms = ms(t_ack.elapsed()),
                 payload_bytes,
+                ahead_images,
+                ahead_bytes,
                 "queue timing"
             );
             if refused {
@@ -514,6 +536,7 @@ async fn run_item(
     state: &Arc<State>,
     opts: &WorkerOptions,
     item: &WorkItem,
+    ahead: Option<Arc<ImagesAhead>>,
 ) -> Result<(EpisodeRecord, Option<String>), String> {
     let bundle = bundle(state, opts, item).await?;
     let spec = match &item.source {
@@ -568,12 +591,19 @@ async fn run_item(
         gateway,
         // The live maps go to the coordinator's dashboard (at most every
         // cluster.live_map_interval_s).
-        crate::remote_live::RemoteLive::sink(
-            link,
-            &item.run_id,
-            &opts.id,
-            bundle.cfg.daemon.map_px_per_cell,
-        ),
+        {
+            let live = crate::remote_live::RemoteLive::sink(
+                link,
+                &item.run_id,
+                &opts.id,
+                bundle.cfg.daemon.map_px_per_cell,
+            );
+            // Its transcript images go ahead of the result as the episode names them.
+            match ahead {
+                Some(a) => Arc::new(BothProgress(live, a)),
+                None => live,
+            }
+        },
         &mut |_| Ok(()),
         &control,
     )

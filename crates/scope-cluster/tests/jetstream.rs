@@ -1,5 +1,6 @@
 //! The cluster's JetStream calls against a real nats-server (Debian's 2.9.10 in CI): queueing
-//! with de-duplication, leases and redelivery, results through the object store, purging.
+//! with de-duplication, leases and redelivery, results through the object store, purging,
+//! transcript images sent ahead of their results.
 
 use futures_util::StreamExt as _;
 use scope_cluster::coordinator::Coordinator;
@@ -189,4 +190,70 @@ async fn a_token_server_refuses_clients_without_it_and_the_error_does_not_show_i
         .unwrap_err()
         .to_string();
     assert!(!e.contains("wrong-token") && !e.contains(secret), "{e}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn images_sent_ahead_are_stored_once_fed_to_the_coordinator_and_found_by_hash() {
+    use scope_cluster::images::{ImageFeed, ImagesAhead, fetch_image};
+    use scope_runtime::driver::{Progress as _, ProgressEvent};
+    let dir = tempfile::tempdir().unwrap();
+    let server = LocalServer::start(dir.path(), None).unwrap();
+    let coord = Coordinator::connect(&server.url(), &cfg("T3"))
+        .await
+        .unwrap();
+    let link = coord.link();
+    let run = "run.with.dots";
+    let a = Arc::new(EncodedImage::from_file("image/jpeg", vec![7; 5000]));
+    let b = Arc::new(EncodedImage::from_file("image/png", vec![8; 300]));
+    let ahead = ImagesAhead::new(link, run).expect("inside a runtime");
+    for img in [&a, &b, &a] {
+        ahead.event(ProgressEvent::Image {
+            index: 0,
+            image: img.clone(),
+        });
+    }
+    let stored = ahead.settle().await;
+    assert_eq!(stored.len(), 2, "each image once: {stored:?}");
+    assert!(stored.contains(&a.hash()) && stored.contains(&b.hash()));
+    // Found by hash (what a result's commit does for an image not yet written).
+    let got = fetch_image(link, run, &a.hash()).await.unwrap().unwrap();
+    assert_eq!(*got, *a);
+    assert_eq!(got.data, a.data);
+    assert!(
+        fetch_image(link, run, &"0".repeat(64))
+            .await
+            .unwrap()
+            .is_none()
+    );
+    assert!(
+        fetch_image(link, "another-run", &a.hash())
+            .await
+            .unwrap()
+            .is_none()
+    );
+    // The coordinator's feed hands both over with their run; acked, they do not come again.
+    let mut feed = ImageFeed::new(link).await.unwrap();
+    let mut seen = Vec::new();
+    while seen.len() < 2 {
+        let batch = feed.next_batch(Duration::from_secs(5), 16).await.unwrap();
+        assert!(
+            !batch.is_empty(),
+            "the feed brought {} of 2 images",
+            seen.len()
+        );
+        for i in batch {
+            assert_eq!(i.run, run);
+            seen.push(i.image.as_ref().unwrap().hash());
+            i.done().await;
+        }
+    }
+    seen.sort();
+    let mut want = vec![a.hash(), b.hash()];
+    want.sort();
+    assert_eq!(seen, want);
+    let again = feed
+        .next_batch(Duration::from_millis(500), 16)
+        .await
+        .unwrap();
+    assert!(again.is_empty(), "acked images came again");
 }

@@ -269,6 +269,16 @@ pub struct EpisodeRecord {
 }
 
 impl EpisodeRecord {
+    /// The hashes of every image the exchanges and step views name (each once).
+    pub fn image_refs(&self) -> std::collections::BTreeSet<String> {
+        let exchanged = self.exchanges.iter().flat_map(|x| x.image_hashes.iter());
+        let viewed = self
+            .views
+            .iter()
+            .flat_map(|v| v.view.iter().chain(v.map.iter()));
+        exchanged.chain(viewed).cloned().collect()
+    }
+
     /// The record of an episode that ran no step: `status` (a failure's reason, or finished
     /// for a start), no subtasks, views or exchanges.
     pub fn empty(

@@ -14,11 +14,13 @@
 use crate::engine::{SharedStore, lock_store};
 use crate::hub::Hub;
 use scope_cluster::coordinator::{Coordinator, Incoming};
+use scope_cluster::images::{AheadImage, ImageFeed, fetch_image};
 use scope_cluster::{ItemSource, WorkItem};
 use scope_eval::store::{RunRow, RunStatus, StoreError};
+use scope_runtime::record::EpisodeRecord;
 use scope_runtime::scheduler::{RunControl, StopLevel};
 use scope_runtime::spec::EpisodeSpec;
-use std::collections::{BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -193,6 +195,7 @@ async fn purge(side: &ClusterSide, run: &str) {
 /// Commits results until the process ends: the coordinator's one consumer of the results
 /// stream.
 pub(crate) async fn commit_results(side: Arc<ClusterSide>, store: SharedStore, hub: Arc<Hub>) {
+    actix::spawn(write_images(side.clone(), store.clone(), hub.clone()));
     loop {
         let mut feed = loop {
             match side.coord.results().await {
@@ -213,6 +216,106 @@ pub(crate) async fn commit_results(side: Arc<ClusterSide>, store: SharedStore, h
                     tokio::time::sleep(Duration::from_secs(1)).await;
                     break;
                 }
+            }
+        }
+    }
+}
+
+/// Writes the transcript images workers send ahead of their results to the store as they
+/// come, a batch per transaction, until the process ends ([`scope_cluster::images`]).
+async fn write_images(side: Arc<ClusterSide>, store: SharedStore, hub: Arc<Hub>) {
+    loop {
+        let mut feed = loop {
+            match ImageFeed::new(side.coord.link()).await {
+                Ok(f) => break f,
+                Err(e) => {
+                    hub.error(None, format!("cluster: cannot consume images: {e}"));
+                    tokio::time::sleep(Duration::from_secs(2)).await;
+                }
+            }
+        };
+        loop {
+            let batch = match feed.next_batch(Duration::from_secs(5), 256).await {
+                Ok(b) => b,
+                Err(e) => {
+                    tracing::warn!(error = %e, "cluster: cannot fetch images; consuming anew");
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    break;
+                }
+            };
+            let mut per_run: BTreeMap<String, Vec<AheadImage>> = BTreeMap::new();
+            for img in batch {
+                if let Err(e) = &img.image {
+                    tracing::warn!(error = %e, "cluster: an unreadable image was dropped");
+                    img.done().await;
+                    continue;
+                }
+                per_run.entry(img.run.clone()).or_default().push(img);
+            }
+            for (run, imgs) in per_run {
+                let files: Vec<_> = imgs
+                    .iter()
+                    .filter_map(|i| i.image.as_ref().ok().cloned())
+                    .collect();
+                let written = lock_store(&store).put_images(&run, &files);
+                match written {
+                    Ok(new) => {
+                        metrics::counter!("scope_cluster_images_total").increment(new as u64);
+                        for i in imgs {
+                            i.done().await;
+                        }
+                    }
+                    // A run the store does not have: nothing will ever name them.
+                    Err(StoreError::UnknownRun { .. }) => {
+                        for i in imgs {
+                            i.done().await;
+                        }
+                    }
+                    Err(e) => {
+                        tracing::warn!(run, error = %e, "cluster: cannot store images; asking again");
+                        for i in imgs {
+                            i.later(Duration::from_secs(5)).await;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adds to `rec` the images it names that neither it nor the store has: images its worker
+/// sent ahead that [`write_images`] has not written yet, read from the images stream. One
+/// the stream does not have either is left out (its transcript shows the placeholder).
+async fn complete_images(
+    side: &ClusterSide,
+    store: &SharedStore,
+    run: &str,
+    rec: &mut EpisodeRecord,
+) {
+    let carried: BTreeSet<String> = rec.images.iter().map(|i| i.hash()).collect();
+    let refs = rec.image_refs();
+    let wanted = refs
+        .iter()
+        .filter(|h| !carried.contains(*h))
+        .map(String::as_str);
+    let missing = match lock_store(store).missing_images(run, wanted) {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::warn!(run, error = %e, "cluster: cannot look up a result's images");
+            return;
+        }
+    };
+    for hash in missing {
+        match fetch_image(side.coord.link(), run, &hash).await {
+            Ok(Some(img)) => rec.images.push(img),
+            Ok(None) => tracing::warn!(
+                run,
+                episode = rec.index,
+                image = %hash,
+                "cluster: an image the result names is neither in it, nor stored, nor in the images stream"
+            ),
+            Err(e) => {
+                tracing::warn!(run, episode = rec.index, image = %hash, error = %e, "cluster: cannot read an image sent ahead")
             }
         }
     }
@@ -271,6 +374,8 @@ async fn commit_one(side: &ClusterSide, store: &SharedStore, hub: &Hub, inc: Inc
                     return;
                 }
             };
+            let mut rec = rec;
+            complete_images(side, store, &h.run_id, &mut rec).await;
             let written = lock_store(store).record_episode(&h.run_id, &rec, &rec.exchanges);
             match written {
                 Ok(()) => {

@@ -473,8 +473,24 @@ fn report(a: &ClusterArgs, split: &[u32], m: &Measured<'_>) -> bool {
             payload.mean, payload.max
         );
     }
+    let ahead_n = Spread::of(
+        &pairs
+            .iter()
+            .map(|(w, _)| w.ahead_images as f64)
+            .collect::<Vec<_>>(),
+    );
+    let ahead_mb = Spread::of(
+        &pairs
+            .iter()
+            .map(|(w, _)| w.ahead_bytes as f64 / 1e6)
+            .collect::<Vec<_>>(),
+    );
     println!(
-        "    the overhead of an episode = the worker's fetch (from taking a free slot, or the item's publication if later, to the item in hand), object-store put, header until the results stream's ack and item ack, + the coordinator's wait (header at the server to in hand), object get, checks and store commit, and result ack"
+        "    transcript images sent ahead while the episodes ran (the coordinator stores them as they come, off the result's path): {:.1} images, {:.2} MB per episode (mean); what was left for the result: {:.2} MB",
+        ahead_n.mean, ahead_mb.mean, payload.mean
+    );
+    println!(
+        "    the overhead of an episode = the worker's fetch (from taking a free slot, or the item's publication if later, to the item in hand), wait for its images sent ahead and object-store put, header until the results stream's ack and item ack, + the coordinator's wait (header at the server to in hand), object get (and any image sent ahead not stored yet), checks and store commit, and result ack"
     );
     same_cfg && diff.is_none()
 }

@@ -24,7 +24,8 @@ pub struct WorkerTiming {
     pub fetch_ms: f64,
     /// The episode with its set-up on the worker.
     pub run_ms: f64,
-    /// The object-store put of the record and its images (with the bucket's look-up and the
+    /// The wait after the episode for its images sent ahead, and the object-store put of a
+    /// result too large for a message (with the bucket's look-up and the
     /// payload's encoding).
     pub put_ms: f64,
     /// The put and the header until the results stream acked it.
@@ -33,6 +34,10 @@ pub struct WorkerTiming {
     pub ack_ms: f64,
     /// The object's size.
     pub payload_bytes: u64,
+    /// Transcript images sent ahead while the episode ran (0 from a worker before them).
+    pub ahead_images: u64,
+    /// Their bytes.
+    pub ahead_bytes: u64,
     /// When the event was logged (Unix time, ms; the line's timestamp), just after the ack.
     pub logged_unix_ms: Option<f64>,
 }
@@ -76,7 +81,7 @@ pub struct CommitTiming {
 pub struct QueueParts {
     /// Worker: free slot → item in hand.
     pub fetch: f64,
-    /// Worker: object-store put.
+    /// Worker: the wait for the images sent ahead, and the object-store put.
     pub put: f64,
     /// Worker: header publish until the stream's ack.
     pub header: f64,
@@ -111,7 +116,7 @@ impl QueueParts {
     pub fn named(&self) -> [(&'static str, f64); 8] {
         [
             ("fetch", self.fetch),
-            ("object put", self.put),
+            ("images ahead + object put", self.put),
             ("header", self.header),
             ("item ack", self.item_ack),
             ("wait", self.wait),
@@ -266,6 +271,8 @@ pub fn worker_timing(line: &str, run: &str) -> Option<WorkerTiming> {
         publish_ms: num(&f, "publish_ms")?,
         ack_ms: num(&f, "ack_ms")?,
         payload_bytes: num(&f, "payload_bytes")?,
+        ahead_images: num(&f, "ahead_images").unwrap_or(0),
+        ahead_bytes: num(&f, "ahead_bytes").unwrap_or(0),
         logged_unix_ms: line_time_unix_ms(line),
     })
 }
@@ -394,7 +401,7 @@ pub fn fit_line(points: &[(f64, f64)]) -> Option<(f64, f64)> {
 mod tests {
     use super::*;
 
-    const WORKER_LINE: &str = "2026-12-25T10:00:00.123456Z DEBUG work_item{run=r-1 episode=3 delivery=1}: scope_cluster::worker: queue timing worker=bench-w2 run=r-1 episode=3 delivery=1 queued_unix_ms=1798192800123.456 fetch_ms=0.75 run_ms=5012.5 put_ms=2.25 publish_ms=2.75 ack_ms=0.25 payload_bytes=412345";
+    const WORKER_LINE: &str = "2026-12-25T10:00:00.123456Z DEBUG work_item{run=r-1 episode=3 delivery=1}: scope_cluster::worker: queue timing worker=bench-w2 run=r-1 episode=3 delivery=1 queued_unix_ms=1798192800123.456 fetch_ms=0.75 run_ms=5012.5 put_ms=2.25 publish_ms=2.75 ack_ms=0.25 payload_bytes=412345 ahead_images=12 ahead_bytes=345678";
     const COORD_LINE: &str = "2026-12-25T10:00:05.2Z DEBUG scope_cluster::coordinator: result timing run=r-1 episode=3 worker=bench-w2 delivery=1 wait_ms=0.5 get_ms=1.5 commit_ms=3 ack_ms=0.25";
 
     #[test]
@@ -407,6 +414,7 @@ mod tests {
         assert_eq!(w.queued_unix_ms, 1_798_192_800_123.456);
         assert_eq!((w.fetch_ms, w.put_ms, w.publish_ms), (0.75, 2.25, 2.75));
         assert_eq!(w.payload_bytes, 412_345);
+        assert_eq!((w.ahead_images, w.ahead_bytes), (12, 345_678));
         // Another run's events, other events and other messages are not taken.
         assert!(worker_timing(WORKER_LINE, "r-2").is_none());
         assert!(worker_timing(COORD_LINE, "r-1").is_none());

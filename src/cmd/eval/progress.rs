@@ -37,7 +37,8 @@ impl Progress for Bars {
             ProgressEvent::EpisodeStarted { .. }
             | ProgressEvent::Step { .. }
             | ProgressEvent::Map(_)
-            | ProgressEvent::Sight(_) => {}
+            | ProgressEvent::Sight(_)
+            | ProgressEvent::Image { .. } => {}
             ProgressEvent::CallStarted(_) => {
                 self.in_flight.fetch_add(1, Ordering::Relaxed);
                 self.vlm_message();

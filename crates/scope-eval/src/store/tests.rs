@@ -580,3 +580,40 @@ fn time_to_record_a_ten_subtask_episode() {
     );
     assert_eq!(store.finished_episodes("r").unwrap().len(), 5);
 }
+
+#[test]
+fn images_stored_ahead_are_kept_once_and_missing_ones_are_named() {
+    use scope_vlm::encode::EncodedImage;
+    use std::sync::Arc;
+    let (_dir, path) = tmp();
+    let mut store = Store::open(&path).unwrap();
+    store.create_run(&run_row("r1")).unwrap();
+    let a = Arc::new(EncodedImage::from_file("image/png", vec![1, 2, 3]));
+    let b = Arc::new(EncodedImage::from_file("image/jpeg", vec![4, 5]));
+    assert_eq!(store.put_images("r1", &[a.clone(), b.clone()]).unwrap(), 2);
+    assert_eq!(
+        store.put_images("r1", std::slice::from_ref(&a)).unwrap(),
+        0,
+        "kept once"
+    );
+    let got = store.image("r1", &a.hash()).unwrap().unwrap();
+    assert_eq!((got.mime.as_str(), got.data), ("image/png", vec![1, 2, 3]));
+    let c = EncodedImage::from_file("image/png", vec![9]).hash();
+    let (ha, hc) = (a.hash(), c.clone());
+    assert_eq!(
+        store
+            .missing_images("r1", [ha.as_str(), hc.as_str(), hc.as_str()])
+            .unwrap(),
+        vec![c]
+    );
+    // Another run has none of them; an unknown run takes nothing.
+    assert_eq!(
+        store.missing_images("r2", [ha.as_str()]).unwrap(),
+        vec![ha.clone()]
+    );
+    assert!(matches!(
+        store.put_images("r2", &[a]),
+        Err(StoreError::UnknownRun { .. })
+    ));
+    assert!(store.integrity_check().unwrap());
+}

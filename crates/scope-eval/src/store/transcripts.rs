@@ -75,6 +75,86 @@ pub(super) fn write_views(
 }
 
 impl Store {
+    /// Stores images of run `run_id` ahead of the episodes that name them (a cluster worker
+    /// sends them while its episode runs), in one transaction; an image the run has already is
+    /// kept as it is. Returns how many were new.
+    ///
+    /// # Errors
+    /// [`StoreError::UnknownRun`] (nothing is written), [`StoreError::Sqlite`].
+    pub fn put_images(
+        &mut self,
+        run_id: &str,
+        images: &[std::sync::Arc<scope_vlm::encode::EncodedImage>],
+    ) -> Result<usize, StoreError> {
+        let path = self.path.clone();
+        let e = sq(&path);
+        let tx = self
+            .conn
+            .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
+            .map_err(&e)?;
+        let known: Option<i64> = tx
+            .query_row(
+                "SELECT 1 FROM runs WHERE run_id = ?1",
+                params![run_id],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(&e)?;
+        if known.is_none() {
+            return Err(StoreError::UnknownRun {
+                run_id: run_id.to_owned(),
+                path: path.clone(),
+            });
+        }
+        let mut new = 0;
+        {
+            let mut put = tx
+                .prepare_cached(
+                    "INSERT OR IGNORE INTO vlm_images(run_id, hash, mime, data)
+                     VALUES (?1, ?2, ?3, ?4)",
+                )
+                .map_err(&e)?;
+            for img in images {
+                new += put
+                    .execute(params![run_id, img.hash(), img.mime, &img.data[..]])
+                    .map_err(&e)?;
+            }
+        }
+        tx.commit().map_err(&e)?;
+        Ok(new)
+    }
+
+    /// Which of `hashes` run `run_id` has no image for (in the order given, each once).
+    ///
+    /// # Errors
+    /// [`StoreError::Sqlite`].
+    pub fn missing_images<'h>(
+        &self,
+        run_id: &str,
+        hashes: impl IntoIterator<Item = &'h str>,
+    ) -> Result<Vec<String>, StoreError> {
+        let e = sq(&self.path);
+        let mut has = self
+            .conn
+            .prepare_cached("SELECT 1 FROM vlm_images WHERE run_id = ?1 AND hash = ?2")
+            .map_err(&e)?;
+        let mut seen = std::collections::BTreeSet::new();
+        let mut out = Vec::new();
+        for h in hashes {
+            if !seen.insert(h) {
+                continue;
+            }
+            let found: Option<i64> = has
+                .query_row(params![run_id, h], |r| r.get(0))
+                .optional()
+                .map_err(&e)?;
+            if found.is_none() {
+                out.push(h.to_owned());
+            }
+        }
+        Ok(out)
+    }
+
     /// The step views recorded with an episode, by step (empty for an unknown episode or one
     /// recorded before step views were kept).
     ///

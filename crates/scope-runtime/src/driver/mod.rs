@@ -43,7 +43,7 @@ use tokio::sync::mpsc::UnboundedReceiver;
 use tracing::Instrument as _;
 
 /// What the driver reports while it runs (progress bars, dashboards).
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub enum ProgressEvent<'a> {
     /// An episode started.
     EpisodeStarted {
@@ -76,6 +76,14 @@ pub enum ProgressEvent<'a> {
     Map(Arc<crate::live::LiveMap>),
     /// What the agent saw and asked at a step (the dashboard's episode view).
     Sight(Arc<crate::live::StepSight>),
+    /// An image the episode's record will keep (`runtime.transcript_images`), the first time
+    /// the episode names it: a cluster worker sends it ahead of the episode's result.
+    Image {
+        /// Queue index.
+        index: u32,
+        /// The encoded file.
+        image: Arc<scope_vlm::encode::EncodedImage>,
+    },
 }
 
 /// A sink for [`ProgressEvent`]s.
@@ -90,6 +98,17 @@ pub struct NoProgress;
 
 impl Progress for NoProgress {
     fn event(&self, _event: ProgressEvent<'_>) {}
+}
+
+/// Two sinks fed the same events, in order.
+#[derive(Debug)]
+pub struct BothProgress(pub Arc<dyn Progress>, pub Arc<dyn Progress>);
+
+impl Progress for BothProgress {
+    fn event(&self, event: ProgressEvent<'_>) {
+        self.0.event(event.clone());
+        self.1.event(event);
+    }
 }
 
 /// What every episode of a run shares.

@@ -1,7 +1,7 @@
 //! Recording: the VLM exchanges of an episode (their transcripts, with the images kept once
 //! per episode by hash) and the decision rows of a subtask.
 
-use super::Driver;
+use super::{Driver, ProgressEvent};
 use crate::messages::CallRecord;
 use crate::record::{DecisionRow, ExchangeRecord};
 use scope_agent::step::RecordedChoice;
@@ -40,10 +40,17 @@ impl Driver<'_> {
         ));
     }
 
-    /// Keeps `img` for the store (once per hash), when `runtime.transcript_images` is on.
+    /// Keeps `img` for the store (once per hash), when `runtime.transcript_images` is on, and
+    /// reports it the first time ([`ProgressEvent::Image`]).
     pub(super) fn keep_image(&mut self, img: Arc<EncodedImage>) {
-        if self.ctx.cfg.runtime.transcript_images {
-            self.images.entry(img.hash()).or_insert(img);
+        if self.ctx.cfg.runtime.transcript_images
+            && let std::collections::btree_map::Entry::Vacant(v) = self.images.entry(img.hash())
+        {
+            v.insert(img.clone());
+            self.ctx.progress.event(ProgressEvent::Image {
+                index: self.spec.index,
+                image: img,
+            });
         }
     }
 }

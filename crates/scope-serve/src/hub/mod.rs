@@ -685,6 +685,8 @@ impl Progress for RunSink {
                     step,
                 });
             }
+            // The record brings its images to the store.
+            ProgressEvent::Image { .. } => {}
         }
     }
 }
