@@ -170,6 +170,10 @@ pub struct ResultHeader {
     /// Set when the episode's VLM calls failed beyond what `[eval]` allows: the run fails.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vlm_failure: Option<String>,
+    /// The SHA-256 of each image the record names that went ahead to the images stream
+    /// instead ([`crate::images`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ahead: Vec<String>,
 }
 
 impl ResultHeader {

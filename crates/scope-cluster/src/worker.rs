@@ -374,17 +374,34 @@ async fn handle_item(
     let t_publish = Instant::now();
     // The images the stream stored while the episode ran stay out of the result.
     let mut record = record;
-    let (mut ahead_images, mut ahead_bytes) = (0usize, 0usize);
+    let mut went_ahead = Vec::new();
+    let mut ahead_bytes = 0usize;
     if let Some(a) = &ahead {
         let sent = a.settle().await;
-        for i in record.images.iter().filter(|i| sent.contains(&i.hash())) {
-            ahead_images += 1;
-            ahead_bytes += i.len();
-        }
-        record.images.retain(|i| !sent.contains(&i.hash()));
+        record.images.retain(|i| {
+            let h = i.hash();
+            if sent.contains(&h) {
+                ahead_bytes += i.len();
+                went_ahead.push(h);
+                false
+            } else {
+                true
+            }
+        });
     }
+    let ahead_images = went_ahead.len();
     let settle = t_publish.elapsed();
-    match publish(link, opts, &item, delivery, &record, vlm_failure).await {
+    match publish(
+        link,
+        opts,
+        &item,
+        delivery,
+        &record,
+        vlm_failure,
+        went_ahead,
+    )
+    .await
+    {
         Ok((payload_bytes, put)) => {
             let put = put + settle;
             let publish_ms = ms(t_publish.elapsed());
@@ -435,6 +452,7 @@ async fn publish(
     delivery: u32,
     record: &EpisodeRecord,
     vlm_failure: Option<String>,
+    ahead: Vec<String>,
 ) -> Result<(usize, Duration), LinkError> {
     let payload = encode_payload(record);
     let mut header = ResultHeader {
@@ -445,10 +463,12 @@ async fn publish(
         delivery,
         object: None,
         vlm_failure,
+        ahead,
     };
     let subject = link.names.result_subject(&item.run_id);
     // Room for the header and NATS's own framing.
-    let inline = payload.len() + 16 * 1024 <= link.client.server_info().max_payload;
+    let header_len = header.to_json().len();
+    let inline = payload.len() + header_len + 16 * 1024 <= link.client.server_info().max_payload;
     let t_put = Instant::now();
     let ack = if inline {
         let json = String::from_utf8(header.to_json()).unwrap_or_default();

@@ -126,6 +126,7 @@ async fn queue_lease_redelivery_results_and_purge_on_a_real_server() {
         delivery: 1,
         object: Some("run-a.1.w.1".into()),
         vlm_failure: None,
+        ahead: Vec::new(),
     };
     coord
         .link()

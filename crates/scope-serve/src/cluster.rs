@@ -283,22 +283,20 @@ async fn write_images(side: Arc<ClusterSide>, store: SharedStore, hub: Arc<Hub>)
     }
 }
 
-/// Adds to `rec` the images it names that neither it nor the store has: images its worker
-/// sent ahead that [`write_images`] has not written yet, read from the images stream. One
-/// the stream does not have either is left out (its transcript shows the placeholder).
+/// Adds to `rec` the images its worker sent ahead (`ahead`) that the store does not have yet
+/// ([`write_images`] has not written them), read from the images stream. One the stream does
+/// not have either is left out (its transcript shows the placeholder).
 async fn complete_images(
     side: &ClusterSide,
     store: &SharedStore,
     run: &str,
+    ahead: &[String],
     rec: &mut EpisodeRecord,
 ) {
-    let carried: BTreeSet<String> = rec.images.iter().map(|i| i.hash()).collect();
-    let refs = rec.image_refs();
-    let wanted = refs
-        .iter()
-        .filter(|h| !carried.contains(*h))
-        .map(String::as_str);
-    let missing = match lock_store(store).missing_images(run, wanted) {
+    if ahead.is_empty() {
+        return;
+    }
+    let missing = match lock_store(store).missing_images(run, ahead.iter().map(String::as_str)) {
         Ok(m) => m,
         Err(e) => {
             tracing::warn!(run, error = %e, "cluster: cannot look up a result's images");
@@ -375,7 +373,7 @@ async fn commit_one(side: &ClusterSide, store: &SharedStore, hub: &Hub, inc: Inc
                 }
             };
             let mut rec = rec;
-            complete_images(side, store, &h.run_id, &mut rec).await;
+            complete_images(side, store, &h.run_id, &h.ahead, &mut rec).await;
             let written = lock_store(store).record_episode(&h.run_id, &rec, &rec.exchanges);
             match written {
                 Ok(()) => {
