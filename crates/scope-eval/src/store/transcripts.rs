@@ -92,20 +92,7 @@ impl Store {
             .conn
             .transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)
             .map_err(&e)?;
-        let known: Option<i64> = tx
-            .query_row(
-                "SELECT 1 FROM runs WHERE run_id = ?1",
-                params![run_id],
-                |r| r.get(0),
-            )
-            .optional()
-            .map_err(&e)?;
-        if known.is_none() {
-            return Err(StoreError::UnknownRun {
-                run_id: run_id.to_owned(),
-                path: path.clone(),
-            });
-        }
+        super::write::require_run(&tx, &path, run_id)?;
         let mut new = 0;
         {
             let mut put = tx

@@ -37,6 +37,29 @@ impl Store {
     }
 }
 
+/// [`StoreError::UnknownRun`] unless the store has run `run_id` (read inside `tx`).
+pub(super) fn require_run(
+    tx: &Transaction<'_>,
+    path: &Path,
+    run_id: &str,
+) -> Result<(), StoreError> {
+    let run: Option<i64> = tx
+        .query_row(
+            "SELECT 1 FROM runs WHERE run_id = ?1",
+            params![run_id],
+            |r| r.get(0),
+        )
+        .optional()
+        .map_err(sq(path))?;
+    match run {
+        Some(_) => Ok(()),
+        None => Err(StoreError::UnknownRun {
+            run_id: run_id.to_owned(),
+            path: path.to_owned(),
+        }),
+    }
+}
+
 /// Writes one episode inside `tx` (the caller commits).
 pub(super) fn write_episode(
     tx: &Transaction<'_>,
@@ -46,20 +69,7 @@ pub(super) fn write_episode(
     exchanges: &[Exchange],
 ) -> Result<(), StoreError> {
     let e = sq(path);
-    let run: Option<i64> = tx
-        .query_row(
-            "SELECT 1 FROM runs WHERE run_id = ?1",
-            params![run_id],
-            |r| r.get(0),
-        )
-        .optional()
-        .map_err(&e)?;
-    if run.is_none() {
-        return Err(StoreError::UnknownRun {
-            run_id: run_id.to_owned(),
-            path: path.to_owned(),
-        });
-    }
+    require_run(tx, path, run_id)?;
     let done: Option<i64> = tx
         .query_row(
             "SELECT 1 FROM episodes WHERE run_id = ?1 AND episode_index = ?2",
