@@ -9,7 +9,7 @@
 //! the object-store get and decode; `commit_ms` the rest until the ack is sent (the caller's
 //! checks and store commit); `ack_ms` the ack until the server confirmed it.
 
-use crate::link::{Link, LinkError};
+use crate::link::{Follow, Link, LinkError};
 use crate::shares::{Allocator, Grants, Patience};
 use crate::wire::{
     LiveFrame, RESULT_HEADER, ResultHeader, WireError, WorkItem, WorkerBeat, decode_payload,
@@ -134,16 +134,8 @@ impl Coordinator {
     /// [`LinkError::JetStream`].
     pub async fn results(&self) -> Result<ResultFeed, LinkError> {
         let consumer = self.link.results_consumer().await?;
-        let messages = consumer
-            .stream()
-            .max_messages_per_batch(RESULTS_IN_FLIGHT)
-            .expires(Duration::from_secs(30))
-            .heartbeat(Duration::from_secs(5))
-            .messages()
-            .await
-            .map_err(|e| LinkError::js("consume results", e))?;
         Ok(ResultFeed {
-            messages,
+            messages: Follow::new(&consumer, RESULTS_IN_FLIGHT, "results").await?,
             objects: self.link.objects().await?,
         })
     }
@@ -212,7 +204,7 @@ const RESULTS_IN_FLIGHT: usize = 8;
 /// The coordinator's consumer of results: one continuous pull, so a result reaches the
 /// coordinator without a request of its own.
 pub struct ResultFeed {
-    messages: async_nats::jetstream::consumer::pull::Stream,
+    messages: Follow,
     objects: ObjectStore,
 }
 
@@ -223,22 +215,14 @@ impl ResultFeed {
     /// [`LinkError::JetStream`] when the pull fails or the feed ended (the consumer is gone):
     /// the caller makes a new feed ([`Coordinator::results`]).
     pub async fn next(&mut self, wait: Duration) -> Result<Option<Incoming>, LinkError> {
-        let next = match tokio::time::timeout(wait, self.messages.next()).await {
-            Err(_) => return Ok(None),
-            Ok(n) => n,
-        };
-        match next {
-            None => Err(LinkError::js("fetch a result", "the results feed ended")),
-            Some(Ok(msg)) => Ok(Some(Incoming {
-                header: header_of(&msg),
-                wait_ms: waited_ms(&msg),
-                in_hand: Instant::now(),
-                get_ns: AtomicU64::new(0),
-                msg,
-                objects: self.objects.clone(),
-            })),
-            Some(Err(e)) => Err(LinkError::js("fetch a result", e)),
-        }
+        Ok(self.messages.next(wait).await?.map(|msg| Incoming {
+            header: header_of(&msg),
+            wait_ms: waited_ms(&msg),
+            in_hand: Instant::now(),
+            get_ns: AtomicU64::new(0),
+            msg,
+            objects: self.objects.clone(),
+        }))
     }
 }
 

@@ -10,10 +10,9 @@
 //! payload, and the images of a delivery that never publishes a result are stored under its
 //! run by hash, where the next delivery's identical images find them.
 
-use crate::link::{Link, LinkError, Names, run_token};
+use crate::link::{Follow, Link, LinkError, Names, run_token};
 use crate::wire::{WireError, known_mime};
 use async_nats::jetstream::{self, Message};
-use futures_util::StreamExt as _;
 use scope_runtime::driver::{Progress, ProgressEvent};
 use scope_vlm::encode::EncodedImage;
 use std::collections::HashSet;
@@ -40,10 +39,8 @@ pub struct ImagesAhead {
 struct AheadState {
     /// Hashes handed to a publication (each once).
     offered: HashSet<String>,
-    /// Hashes the stream has stored.
-    stored: Arc<Mutex<HashSet<String>>>,
-    /// The publications still on their way.
-    pending: Vec<tokio::task::JoinHandle<()>>,
+    /// The publications, each ending with its image's hash when the stream stored it.
+    pending: Vec<tokio::task::JoinHandle<Option<String>>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -75,7 +72,6 @@ impl ImagesAhead {
         if !st.offered.insert(hash.clone()) {
             return;
         }
-        let stored = st.stored.clone();
         let js = self.js.clone();
         let subject = self.names.image_subject(&self.run, &hash);
         let run = self.run.clone();
@@ -83,36 +79,41 @@ impl ImagesAhead {
             let mut headers = async_nats::HeaderMap::new();
             headers.insert(MIME_HEADER, image.mime);
             headers.insert(RUN_HEADER, run.as_str());
-            let payload = bytes::Bytes::copy_from_slice(&image.data);
-            let ack = match js.publish_with_headers(subject, headers, payload).await {
-                Ok(ack) => ack.await,
+            let payload = bytes::Bytes::from_owner(image.data.clone());
+            let stored = match js.publish_with_headers(subject, headers, payload).await {
+                Ok(ack) => ack.await.map(|_| ()).map_err(|e| e.to_string()),
+                Err(e) => Err(e.to_string()),
+            };
+            match stored {
+                Ok(()) => Some(hash),
                 Err(e) => {
                     tracing::debug!(error = %e, image = %hash, "image not sent ahead; it goes with the result");
-                    return;
-                }
-            };
-            match ack {
-                Ok(_) => {
-                    lock(&stored).insert(hash);
-                }
-                Err(e) => {
-                    tracing::debug!(error = %e, image = %hash, "image not stored ahead; it goes with the result");
+                    None
                 }
             }
         }));
     }
 
-    /// Waits for every publication to end and returns the hashes the stream stored: the result
-    /// leaves these out.
-    pub async fn settle(&self) -> HashSet<String> {
-        let (pending, stored) = {
-            let mut st = lock(&self.state);
-            (std::mem::take(&mut st.pending), st.stored.clone())
-        };
+    /// Waits for every publication to end and takes out of `images` those the stream stored;
+    /// returns their hashes (what the result names as [`crate::wire::ResultHeader::ahead`]).
+    pub async fn settle_into(&self, images: &mut Vec<Arc<EncodedImage>>) -> Vec<String> {
+        let pending = std::mem::take(&mut lock(&self.state).pending);
+        let mut stored = HashSet::new();
         for p in pending {
-            let _ = p.await;
+            if let Ok(Some(h)) = p.await {
+                stored.insert(h);
+            }
         }
-        lock(&stored).clone()
+        let mut ahead = Vec::new();
+        images.retain(|i| {
+            let h = i.hash();
+            let went = stored.contains(&h);
+            if went {
+                ahead.push(h);
+            }
+            !went
+        });
+        ahead
     }
 }
 
@@ -162,39 +163,41 @@ fn read_image(
         headers
             .and_then(|h| h.get(name))
             .map(|v| v.as_str().to_owned())
+            .unwrap_or_default()
     };
-    let run = header(RUN_HEADER).unwrap_or_default();
-    let bad = |message: String| WireError::Payload { at: 0, message };
-    let image = (|| {
-        let mime = header(MIME_HEADER).unwrap_or_default();
-        let mime =
-            known_mime(&mime).ok_or_else(|| bad(format!("image of unknown type `{mime}`")))?;
-        let img = EncodedImage::from_file(mime, payload.to_vec());
-        let mut tokens = subject.rsplit('.');
-        let (hash, run_tok) = (tokens.next(), tokens.next());
-        if hash != Some(img.hash().as_str()) {
-            return Err(bad(format!(
-                "image of SHA-256 {} on subject {subject}",
-                img.hash()
-            )));
-        }
-        if run_tok != Some(run_token(&run).as_str()) {
-            return Err(bad(format!("image of run `{run}` on subject {subject}")));
-        }
-        Ok(Arc::new(img))
-    })();
+    let run = header(RUN_HEADER);
+    let image = image_on(subject, &run, &header(MIME_HEADER), payload).map(Arc::new);
     (run, image)
 }
 
-/// The coordinator's feed of images sent ahead: one continuous pull.
-pub struct ImageFeed {
-    messages: jetstream::consumer::pull::Stream,
+/// The image of `payload` (of type `mime`), when `subject` is its subject in run `run`.
+fn image_on(
+    subject: &str,
+    run: &str,
+    mime: &str,
+    payload: &[u8],
+) -> Result<EncodedImage, WireError> {
+    let bad = |message: String| WireError::Payload { at: 0, message };
+    let mime = known_mime(mime).ok_or_else(|| bad(format!("image of unknown type `{mime}`")))?;
+    let img = EncodedImage::from_file(mime, payload.to_vec());
+    let mut tokens = subject.rsplit('.');
+    let (hash, run_tok) = (tokens.next(), tokens.next());
+    if hash != Some(img.hash().as_str()) {
+        return Err(bad(format!(
+            "image of SHA-256 {} on subject {subject}",
+            img.hash()
+        )));
+    }
+    if run_tok != Some(run_token(run).as_str()) {
+        return Err(bad(format!("image of run `{run}` on subject {subject}")));
+    }
+    Ok(img)
 }
 
-impl std::fmt::Debug for ImageFeed {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ImageFeed").finish_non_exhaustive()
-    }
+/// The coordinator's feed of images sent ahead: one continuous pull.
+#[derive(Debug)]
+pub struct ImageFeed {
+    messages: Follow,
 }
 
 /// Images the server may hand the coordinator ahead of its writes.
@@ -207,15 +210,9 @@ impl ImageFeed {
     /// [`LinkError::JetStream`].
     pub async fn new(link: &Link) -> Result<Self, LinkError> {
         let consumer = link.images_consumer().await?;
-        let messages = consumer
-            .stream()
-            .max_messages_per_batch(IMAGES_IN_FLIGHT)
-            .expires(Duration::from_secs(30))
-            .heartbeat(Duration::from_secs(5))
-            .messages()
-            .await
-            .map_err(|e| LinkError::js("consume images", e))?;
-        Ok(Self { messages })
+        Ok(Self {
+            messages: Follow::new(&consumer, IMAGES_IN_FLIGHT, "images").await?,
+        })
     }
 
     /// Waits up to `wait` for an image, then takes those already here, up to `max` in all
@@ -229,32 +226,29 @@ impl ImageFeed {
         wait: Duration,
         max: usize,
     ) -> Result<Vec<AheadImage>, LinkError> {
-        let mut out = Vec::new();
-        let first = match tokio::time::timeout(wait, self.messages.next()).await {
-            Err(_) => return Ok(out),
-            Ok(n) => n,
+        let mut next = match self.messages.next(wait).await? {
+            Some(m) => m,
+            None => return Ok(Vec::new()),
         };
-        let mut next = first;
+        let mut out = Vec::new();
         loop {
-            match next {
-                None => return Err(LinkError::js("fetch images", "the images feed ended")),
-                Some(Err(e)) if out.is_empty() => return Err(LinkError::js("fetch images", e)),
-                Some(Err(e)) => {
-                    tracing::debug!(error = %e, "images feed: a pull failed");
-                    return Ok(out);
-                }
-                Some(Ok(msg)) => {
-                    let (run, image) =
-                        read_image(msg.subject.as_str(), msg.headers.as_ref(), &msg.payload);
-                    out.push(AheadImage { run, image, msg });
-                }
-            }
+            let (run, image) =
+                read_image(next.subject.as_str(), next.headers.as_ref(), &next.payload);
+            out.push(AheadImage {
+                run,
+                image,
+                msg: next,
+            });
             if out.len() >= max {
                 return Ok(out);
             }
             // Only what is here already.
-            match futures_util::FutureExt::now_or_never(self.messages.next()) {
-                Some(n) => next = n,
+            match self.messages.ready() {
+                Some(Ok(m)) => next = m,
+                Some(Err(e)) => {
+                    tracing::debug!(error = %e, "images feed: a pull failed");
+                    return Ok(out);
+                }
                 None => return Ok(out),
             }
         }
@@ -273,9 +267,10 @@ pub async fn fetch_image(
     hash: &str,
 ) -> Result<Option<Arc<EncodedImage>>, LinkError> {
     let n = &link.names;
+    // A handle without the stream's info: no request of its own.
     let stream = link
         .js
-        .get_stream(n.images_stream())
+        .get_stream_no_info(n.images_stream())
         .await
         .map_err(|e| LinkError::js(format!("stream {}", n.images_stream()), e))?;
     let subject = n.image_subject(run, hash);

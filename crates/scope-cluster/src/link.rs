@@ -381,6 +381,78 @@ impl Link {
     }
 }
 
+/// One continuous pull of a consumer: the server hands over up to `in_flight` messages ahead
+/// of their acks, so a message reaches the puller without a request of its own.
+pub struct Follow {
+    messages: consumer::pull::Stream,
+    what: &'static str,
+}
+
+impl std::fmt::Debug for Follow {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Follow")
+            .field("what", &self.what)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Follow {
+    /// Follows `consumer` (`what` names its messages in errors: "results", "images").
+    ///
+    /// # Errors
+    /// [`LinkError::JetStream`].
+    pub async fn new(
+        consumer: &consumer::PullConsumer,
+        in_flight: usize,
+        what: &'static str,
+    ) -> Result<Self, LinkError> {
+        let messages = consumer
+            .stream()
+            .max_messages_per_batch(in_flight)
+            .expires(Duration::from_secs(30))
+            .heartbeat(Duration::from_secs(5))
+            .messages()
+            .await
+            .map_err(|e| LinkError::js(format!("consume {what}"), e))?;
+        Ok(Self { messages, what })
+    }
+
+    /// The next message, waiting up to `wait`; `None` when none came.
+    ///
+    /// # Errors
+    /// [`LinkError::JetStream`] when the pull fails or ended (the consumer is gone): the
+    /// caller follows anew.
+    pub async fn next(&mut self, wait: Duration) -> Result<Option<jetstream::Message>, LinkError> {
+        use futures_util::StreamExt as _;
+        match tokio::time::timeout(wait, self.messages.next()).await {
+            Err(_) => Ok(None),
+            Ok(n) => self.read(n).map(Some),
+        }
+    }
+
+    /// A message already here, without waiting (`None` when there is none now).
+    pub fn ready(&mut self) -> Option<Result<jetstream::Message, LinkError>> {
+        use futures_util::{FutureExt as _, StreamExt as _};
+        let n = self.messages.next().now_or_never()?;
+        Some(self.read(n))
+    }
+
+    fn read(
+        &self,
+        n: Option<Result<jetstream::Message, consumer::pull::MessagesError>>,
+    ) -> Result<jetstream::Message, LinkError> {
+        let what = self.what;
+        match n {
+            None => Err(LinkError::js(
+                format!("fetch {what}"),
+                format!("the {what} feed ended"),
+            )),
+            Some(Err(e)) => Err(LinkError::js(format!("fetch {what}"), e)),
+            Some(Ok(m)) => Ok(m),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::{Names, run_token};

@@ -5,8 +5,9 @@
 //! item's lease while the episode runs, sends its transcript images ahead as the episode names
 //! them ([`crate::images`]), and when it ends publishes the record (in the result message, or
 //! through the object store when too large) to the results stream (awaiting JetStream's ack),
-//! then acks the item. The item's slot takes the next item as soon as the episode ends. A worker that dies at any point leaves the item to be redelivered; the coordinator
-//! drops the duplicate a redelivery can make.
+//! then acks the item. The item's slot takes the next item as soon as the episode ends. A
+//! worker that dies at any point leaves the item to be redelivered; the coordinator drops the
+//! duplicate a redelivery can make.
 //!
 //! An item whose configuration does not hash to its hash is refused (recorded failed, naming
 //! both hashes). The delivery after `cluster.max_deliveries` does not run the episode: it
@@ -374,22 +375,13 @@ async fn handle_item(
     let t_publish = Instant::now();
     // The images the stream stored while the episode ran stay out of the result.
     let mut record = record;
-    let mut went_ahead = Vec::new();
-    let mut ahead_bytes = 0usize;
-    if let Some(a) = &ahead {
-        let sent = a.settle().await;
-        record.images.retain(|i| {
-            let h = i.hash();
-            if sent.contains(&h) {
-                ahead_bytes += i.len();
-                went_ahead.push(h);
-                false
-            } else {
-                true
-            }
-        });
-    }
-    let ahead_images = went_ahead.len();
+    let kept_bytes = |r: &EpisodeRecord| r.images.iter().map(|i| i.len()).sum::<usize>();
+    let before = kept_bytes(&record);
+    let went_ahead = match &ahead {
+        Some(a) => a.settle_into(&mut record.images).await,
+        None => Vec::new(),
+    };
+    let (ahead_images, ahead_bytes) = (went_ahead.len(), before - kept_bytes(&record));
     let settle = t_publish.elapsed();
     match publish(
         link,
@@ -467,11 +459,10 @@ async fn publish(
     };
     let subject = link.names.result_subject(&item.run_id);
     // Room for the header and NATS's own framing.
-    let header_len = header.to_json().len();
-    let inline = payload.len() + header_len + 16 * 1024 <= link.client.server_info().max_payload;
+    let json = String::from_utf8(header.to_json()).unwrap_or_default();
+    let inline = payload.len() + json.len() + 16 * 1024 <= link.client.server_info().max_payload;
     let t_put = Instant::now();
     let ack = if inline {
-        let json = String::from_utf8(header.to_json()).unwrap_or_default();
         let mut headers = async_nats::HeaderMap::new();
         headers.insert(crate::wire::RESULT_HEADER, json.as_str());
         link.js

@@ -213,9 +213,11 @@ async fn images_sent_ahead_are_stored_once_fed_to_the_coordinator_and_found_by_h
             image: img.clone(),
         });
     }
-    let stored = ahead.settle().await;
+    let mut images = vec![a.clone(), b.clone()];
+    let stored = ahead.settle_into(&mut images).await;
     assert_eq!(stored.len(), 2, "each image once: {stored:?}");
     assert!(stored.contains(&a.hash()) && stored.contains(&b.hash()));
+    assert!(images.is_empty(), "the stored images leave the result");
     // Found by hash (what a result's commit does for an image not yet written).
     let got = fetch_image(link, run, &a.hash()).await.unwrap().unwrap();
     assert_eq!(*got, *a);

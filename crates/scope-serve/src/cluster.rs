@@ -258,24 +258,23 @@ async fn write_images(side: Arc<ClusterSide>, store: SharedStore, hub: Arc<Hub>)
                     .filter_map(|i| i.image.as_ref().ok().cloned())
                     .collect();
                 let written = lock_store(&store).put_images(&run, &files);
-                match written {
+                let taken = match written {
                     Ok(new) => {
                         metrics::counter!("scope_cluster_images_total").increment(new as u64);
-                        for i in imgs {
-                            i.done().await;
-                        }
+                        true
                     }
                     // A run the store does not have: nothing will ever name them.
-                    Err(StoreError::UnknownRun { .. }) => {
-                        for i in imgs {
-                            i.done().await;
-                        }
-                    }
+                    Err(StoreError::UnknownRun { .. }) => true,
                     Err(e) => {
                         tracing::warn!(run, error = %e, "cluster: cannot store images; asking again");
-                        for i in imgs {
-                            i.later(Duration::from_secs(5)).await;
-                        }
+                        false
+                    }
+                };
+                for i in imgs {
+                    if taken {
+                        i.done().await;
+                    } else {
+                        i.later(Duration::from_secs(5)).await;
                     }
                 }
             }
