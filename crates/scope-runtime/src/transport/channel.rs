@@ -4,7 +4,9 @@
 //! [`PAYLOAD_ALIGN`] bytes and a `repr(C)` user header `H`, plus an event service of the same
 //! name with one notifier (next to the publisher) and one listener (next to the subscriber). A
 //! send delivers the sample, then notifies; a receive takes samples and, when there are none,
-//! awaits the listener's file descriptor through tokio's `AsyncFd`.
+//! awaits the listener's file descriptor through tokio's `AsyncFd`. A send into a full
+//! subscriber buffer waits for room by sleeping ([`wait_for_room`]), not by iceoryx2's own
+//! retry loop, which yields the thread 10 000 times before it first sleeps.
 
 use super::{Svc, TransportError};
 use iceoryx2::node::Node;
@@ -13,6 +15,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{
     Alignment, AllocationStrategy, FileDescriptorBased, ServiceName, ZeroCopySend,
 };
@@ -30,6 +33,29 @@ pub(super) const PAYLOAD_ALIGN: usize = 8;
 
 /// Nodes that may open one service: ours plus one other process (e.g. a Habitat bridge).
 const MAX_NODES: usize = 2;
+
+/// The first sleep of a publisher waiting for room in its subscriber's buffer.
+const ROOM_WAIT_FIRST: std::time::Duration = std::time::Duration::from_micros(20);
+
+/// The longest sleep between two looks for room: a consumer that frees a sample is seen at
+/// most this late, which is shorter than any consumer's handling of the sample it just took.
+const ROOM_WAIT_MAX: std::time::Duration = std::time::Duration::from_millis(1);
+
+/// What a publisher does while its subscriber's buffer is full (a frame's renderer ahead of
+/// perception): sleeps, from [`ROOM_WAIT_FIRST`] doubling up to [`ROOM_WAIT_MAX`], then looks
+/// again; no sample is ever dropped. iceoryx2's default for
+/// [`BackpressureStrategy::RetryUntilDelivered`] yields the thread 10 000 times before it first
+/// sleeps: with 32 episodes' renderers ahead of their perception at once, that spinning took
+/// a tenth of the CPU at a run's start, where every episode waits for CPU.
+fn wait_for_room(info: &BackpressureInfo) -> BackpressureAction {
+    let doublings = info.retries.min(16) as u32;
+    std::thread::sleep(
+        ROOM_WAIT_FIRST
+            .saturating_mul(1 << doublings)
+            .min(ROOM_WAIT_MAX),
+    );
+    BackpressureAction::Retry
+}
 
 /// A user header for blob channels. Implementors must be `#[repr(C)]` plain data (no pointers,
 /// no references) with a derived iceoryx2 [`ZeroCopySend`]; `Default` is what a freshly loaned
@@ -163,6 +189,7 @@ pub(super) fn open<H: BlobHeader>(
         .allocation_strategy(AllocationStrategy::Static)
         .max_loaned_samples(max_loaned)
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(wait_for_room)
         .create()
         .map_err(|e| setup("publisher")(&e))?;
     let subscriber = pubsub
