@@ -6,10 +6,11 @@
 //! the actor's mailbox, so many can be in flight while the actor keeps answering.
 //!
 //! Every call keeps its transcript: the prompt text and the images encoded as the HTTP backend
-//! sends them. Images not encoded yet are encoded on the blocking pool, never on an arbiter
-//! thread: before the call when the backend sends encoded images (the HTTP client then finds
-//! them in the shared cache), beside the call otherwise (the in-process surrogate), so the
-//! encoding adds nothing to the call's latency.
+//! sends them. Images not encoded yet are encoded off the arbiter threads: on the blocking pool
+//! before the call when the backend sends encoded images (the HTTP client then finds them in
+//! the shared cache), and beside the call otherwise (the in-process surrogate), on the
+//! [`crate::background`] pool, whose lower priority leaves the CPU to the episodes' steps;
+//! the encoding adds nothing to the call's latency unless it outlasts the call.
 
 use crate::driver::{Progress, ProgressEvent};
 use crate::messages::{CallOutcome, CallRecord};
@@ -69,11 +70,11 @@ impl VlmCaller {
             fault.check(actor, step);
             let started = tokio::time::Instant::now();
             let request: Arc<VlmRequest> = Arc::from(request);
-            let pending = transcript_of(gateway.clone(), request.clone());
             let (answer, transcript) = if gateway.backend_encodes_images() {
-                let t = pending.await;
+                let t = transcript_of(gateway.clone(), request.clone(), Pool::Blocking).await;
                 (gateway.call(&request).await, t)
             } else {
+                let pending = transcript_of(gateway.clone(), request.clone(), Pool::Background);
                 tokio::join!(gateway.call(&request), pending)
             };
             // The cassette key, when the run has a cassette (the gateway hashes the request then;
@@ -140,10 +141,19 @@ impl VlmCaller {
     }
 }
 
+/// Where a transcript's images are encoded.
+#[derive(Clone, Copy, Debug)]
+enum Pool {
+    /// Tokio's blocking pool: the call waits for the encoding (the HTTP backend sends it).
+    Blocking,
+    /// The low-priority [`crate::background`] pool: bookkeeping beside the call.
+    Background,
+}
+
 /// The transcript of `request`: from the encoder's cache when every image is encoded already,
-/// otherwise encoded on the blocking pool. An image that cannot be encoded leaves the prompt
-/// text without images (the HTTP backend refuses the same request).
-async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>) -> Transcript {
+/// otherwise encoded on `pool`. An image that cannot be encoded leaves the prompt text without
+/// images (the HTTP backend refuses the same request).
+async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>, pool: Pool) -> Transcript {
     let known_only = request.parts.iter().any(|p| match p {
         scope_vlm::Part::Image(img) => !img.has_pixels(),
         scope_vlm::Part::Text(_) => false,
@@ -156,7 +166,19 @@ async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>) -> Trans
         return t;
     }
     let req = request.clone();
-    let encoded = tokio::task::spawn_blocking(move || gateway.transcript(&req)).await;
+    let encode = move || gateway.transcript(&req);
+    let encoded = match pool {
+        Pool::Blocking => tokio::task::spawn_blocking(encode).await.map_err(|e| {
+            if e.is_panic() {
+                e.into_panic()
+            } else {
+                Box::new(format!(
+                    "encoding the transcript's images did not finish: {e}"
+                ))
+            }
+        }),
+        Pool::Background => crate::background::run(encode).await,
+    };
     match encoded {
         Ok(Ok(t)) => t,
         Ok(Err(e)) => {
@@ -165,8 +187,7 @@ async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>) -> Trans
         }
         // The request went with the task: the call fails (caught by `call`, which reports it
         // as the actor's panic and fails the episode).
-        Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
-        Err(e) => panic!("encoding the transcript's images did not finish: {e}"),
+        Err(p) => std::panic::resume_unwind(p),
     }
 }
 

@@ -272,7 +272,7 @@ struct Driver<'a> {
     subtask: u32,
     /// The images exchanges and step views name, by hash (`runtime.transcript_images`).
     images: BTreeMap<String, Arc<scope_vlm::encode::EncodedImage>>,
-    /// Every step's view, with the encoding of its images while it runs on the blocking pool.
+    /// Every step's view, with the encoding of its images while it runs on the background pool.
     views: Vec<(crate::record::StepView, Option<sight::PendingImages>)>,
 }
 

@@ -1,5 +1,5 @@
 //! What the agent saw at a step: the step view the store keeps for reports (position, the
-//! forward view and the top-down map, both encoded on the blocking pool and kept by hash when
+//! forward view and the top-down map, both encoded on the background pool and kept by hash when
 //! `runtime.transcript_images` is on) and the [`StepSight`] the dashboard's episode view shows.
 
 use super::{Driver, ProgressEvent};
@@ -11,8 +11,10 @@ use scope_vlm::{CallKind, Image};
 use std::sync::Arc;
 use tokio::task::JoinHandle;
 
-/// A step view's images being encoded: (forward view, map).
-pub(super) type PendingImages = JoinHandle<(Option<Arc<EncodedImage>>, Option<Arc<EncodedImage>>)>;
+/// A step view's images being encoded on the [`crate::background`] pool: (forward view, map).
+pub(super) type PendingImages = JoinHandle<
+    Result<(Option<Arc<EncodedImage>>, Option<Arc<EncodedImage>>), Box<dyn std::any::Any + Send>>,
+>;
 
 impl Driver<'_> {
     /// Records this step's view: where the agent stands and, with `runtime.transcript_images`,
@@ -38,7 +40,7 @@ impl Driver<'_> {
             let encoder = self.ctx.gateway.encoder().clone();
             let (forward, map) = (forward.clone(), map);
             let px = cfg.runtime.map_px_per_cell;
-            tokio::task::spawn_blocking(move || {
+            tokio::spawn(crate::background::run(move || {
                 let view = forward.and_then(|f| match encoder.encode(&f) {
                     Ok(e) => Some(e),
                     Err(e) => {
@@ -55,7 +57,7 @@ impl Driver<'_> {
                     }
                 });
                 (view, map)
-            })
+            }))
         });
         self.views.push((view, pending));
         let decision = self
@@ -103,13 +105,18 @@ impl Driver<'_> {
         for (view, pending) in &mut views {
             let Some(task) = pending.take() else { continue };
             match task.await {
-                Ok((v, m)) => {
+                Ok(Ok((v, m))) => {
                     view.view = v.as_ref().map(|e| e.hash());
                     view.map = m.as_ref().map(|e| e.hash());
                     for img in v.into_iter().chain(m) {
                         self.keep_image(img);
                     }
                 }
+                Ok(Err(p)) => tracing::warn!(
+                    step = view.step,
+                    panic = %crate::supervise::panic_message(&*p),
+                    "step view images lost"
+                ),
                 Err(e) => tracing::warn!(step = view.step, error = %e, "step view images lost"),
             }
         }
