@@ -447,6 +447,7 @@ async fn publish(
     ahead: Vec<String>,
 ) -> Result<(usize, Duration), LinkError> {
     let payload = encode_payload(record);
+    let payload_bytes = payload.len();
     let mut header = ResultHeader {
         run_id: item.run_id.clone(),
         index: item.index,
@@ -460,13 +461,13 @@ async fn publish(
     let subject = link.names.result_subject(&item.run_id);
     // Room for the header and NATS's own framing.
     let json = String::from_utf8(header.to_json()).unwrap_or_default();
-    let inline = payload.len() + json.len() + 16 * 1024 <= link.client.server_info().max_payload;
+    let inline = payload_bytes + json.len() + 16 * 1024 <= link.client.server_info().max_payload;
     let t_put = Instant::now();
     let ack = if inline {
         let mut headers = async_nats::HeaderMap::new();
         headers.insert(crate::wire::RESULT_HEADER, json.as_str());
         link.js
-            .publish_with_headers(subject, headers, payload.clone().into())
+            .publish_with_headers(subject, headers, payload.into())
             .await
     } else {
         let objects = link.objects().await?;
@@ -493,7 +494,7 @@ async fn publish(
     ack.map_err(|e| LinkError::js("publish a result", e))?
         .await
         .map_err(|e| LinkError::js("the results stream did not take a result", e))?;
-    Ok((payload.len(), put))
+    Ok((payload_bytes, put))
 }
 
 /// Milliseconds of `d`.

@@ -75,13 +75,7 @@ where
     F: FnOnce() -> T + Send + 'static,
 {
     let Some(pool) = pool() else {
-        return tokio::task::spawn_blocking(job).await.map_err(|e| {
-            if e.is_panic() {
-                e.into_panic()
-            } else {
-                Box::new(e.to_string()) as Box<dyn Any + Send>
-            }
-        });
+        return blocking(job).await;
     };
     let (tx, rx) = tokio::sync::oneshot::channel();
     let span = tracing::Span::current();
@@ -93,6 +87,26 @@ where
     });
     rx.await
         .unwrap_or_else(|_| Err(Box::new("the background pool dropped the job".to_owned())))
+}
+
+/// Runs `job` on tokio's blocking pool (work a caller waits for, at the episodes' priority)
+/// and returns its result as [`run`] does.
+///
+/// # Errors
+/// The job's panic payload when it panicked, or a message when the runtime shut down before
+/// the job ran.
+pub async fn blocking<T, F>(job: F) -> Result<T, Box<dyn Any + Send>>
+where
+    T: Send + 'static,
+    F: FnOnce() -> T + Send + 'static,
+{
+    tokio::task::spawn_blocking(job).await.map_err(|e| {
+        if e.is_panic() {
+            e.into_panic()
+        } else {
+            Box::new(format!("the blocking job did not finish: {e}")) as Box<dyn Any + Send>
+        }
+    })
 }
 
 #[cfg(test)]

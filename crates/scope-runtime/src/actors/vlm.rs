@@ -168,15 +168,7 @@ async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>, pool: Po
     let req = request.clone();
     let encode = move || gateway.transcript(&req);
     let encoded = match pool {
-        Pool::Blocking => tokio::task::spawn_blocking(encode).await.map_err(|e| {
-            if e.is_panic() {
-                e.into_panic()
-            } else {
-                Box::new(format!(
-                    "encoding the transcript's images did not finish: {e}"
-                ))
-            }
-        }),
+        Pool::Blocking => crate::background::blocking(encode).await,
         Pool::Background => crate::background::run(encode).await,
     };
     match encoded {
