@@ -35,7 +35,7 @@ use scope_core::world::World;
 use scope_map::FrontierId;
 use scope_vlm::prompt::PromptSet;
 use scope_vlm::{CallKind, Gateway};
-use setup::{Actors, start_actors};
+use setup::{Actors, open_channels, start_actors};
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::Duration;
@@ -162,7 +162,11 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
     };
     let mut world_healthy = true;
     let setup = std::time::Instant::now();
-    match start_actors(&spec, &world, &ctx, &fault) {
+    let started_actors = match open_channels(spec.index, &ctx).await {
+        Ok(channels) => start_actors(&spec, &world, &ctx, &fault, channels),
+        Err(e) => Err(e),
+    };
+    match started_actors {
         Err(e) => record.status = EpisodeStatus::Failed(e.to_string()),
         Ok((actors, inbox)) => {
             tracing::debug!(

@@ -11,6 +11,8 @@ use crate::actors::vlm::VlmCaller;
 use crate::messages::{DriverEvent, Stop};
 use crate::spec::EpisodeSpec;
 use crate::supervise::{ActorError, FaultPlan};
+use crate::transport::{BlobPublisher, BlobSubscriber, FramePublisher, FrameSubscriber};
+use crate::wire::OccupancyHeader;
 use actix::prelude::*;
 use scope_core::config::Schedule;
 use scope_core::world::World;
@@ -51,31 +53,73 @@ fn id_hash(s: &str) -> u64 {
     })
 }
 
+/// The episode's three iceoryx2 channels: views to perception, frontier snapshots and
+/// occupancy grids to the frontier actor.
+pub(super) struct Channels {
+    frames: (FramePublisher, FrameSubscriber),
+    snapshots: (FramePublisher, FrameSubscriber),
+    grids: (
+        BlobPublisher<OccupancyHeader>,
+        BlobSubscriber<OccupancyHeader>,
+    ),
+}
+
+/// Opens the episode's channels on the process's node, on tokio's blocking pool: iceoryx2
+/// writes and syncs each service's files (two `fsync`s a service, six services), which would
+/// otherwise hold an async worker, and every episode starting beside it, for that long.
+///
+/// # Errors
+/// [`ActorError::Transport`] when a channel cannot be opened or the opening panicked.
+pub(super) async fn open_channels(
+    index: u32,
+    ctx: &EpisodeContext,
+) -> Result<Channels, ActorError> {
+    let node = ctx.node.clone();
+    let cfg = ctx.cfg.clone();
+    tokio::task::spawn_blocking(move || {
+        let tc = &cfg.runtime.transport;
+        let (w, h) = (cfg.agent.image_width, cfg.agent.image_height);
+        let snap = cfg.map.frontier.snapshot_size_px;
+        Ok(Channels {
+            frames: node
+                .frame_channel(&format!("ep{index}-frames"), w, h, tc)
+                .map_err(transport_err)?,
+            snapshots: node
+                .frame_channel(&format!("ep{index}-snapshots"), snap, snap, tc)
+                .map_err(transport_err)?,
+            // Grids: one byte per cell; the map may grow to the configured maximum extent.
+            grids: node
+                .blob_channel::<OccupancyHeader>(
+                    &format!("ep{index}-grids"),
+                    tc.max_grid_cells as usize,
+                    tc,
+                )
+                .map_err(transport_err)?,
+        })
+    })
+    .await
+    .map_err(|e| transport_err(format!("opening the channels panicked: {e}")))?
+}
+
+/// Starts the episode's actors on `channels`, spread over the arbiters.
+///
+/// # Errors
+/// What constructing the perception actor returns ([`PerceptionActor::new`]).
 pub(super) fn start_actors(
     spec: &EpisodeSpec,
     world: &Arc<dyn World>,
     ctx: &EpisodeContext,
     fault: &FaultPlan,
+    channels: Channels,
 ) -> Result<(Actors, UnboundedReceiver<DriverEvent>), ActorError> {
     let cfg = &ctx.cfg;
-    let tc = &cfg.runtime.transport;
     let i = spec.index;
-    let (w, h) = (cfg.agent.image_width, cfg.agent.image_height);
     let snap = cfg.map.frontier.snapshot_size_px;
-    let (frames_pub, frames_sub) = ctx
-        .node
-        .frame_channel(&format!("ep{i}-frames"), w, h, tc)
-        .map_err(transport_err)?;
-    let (snaps_pub, snaps_sub) = ctx
-        .node
-        .frame_channel(&format!("ep{i}-snapshots"), snap, snap, tc)
-        .map_err(transport_err)?;
-    // Grids: one byte per cell; the map may grow to the configured maximum extent.
-    let max_cells = tc.max_grid_cells as usize;
-    let (grids_pub, grids_sub) = ctx
-        .node
-        .blob_channel::<crate::wire::OccupancyHeader>(&format!("ep{i}-grids"), max_cells, tc)
-        .map_err(transport_err)?;
+    let Channels {
+        frames: (frames_pub, frames_sub),
+        snapshots: (snaps_pub, snaps_sub),
+        grids: (grids_pub, grids_sub),
+    } = channels;
     let (tx, rx) = unbounded_channel();
     let arb = |k: usize| ctx.arbiters[(i as usize * 7 + k) % ctx.arbiters.len()].clone();
     let seed = ctx.seed ^ id_hash(&spec.id);
