@@ -314,8 +314,8 @@ fn main() {
     let t1 = fresh(&one);
     let t2 = fresh(&two);
     println!(
-        "integrate 1280² depth frame: stride {} px, {} rays, {} voxel visits",
-        stats.stride, stats.rays, stats.voxel_visits
+        "integrate 1280² depth frame: {} columns in the frustum's footprint, {} voxels tested",
+        stats.columns, stats.voxel_tests
     );
     println!(
         "  1 core:  {:.2} ms (target ≤ 15 ms)   2 cores: {:.2} ms   speed-up {:.2}×",
@@ -359,7 +359,7 @@ fn main() {
         })
     });
     println!(
-        "  baseline, per-voxel projection over the {}×{} m map ({} k voxels, 1 core): {:.2} ms → ray marching is {:.1}× faster",
+        "  baseline, per-voxel projection over the {}×{} m map ({} k voxels, 1 core): {:.2} ms → the frustum carve is {:.1}× faster",
         (win.width as f32 * v) as u32,
         (win.depth as f32 * v) as u32,
         win.len() * layers / 1000,

@@ -6,29 +6,24 @@
 //! frustum, at a planar depth below `max_range_m` (3.0 m) and more than `carve_margin_voxels`
 //! (one voxel) in front of the observed depth is carved. That is all the reference's "TSDF" does.
 //!
-//! **How integration stays O(pixels × depth range).** Instead of projecting every voxel of the
-//! house into the image, rays are marched (Amanatides–Woo) through the voxels they cross, and the
-//! rule above is applied to each crossed voxel exactly as the reference applies it: the voxel
-//! centre is projected (its camera-frame position is updated incrementally along the ray), must
-//! land in the image, and is compared with the depth of the pixel it lands on. Marching only
-//! *enumerates* candidates, so it may be generous: rays are cast on a pixel stride
-//! `s = ⌊max_ray_spacing_voxels · voxel · fx / max_range⌋` (8 at 1280², 120° HFOV; 1 at 160²),
-//! through the centre of each s × s block, as far as the block's *largest* depth allows
-//! (`min(d_max − margin, max_range)` plus half a voxel diagonal). Two neighbouring rays are then at
-//! most 0.7 voxel apart anywhere closer than `max_range`; since the shadow of a voxel along a ray
-//! contains a disc of one voxel diameter, a square lattice of rays that tight crosses every voxel
-//! in range — no holes at 3 m (tested at 1280²). Closer in, a sparser lattice suffices: a ray
-//! whose block indices are both divisible by 2^L (L ≤ 4) starts marching at `max_range / 2^(L+1)`
-//! (L = 4: at the camera), so at any depth t the rays that march there are at most
-//! `stride · 2^L · t / fx ≤ 0.7` voxel apart, and three quarters of the rays skip the near half
-//! of their length, where the full lattice would visit each voxel dozens of times (at 1280²:
-//! 15 k rays and 0.33 M voxel visits instead of 25.6 k and 0.98 M). Voxel centres nearer than the
-//! frame's smallest depth (minus the margin) are carved without reading their pixel. Pixels without a surface
-//! (depth 0 or not finite) carve nothing. Rows of blocks run in parallel with rayon. A column of
+//! **How integration stays O(range³), whatever the house or the resolution.** Instead of
+//! projecting every voxel of the house into the image, only the voxels whose centres can lie in
+//! the frustum truncated at `max_range_m` are visited: its floor footprint is the convex hull of
+//! the camera and the four corners of its far face, and each map row's cells whose centres lie
+//! in it are taken column by column (`volume/carve.rs`). Each voxel of such a column is tested
+//! exactly as the reference tests it: its centre is projected (its camera-frame position
+//! updated incrementally up the column), must land in the image at a planar depth below
+//! `max_range_m`, and is compared with the depth of the pixel it lands on; a pixel without a
+//! surface (depth 0 or NaN) carves nothing. The result is the rule itself, voxel for voxel
+//! up to rounding at exact ties (tested against a brute-force projection of the whole map at
+//! 64², 160², 320² and 1280²), at a cost
+//! that does not grow with the image: a 120° camera's footprint at 3 m is about 16 m², some
+//! 60 k voxels, of which the ones already free are skipped without projecting them. Rows run
+//! in parallel with rayon. A column of
 //! voxels is one atomic 64-bit word (bit `l` = layer `l` free, bit 63 = the cell explored), set
-//! with relaxed `fetch_or`: carving is idempotent and monotone, so the result does not depend on
-//! the order or the thread count, a whole map of 24 × 24 m is 0.46 MB (it stays in cache), and a
-//! voxel that is already free is skipped without projecting it.
+//! with relaxed `fetch_or` once per column and frame: carving is idempotent and monotone, so the
+//! result does not depend on the order or the thread count, and a whole map of 24 × 24 m is
+//! 0.46 MB (it stays in cache).
 //!
 //! Explored: a carved voxel within `explored_radius_m` (1.7 m) horizontally of the camera marks
 //! its cell explored; after each move [`FreeSpaceMap::mark_explored_near`] marks navigable cells
@@ -60,12 +55,11 @@ const EXPLORED: u64 = 1 << 63;
 /// What one call of [`FreeSpaceMap::integrate`] did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct IntegrateStats {
-    /// Pixel stride of the marched rays (1 = every pixel).
-    pub stride: u32,
-    /// Rays marched (blocks with a valid depth whose ray has something to enumerate).
-    pub rays: usize,
-    /// Voxel visits over all rays (the cost of the call).
-    pub voxel_visits: usize,
+    /// Columns (map cells) whose centres lie in the frustum's floor footprint.
+    pub columns: usize,
+    /// Voxels of those columns tested against their pixel (the cost of the call; voxels
+    /// already free are skipped).
+    pub voxel_tests: usize,
 }
 
 /// The derived 2D layers of the map at one moment: what frontiers and planning read.
@@ -319,13 +313,6 @@ impl FreeSpaceMap {
             .sum()
     }
 
-    /// The pixel stride integration uses for these intrinsics (see the module doc).
-    pub fn ray_stride(&self, k: &PinholeIntrinsics) -> u32 {
-        let s = self.cfg.max_ray_spacing_voxels * self.cfg.voxel_m * k.fx.min(k.fy)
-            / self.cfg.max_range_m;
-        (s.floor() as u32).max(1)
-    }
-
     /// Grows the map so that it covers the floor rectangle `[min_x, max_x] × [min_z, max_z]`
     /// (metres), adding `grow_margin_m` on each side that grows.
     ///
@@ -449,83 +436,24 @@ impl FreeSpaceMap {
         self.ensure_covers(reached.0, reached.1, reached.2, reached.3)?;
         self.touch_xz(reached.0, reached.1, reached.2, reached.3);
 
-        let stride = self.ray_stride(k) as usize;
-        let rows = h.div_ceil(stride);
-        let cols = w.div_ceil(stride);
         let rot = q.to_rotation_matrix();
-        // Pass 1 (parallel over block rows): the smallest and largest valid depth of each block.
-        let bounds: Vec<(f32, f32)> = (0..rows)
+        let ctx = CarveCtx::new(self, &o, &rot, k, depth_m);
+        // Rows of the footprint in parallel; each row's columns one after another.
+        let (columns, voxel_tests) = ctx
+            .rows()
             .into_par_iter()
-            .flat_map_iter(|br| {
-                let v0 = br * stride;
-                let v1 = (v0 + stride).min(h);
-                (0..cols).map(move |bc| {
-                    let u0 = bc * stride;
-                    let u1 = (u0 + stride).min(w);
-                    let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
-                    for v in v0..v1 {
-                        for &d in &depth_m[v * w + u0..v * w + u1] {
-                            if d > 0.0 && d.is_finite() {
-                                lo = lo.min(d);
-                                hi = hi.max(d);
-                            }
-                        }
-                    }
-                    (lo, hi)
-                })
+            .map(|iz| {
+                let span = ctx.span(iz);
+                let tests: usize = span
+                    .clone()
+                    .map(|ix| ctx.carve_column(&self.columns, ix, iz))
+                    .sum();
+                (span.len(), tests)
             })
-            .collect();
-        let frame_min = bounds.iter().map(|b| b.0).fold(f32::INFINITY, f32::min);
-        if !frame_min.is_finite() {
-            return Ok(IntegrateStats {
-                stride: stride as u32,
-                rays: 0,
-                voxel_visits: 0,
-            });
-        }
-        let ctx = MarchCtx::new(self, &o, &rot, k, depth_m, frame_min);
-        // Pass 2: march one ray per block.
-        let results: Vec<(usize, usize)> = (0..rows)
-            .into_par_iter()
-            .map(|br| {
-                let v0 = br * stride;
-                let v1 = (v0 + stride).min(h);
-                let mut rays = 0usize;
-                let mut visits = 0usize;
-                for bc in 0..cols {
-                    let u0 = bc * stride;
-                    let u1 = (u0 + stride).min(w);
-                    // The farthest valid depth of the block bounds the voxels worth enumerating;
-                    // each one is then tested against the depth of its own pixel.
-                    let dmax = bounds[br * cols + bc].1;
-                    let t_end = (dmax - ctx.margin_m).min(ctx.range_m) + ctx.half_diag_m;
-                    // Rays of level L (both block indices divisible by 2^L) start at
-                    // range / 2^(L+1): closer in, the sparser lattice of higher levels is
-                    // already dense enough. The top level starts at the camera.
-                    let level = (bc.trailing_zeros().min(br.trailing_zeros())).min(MAX_LEVEL);
-                    let t_start = if level == MAX_LEVEL {
-                        0.0
-                    } else {
-                        ctx.range_m / (2u32 << level) as f32
-                    };
-                    if dmax <= 0.0 || t_end <= t_start {
-                        continue;
-                    }
-                    let uc = (u0 + u1) as f32 / 2.0;
-                    let vc = (v0 + v1) as f32 / 2.0;
-                    let dir_cam = Vec3::new((uc - k.cx) / k.fx, -(vc - k.cy) / k.fy, -1.0);
-                    let dir = rot * dir_cam;
-                    rays += 1;
-                    visits += ctx.march(&self.columns, &dir, t_start, t_end);
-                }
-                (rays, visits)
-            })
-            .collect();
-        let (rays, voxel_visits) = results.iter().fold((0, 0), |(a, b), (r, v)| (a + r, b + v));
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
         Ok(IntegrateStats {
-            stride: stride as u32,
-            rays,
-            voxel_visits,
+            columns,
+            voxel_tests,
         })
     }
 
@@ -593,10 +521,10 @@ impl FreeSpaceMap {
     }
 }
 
+mod carve;
 mod layers;
-mod march;
+use carve::CarveCtx;
 use layers::DerivedLayers;
-use march::{MAX_LEVEL, MarchCtx};
 
 #[cfg(test)]
 pub(crate) mod tests;

@@ -21,10 +21,6 @@ pub struct MapConfig {
     /// A voxel is carved free only when its centre lies more than this many voxels in front of the
     /// observed depth (voxels; 1.0).
     pub carve_margin_voxels: f32,
-    /// Largest spacing between two marched rays at `max_range_m`, in voxels; sets the pixel stride
-    /// of integration (`stride = ⌊spacing·voxel_m·fx / max_range_m⌋`, at least 1). Below 1/√2 ≈
-    /// 0.707 every voxel whose cross-section lies fully in range is crossed by a ray (0.7).
-    pub max_ray_spacing_voxels: f32,
     /// Free voxels carved within this horizontal distance of the camera mark their cell explored
     /// (metres; 1.7).
     pub explored_radius_m: f32,
@@ -64,7 +60,6 @@ impl Default for MapConfig {
             max_height_m: 3.5,
             max_range_m: 3.0,
             carve_margin_voxels: 1.0,
-            max_ray_spacing_voxels: 0.7,
             explored_radius_m: 1.7,
             move_explored_radius_m: 0.7,
             start_disc_radius_m: 0.6,
@@ -382,7 +377,6 @@ impl MapConfig {
             self.carve_margin_voxels >= 0.0,
             "must be >= 0",
         )?;
-        positive("map.max_ray_spacing_voxels", self.max_ray_spacing_voxels)?;
         positive("map.explored_radius_m", self.explored_radius_m)?;
         check(
             "map.move_explored_radius_m",

@@ -1,4 +1,4 @@
-//! Free-space map tests: the strided march against the voxel rule, carving in box rooms,
+//! Free-space map tests: carving against the brute-force voxel rule, carving in box rooms,
 //! explored area, growth, bad inputs.
 
 use super::*;
@@ -82,78 +82,109 @@ fn layers_and_slices() {
     assert_eq!(m.nav_layer, 4); // [0.2, 0.3)
 }
 
-#[test]
-fn strided_march_matches_the_voxel_rule() {
-    // A 6 × 6 m room, camera at its centre, the agent's camera (1.5 m, −30°), 320² at 120°.
-    let (cfg, mut m) = fresh(Point3::new(0.0, 0.0, 0.0));
-    let room = ([-3.0, 3.0], [-3.0, 3.0], 2.6);
-    let k = PinholeIntrinsics::from_hfov(320, 320, 120.0).unwrap();
-    let pose = camera_pose(
-        &Point3::origin(),
-        0.4,
-        1.5,
-        cfg.agent.camera_tilt_deg.to_radians(),
-    );
-    let depth = box_room_depth(&k, &pose, room);
-    let stats = m.integrate(&depth, &k, &pose).unwrap();
-    assert_eq!(stats.stride, 2);
-    let reference = brute_force_carve(&m, &depth, &k, &pose);
-    let missed = reference.iter().filter(|(c, l)| !m.is_free(*c, *l)).count();
-    let ours = m.free_voxels();
-    // Every voxel we carve obeys the rule (it is tested against its own pixel), and the
-    // strided rays reach all but a sliver of the voxels the rule carves.
-    let set: std::collections::HashSet<(Cell, usize)> = reference.iter().copied().collect();
-    let extra = (0..m.window().len())
-        .flat_map(|i| (0..m.layers()).map(move |l| (i, l)))
-        .filter(|(i, l)| {
-            m.is_free(m.window().cell(*i), *l) && !set.contains(&(m.window().cell(*i), *l))
-        })
-        .count();
-    assert!(reference.len() > 10_000, "{}", reference.len());
-    assert_eq!(extra, 0, "{extra} voxels carved against the rule");
-    assert_eq!(ours, reference.len() - missed);
-    assert!(
-        (missed as f32) < 0.01 * reference.len() as f32,
-        "missed {missed} of {}",
-        reference.len()
-    );
-}
-
-#[test]
-fn full_resolution_stride_leaves_no_holes_at_range() {
-    // 1280² at 120° → stride 8; voxels near 3 m must still be carved.
-    let (cfg, mut m) = fresh(Point3::origin());
-    let room = ([-6.0, 6.0], [-6.0, 6.0], 3.4);
-    let k = PinholeIntrinsics::from_hfov(1280, 1280, 120.0).unwrap();
-    let pose = camera_pose(
-        &Point3::origin(),
-        0.0,
-        1.5,
-        cfg.agent.camera_tilt_deg.to_radians(),
-    );
-    let depth = box_room_depth(&k, &pose, room);
-    let stats = m.integrate(&depth, &k, &pose).unwrap();
-    assert_eq!(stats.stride, 8);
-    let reference = brute_force_carve(&m, &depth, &k, &pose);
-    // Voxels whose centre is at planar depth 2.5–2.9 m and comfortably inside the frustum.
-    let inv = pose.inverse();
-    let mut shell = 0;
-    let mut holes = 0;
-    for (c, l) in &reference {
-        let y = m.floor_y() + cfg.map.min_height_m + (*l as f32 + 0.5) * cfg.map.voxel_m;
-        let pc = inv * c.center(cfg.map.voxel_m, y);
-        let z = -pc.z;
-        let (pu, pv) = k.project(&pc.coords).unwrap();
-        let inside = pu > 16.0 && pv > 16.0 && pu < 1264.0 && pv < 1264.0;
-        if inside && (2.5..2.9).contains(&z) {
-            shell += 1;
-            if !m.is_free(*c, *l) {
-                holes += 1;
+/// Integrates one box-room frame into a fresh map and checks that the voxels it carves are
+/// those the brute-force rule carves, up to rounding at exact ties; returns how many the rule
+/// carves.
+fn carves_exactly_the_rule(
+    size: u32,
+    room: ([f32; 2], [f32; 2], f32),
+    at: Point3,
+    yaw: f32,
+    hole: Option<(u32, u32)>,
+) -> usize {
+    let (cfg, mut m) = fresh(Point3::new(at.x, 0.0, at.z));
+    let k = PinholeIntrinsics::from_hfov(size, size, 120.0).unwrap();
+    let pose = camera_pose(&at, yaw, 1.5, cfg.agent.camera_tilt_deg.to_radians());
+    let mut depth = box_room_depth(&k, &pose, room);
+    // Pixels without a surface: a square of zeros and one of NaNs.
+    if let Some((u0, side)) = hole {
+        for v in u0..u0 + side {
+            for u in u0..u0 + side {
+                depth[(v * size + u) as usize] = 0.0;
+                depth[((v + side) * size + u + side) as usize] = f32::NAN;
             }
         }
     }
-    assert!(shell > 1000, "{shell}");
-    assert_eq!(holes, 0, "{holes} holes among {shell} voxels at 2.5–2.9 m");
+    let stats = m.integrate(&depth, &k, &pose).unwrap();
+    let reference = brute_force_carve(&m, &depth, &k, &pose);
+    let set: std::collections::HashSet<(Cell, usize)> = reference.iter().copied().collect();
+    let case = format!("{size}² at {at:?}, yaw {yaw}, holes {hole:?}");
+    // A voxel may differ from the brute force only where the rule is decided by the last bits
+    // of rounding (its camera-frame centre is computed incrementally here, directly there):
+    // a centre on a pixel boundary, or at the margin in front of its pixel's depth.
+    let inv = pose.inverse();
+    let cfg = m.config().clone();
+    let tie = |c: Cell, l: usize| {
+        let y = m.floor_y() + cfg.min_height_m + (l as f32 + 0.5) * cfg.voxel_m;
+        let pc = inv * c.center(cfg.voxel_m, y);
+        let Some((pu, pv)) = k.project(&pc.coords) else {
+            return false;
+        };
+        let on_edge = |p: f32| (p - p.round()).abs() < 1e-3;
+        let inside = pu >= 0.0 && pv >= 0.0 && pu < k.width as f32 && pv < k.height as f32;
+        let at_margin = inside && {
+            let d = depth[pv as usize * k.width as usize + pu as usize];
+            (-pc.z - (d - cfg.carve_margin_voxels * cfg.voxel_m)).abs() < 1e-4
+        };
+        on_edge(pu) || on_edge(pv) || at_margin || (-pc.z - cfg.max_range_m).abs() < 1e-4
+    };
+    let missed: Vec<_> = reference
+        .iter()
+        .filter(|(c, l)| !m.is_free(*c, *l))
+        .copied()
+        .collect();
+    let extra: Vec<_> = (0..m.window().len())
+        .flat_map(|i| (0..m.layers()).map(move |l| (i, l)))
+        .map(|(i, l)| (m.window().cell(i), l))
+        .filter(|(c, l)| m.is_free(*c, *l) && !set.contains(&(*c, *l)))
+        .collect();
+    let untied = missed
+        .iter()
+        .chain(&extra)
+        .filter(|(c, l)| !tie(*c, *l))
+        .count();
+    assert_eq!(
+        untied, 0,
+        "{case}: {missed:?} missed, {extra:?} carved against the rule"
+    );
+    let ties = missed.len() + extra.len();
+    assert!(
+        ties * 1000 <= reference.len(),
+        "{case}: {ties} ties of {}",
+        reference.len()
+    );
+    assert_eq!(
+        m.free_voxels() + missed.len(),
+        reference.len() + extra.len()
+    );
+    // Every voxel tested lies in a column of the footprint, and there are fewer of them than
+    // the map has.
+    assert!(stats.voxel_tests <= stats.columns * m.layers());
+    assert!(stats.columns < m.window().len(), "{stats:?}");
+    reference.len()
+}
+
+#[test]
+fn carving_is_the_voxel_rule() {
+    // A 6 × 6 m room, camera at its centre, the agent's camera (1.5 m, −30°), 320² at 120°.
+    let room = ([-3.0, 3.0], [-3.0, 3.0], 2.6);
+    let n = carves_exactly_the_rule(320, room, Point3::origin(), 0.4, None);
+    assert!(n > 10_000, "{n}");
+    // Off centre, at several headings, with holes in the depth. (Not along a grid axis or
+    // diagonal through voxel centres: those centres project exactly onto a pixel boundary,
+    // where the last bit of rounding picks the pixel.)
+    for yaw in [0.05, 0.8, 2.0, -2.6] {
+        let at = Point3::new(0.713, 0.0, -1.087);
+        assert!(carves_exactly_the_rule(160, room, at, yaw, Some((40, 30))) > 1_000);
+    }
+}
+
+#[test]
+fn full_resolution_carving_is_the_voxel_rule_out_to_range() {
+    // 1280² at 120° in a 12 × 12 m room: every wall is beyond the 3 m range.
+    let room = ([-6.0, 6.0], [-6.0, 6.0], 3.4);
+    let n = carves_exactly_the_rule(1280, room, Point3::origin(), 0.0, None);
+    assert!(n > 50_000, "{n}");
 }
 
 #[test]
@@ -290,6 +321,14 @@ fn bad_inputs_are_errors() {
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
+    /// Whatever the pose in the room, carving is the brute-force rule.
+    #[test]
+    fn carving_is_the_voxel_rule_whatever_the_pose(x in -2.5f32..2.5, z in -2.5f32..2.5,
+                                                   yaw in -3.1f32..3.1) {
+        let room = ([-3.0, 3.0], [-3.0, 3.0], 2.6);
+        carves_exactly_the_rule(64, room, Point3::new(x, 0.0, z), yaw, Some((10, 8)));
+    }
+
     /// Whatever the pose, nothing behind the observed surface (the room's walls) is carved,
     /// and the parallel result equals the single-threaded one.
     #[test]
@@ -297,7 +336,7 @@ proptest! {
                                      tilt in -0.9f32..0.3) {
         let (_, mut m) = fresh(Point3::origin());
         let room = ([-2.0, 2.0], [-2.0, 2.0], 2.6);
-        let k = PinholeIntrinsics::from_hfov(48, 48, 120.0).unwrap();
+        let k = PinholeIntrinsics::from_hfov(160, 160, 120.0).unwrap();
         let pose = camera_pose(&Point3::new(x, 0.0, z), yaw, 1.5, tilt);
         let depth = box_room_depth(&k, &pose, room);
         m.integrate(&depth, &k, &pose).unwrap();
