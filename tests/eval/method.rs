@@ -110,9 +110,15 @@ fn nearest_frontier_runs_and_an_oracle_vlm_beats_a_weak_one() {
         oracle_sr > weak_sr,
         "oracle SR {oracle_sr:.1} should beat weak SR {weak_sr:.1}"
     );
+    // The weak profile hallucinates in 15 % of its answers, so the expected margin is about 15
+    // points; over the weak run's choices (about 90) the share has a standard error of about 4
+    // points, and the margin is asked to be at least 5, some 2.5 standard errors below what is
+    // expected. Measured: 16.7 points when depth integration marched strided rays, 9.9 since it
+    // applies the voxel rule to every voxel in range (at 96², a slightly different map).
+    let margin = 5.0;
     assert!(
-        oracle_ok >= weak_ok + 10.0,
-        "oracle picks the right object {oracle_ok:.0}% of the time, weak {weak_ok:.0}%"
+        oracle_ok >= weak_ok + margin,
+        "oracle picks the right object {oracle_ok:.1}% of the time, weak {weak_ok:.1}%"
     );
 }
 

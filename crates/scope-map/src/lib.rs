@@ -4,8 +4,8 @@
 //! built only from its own observations.
 //!
 //! - [`volume`]: the free-space voxel volume (0.1 m, floor −0.2 m to floor +3.5 m), explored
-//!   marking, the occupancy slice and the agent's island. Integration marches each (strided) ray
-//!   through the voxels it crosses, so it costs O(pixels × depth range), never O(house).
+//!   marking, the occupancy slice and the agent's island. Integration tests the voxels of the
+//!   frustum's floor footprint within range, so it costs O(range³), never O(house) or O(pixels).
 //! - [`frontier`]: frontier cells, 4-connected clusters, angular splits, tracking with stable ids,
 //!   navigation points and snapshot requests for new frontiers.
 //! - [`planning`]: shortest paths on the agent's own occupancy (obstacles inflated), one

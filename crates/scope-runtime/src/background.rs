@@ -80,8 +80,11 @@ where
     let (tx, rx) = tokio::sync::oneshot::channel();
     let span = tracing::Span::current();
     pool.spawn_fifo(move || {
-        let _entered = span.enter();
-        let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job));
+        let out = span.in_scope(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(job)));
+        // The caller's span is let go before the caller hears back: a low-priority thread may
+        // wait long for the CPU after the send, and the span (say the call's, under its step)
+        // would stay open until it ran again.
+        drop(span);
         // The caller may have gone (its episode was dropped): nothing waits for the result.
         let _ = tx.send(out);
     });
