@@ -113,7 +113,7 @@ fn carves_exactly_the_rule(
     // of rounding (its camera-frame centre is computed incrementally here, directly there):
     // a centre on a pixel boundary, or at the margin in front of its pixel's depth.
     let inv = pose.inverse();
-    let cfg = m.config().clone();
+    let cfg = &cfg.map;
     let tie = |c: Cell, l: usize| {
         let y = m.floor_y() + cfg.min_height_m + (l as f32 + 0.5) * cfg.voxel_m;
         let pc = inv * c.center(cfg.voxel_m, y);

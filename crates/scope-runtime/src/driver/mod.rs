@@ -162,11 +162,10 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
     };
     let mut world_healthy = true;
     let setup = std::time::Instant::now();
-    let started_actors = match open_channels(spec.index, &ctx).await {
-        Ok(channels) => start_actors(&spec, &world, &ctx, &fault, channels),
-        Err(e) => Err(e),
-    };
-    match started_actors {
+    let actors = open_channels(spec.index, &ctx)
+        .await
+        .and_then(|channels| start_actors(&spec, &world, &ctx, &fault, channels));
+    match actors {
         Err(e) => record.status = EpisodeStatus::Failed(e.to_string()),
         Ok((actors, inbox)) => {
             tracing::debug!(

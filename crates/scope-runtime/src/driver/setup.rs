@@ -10,7 +10,7 @@ use crate::actors::perception::PerceptionActor;
 use crate::actors::vlm::VlmCaller;
 use crate::messages::{DriverEvent, Stop};
 use crate::spec::EpisodeSpec;
-use crate::supervise::{ActorError, FaultPlan};
+use crate::supervise::{ActorError, FaultPlan, blocking};
 use crate::transport::{BlobPublisher, BlobSubscriber, FramePublisher, FrameSubscriber};
 use crate::wire::OccupancyHeader;
 use actix::prelude::*;
@@ -69,14 +69,15 @@ pub(super) struct Channels {
 /// otherwise hold an async worker, and every episode starting beside it, for that long.
 ///
 /// # Errors
-/// [`ActorError::Transport`] when a channel cannot be opened or the opening panicked.
+/// [`ActorError::Transport`] when a channel cannot be opened, [`ActorError::Panicked`] when
+/// the opening panicked.
 pub(super) async fn open_channels(
     index: u32,
     ctx: &EpisodeContext,
 ) -> Result<Channels, ActorError> {
     let node = ctx.node.clone();
     let cfg = ctx.cfg.clone();
-    tokio::task::spawn_blocking(move || {
+    blocking("driver", move || {
         let tc = &cfg.runtime.transport;
         let (w, h) = (cfg.agent.image_width, cfg.agent.image_height);
         let snap = cfg.map.frontier.snapshot_size_px;
@@ -98,7 +99,6 @@ pub(super) async fn open_channels(
         })
     })
     .await
-    .map_err(|e| transport_err(format!("opening the channels panicked: {e}")))?
 }
 
 /// Starts the episode's actors on `channels`, spread over the arbiters.
