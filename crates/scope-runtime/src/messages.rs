@@ -317,28 +317,16 @@ pub struct ValidateChoice {
     pub case: Box<ValidationCase>,
 }
 
-/// A call's transcript: encoded already, or still being encoded on the [`crate::background`]
-/// pool beside the episode (the call's answer does not wait for it; the driver settles it
-/// before the step's sight and the episode's record need it).
-#[derive(Debug)]
-pub enum CallTranscript {
-    /// The prompt text and encoded images.
-    Ready(scope_vlm::transcript::Transcript),
-    /// The encoding's task; it never fails (an image it cannot encode, or a panic while
-    /// encoding, leaves the prompt text without images).
-    Pending(tokio::task::JoinHandle<scope_vlm::transcript::Transcript>),
-}
-
 /// One VLM call as an actor made it: its place in the step's order, what was sent (its
 /// transcript and cassette key) and what came back.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct CallRecord {
     /// The call's id.
     pub id: CallId,
     /// What came back.
     pub outcome: CallOutcome,
     /// The prompt text with image placeholders and the encoded images the backend received.
-    pub transcript: CallTranscript,
+    pub transcript: scope_vlm::transcript::Transcript,
     /// The request hash (the cassette key), when the run has a cassette.
     pub request_hash: Option<scope_vlm::request::RequestHash>,
 }

@@ -9,13 +9,11 @@
 //! sends them. Images not encoded yet are encoded off the arbiter threads: on the blocking pool
 //! before the call when the backend sends encoded images (the HTTP client then finds them in
 //! the shared cache), and beside the call otherwise (the in-process surrogate), on the
-//! [`crate::background`] pool, whose lower priority leaves the CPU to the episodes' steps.
-//! There the call does not wait for it: its record carries the pending encoding
-//! ([`CallTranscript::Pending`]), which the driver settles when it records the step's sight
-//! and the episode.
+//! [`crate::background`] pool, whose lower priority leaves the CPU to the episodes' steps;
+//! the encoding adds nothing to the call's latency unless it outlasts the call.
 
 use crate::driver::{Progress, ProgressEvent};
-use crate::messages::{CallOutcome, CallRecord, CallTranscript};
+use crate::messages::{CallOutcome, CallRecord};
 use crate::supervise::{ActorError, FaultPlan, panic_message};
 use futures_util::FutureExt as _;
 use scope_agent::step::CallId;
@@ -72,23 +70,12 @@ impl VlmCaller {
             fault.check(actor, step);
             let started = tokio::time::Instant::now();
             let request: Arc<VlmRequest> = Arc::from(request);
-            let (answer, transcript) = if let Some(t) = transcript_at_hand(&gateway, &request) {
-                (gateway.call(&request).await, CallTranscript::Ready(t))
-            } else if gateway.backend_encodes_images() {
-                let t = encoded_transcript(gateway.clone(), request.clone(), Pool::Blocking).await;
-                (gateway.call(&request).await, CallTranscript::Ready(t))
+            let (answer, transcript) = if gateway.backend_encodes_images() {
+                let t = transcript_of(gateway.clone(), request.clone(), Pool::Blocking).await;
+                (gateway.call(&request).await, t)
             } else {
-                // Not awaited here: under load the low-priority encoding can outlast the call,
-                // and the answer is all the agent waits for.
-                let pending = tokio::spawn(encoded_transcript(
-                    gateway.clone(),
-                    request.clone(),
-                    Pool::Background,
-                ));
-                (
-                    gateway.call(&request).await,
-                    CallTranscript::Pending(pending),
-                )
+                let pending = transcript_of(gateway.clone(), request.clone(), Pool::Background);
+                tokio::join!(gateway.call(&request), pending)
             };
             // The cassette key, when the run has a cassette (the gateway hashes the request then;
             // hashing it here too would cost every call its grounding's serialisation).
@@ -132,7 +119,7 @@ impl VlmCaller {
                         latency_s: 0.0,
                         panic: Some(panic_message(&*p)),
                     };
-                    (outcome, CallTranscript::Ready(Transcript::default()), None)
+                    (outcome, Transcript::default(), None)
                 });
                 if outcome.panic.is_none() {
                     progress.event(ProgressEvent::CallFinished {
@@ -163,30 +150,21 @@ enum Pool {
     Background,
 }
 
-/// The transcript of `request` without encoding anything: the prompt text alone when an image
-/// is known by id only (no pixels: tests and benches, no file to keep), or the encoder's cached
-/// images; `None` when an image still has to be encoded.
-fn transcript_at_hand(gateway: &Gateway, request: &VlmRequest) -> Option<Transcript> {
+/// The transcript of `request`: from the encoder's cache when every image is encoded already,
+/// otherwise encoded on `pool`. An image that cannot be encoded leaves the prompt text without
+/// images (the HTTP backend refuses the same request).
+async fn transcript_of(gateway: Arc<Gateway>, request: Arc<VlmRequest>, pool: Pool) -> Transcript {
     let known_only = request.parts.iter().any(|p| match p {
         scope_vlm::Part::Image(img) => !img.has_pixels(),
         scope_vlm::Part::Text(_) => false,
     });
     if known_only {
-        return Some(Transcript::text_only(request));
+        // An image known by id only (no pixels: tests and benches) has no file to keep.
+        return Transcript::text_only(&request);
     }
-    gateway.cached_transcript(request)
-}
-
-/// The transcript of `request`, its images encoded on `pool`. An image that cannot be
-/// encoded leaves the prompt text without images (the HTTP backend refuses the same request).
-/// A panic while encoding is the call's on the blocking pool (the call fails, and `call`
-/// reports it as the actor's panic); on the background pool, where the call has gone on
-/// without it, it leaves the prompt text without images.
-async fn encoded_transcript(
-    gateway: Arc<Gateway>,
-    request: Arc<VlmRequest>,
-    pool: Pool,
-) -> Transcript {
+    if let Some(t) = gateway.cached_transcript(&request) {
+        return t;
+    }
     let req = request.clone();
     let encode = move || gateway.transcript(&req);
     let encoded = match pool {
@@ -199,17 +177,9 @@ async fn encoded_transcript(
             tracing::warn!(error = %e, kind = request.kind.as_str(), "transcript without images");
             Transcript::text_only(&request)
         }
-        Err(p) => match pool {
-            Pool::Blocking => std::panic::resume_unwind(p),
-            Pool::Background => {
-                tracing::warn!(
-                    panic = %panic_message(&*p),
-                    kind = request.kind.as_str(),
-                    "transcript without images: the encoding panicked"
-                );
-                Transcript::text_only(&request)
-            }
-        },
+        // The request went with the task: the call fails (caught by `call`, which reports it
+        // as the actor's panic and fails the episode).
+        Err(p) => std::panic::resume_unwind(p),
     }
 }
 

@@ -186,7 +186,6 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
                 fault,
                 map_bytes: 0,
                 exchanges: Vec::new(),
-                pending_transcripts: Vec::new(),
                 usage: VlmUsage::default(),
                 area_m2: world.navigable_area_m2(),
                 subtask: 0,
@@ -196,7 +195,6 @@ pub async fn run_episode(mut spec: EpisodeSpec, ctx: EpisodeContext) -> EpisodeR
             let result = d.run(&mut record).instrument(span).await;
             record.map_bytes = d.map_bytes;
             d.finish_views().await;
-            d.settle_transcripts(|_| true).await;
             record.views = std::mem::take(&mut d.views)
                 .into_iter()
                 .map(|(v, _)| v)
@@ -270,11 +268,6 @@ struct Driver<'a> {
     /// VLM exchanges keyed by (step, call id) — the step's canonical order — numbered when
     /// the episode ends.
     exchanges: Vec<((u32, CallId), ExchangeRecord)>,
-    /// The exchanges (indices into `exchanges`) whose transcripts are still being encoded.
-    pending_transcripts: Vec<(
-        usize,
-        tokio::task::JoinHandle<scope_vlm::transcript::Transcript>,
-    )>,
     usage: VlmUsage,
     /// Navigable floor area of the episode's world (m²), for GOAT step budgets.
     area_m2: f32,

@@ -2,23 +2,21 @@
 //! per episode by hash) and the decision rows of a subtask.
 
 use super::{Driver, ProgressEvent};
-use crate::messages::{CallRecord, CallTranscript};
+use crate::messages::CallRecord;
 use crate::record::{DecisionRow, ExchangeRecord};
 use scope_agent::step::RecordedChoice;
 use scope_vlm::encode::EncodedImage;
-use scope_vlm::transcript::Transcript;
 use std::sync::Arc;
 
 impl Driver<'_> {
     /// Logs a VLM exchange under (step, call id); it is numbered when the episode ends. Its
-    /// images are kept (once each) when `runtime.transcript_images` is on. A transcript still
-    /// being encoded is filled in by [`Driver::settle_transcripts`].
+    /// images are kept (once each) when `runtime.transcript_images` is on.
     pub(super) fn record_exchange(&mut self, call: CallRecord) {
         let out = &call.outcome;
-        let (transcript, pending) = match call.transcript {
-            CallTranscript::Ready(t) => (t, None),
-            CallTranscript::Pending(task) => (Transcript::default(), Some(task)),
-        };
+        let image_hashes = call.transcript.image_hashes();
+        for img in call.transcript.images {
+            self.keep_image(img);
+        }
         self.exchanges.push((
             (self.step, call.id),
             ExchangeRecord {
@@ -35,49 +33,11 @@ impl Driver<'_> {
                     Err(e) => format!("error: {e}"),
                 },
                 response_text: out.text.clone().unwrap_or_default(),
-                prompt_text: String::new(),
-                image_hashes: Vec::new(),
+                prompt_text: call.transcript.prompt,
+                image_hashes,
                 request_hash: call.request_hash.map(|h| h.to_string()).unwrap_or_default(),
             },
         ));
-        let at = self.exchanges.len() - 1;
-        match pending {
-            None => self.fill_transcript(at, transcript),
-            Some(task) => self.pending_transcripts.push((at, task)),
-        }
-    }
-
-    /// Waits for the transcripts still being encoded of the exchanges `which` selects, and
-    /// fills them in (a lost encoding task leaves its exchange without prompt text and images,
-    /// with a warning).
-    pub(super) async fn settle_transcripts(&mut self, which: impl Fn(&ExchangeRecord) -> bool) {
-        let pending = std::mem::take(&mut self.pending_transcripts);
-        for (at, task) in pending {
-            if !which(&self.exchanges[at].1) {
-                self.pending_transcripts.push((at, task));
-                continue;
-            }
-            match task.await {
-                Ok(t) => self.fill_transcript(at, t),
-                Err(e) => tracing::warn!(
-                    step = self.exchanges[at].1.step,
-                    call = %self.exchanges[at].1.call,
-                    error = %e,
-                    "transcript lost"
-                ),
-            }
-        }
-    }
-
-    /// Puts `transcript` into exchange `at` (an index into `self.exchanges`) and keeps its
-    /// images.
-    fn fill_transcript(&mut self, at: usize, transcript: Transcript) {
-        let x = &mut self.exchanges[at].1;
-        x.image_hashes = transcript.image_hashes();
-        x.prompt_text = transcript.prompt;
-        for img in transcript.images {
-            self.keep_image(img);
-        }
     }
 
     /// Keeps `img` for the store (once per hash), when `runtime.transcript_images` is on, and

@@ -65,7 +65,10 @@ impl Driver<'_> {
             .iter()
             .rev()
             .take_while(|((step, _), _)| *step == self.step)
-            .find(|(_, x)| is_decision(&x.kind))
+            .find(|(_, x)| {
+                x.kind == CallKind::DecisionGoat.as_str()
+                    || x.kind == CallKind::DecisionEqa.as_str()
+            })
             .map(|(_, x)| SightDecision {
                 kind: x.kind.clone(),
                 prompt: x.prompt_text.clone(),
@@ -119,10 +122,4 @@ impl Driver<'_> {
         }
         self.views = views;
     }
-}
-
-/// Whether an exchange of `kind` (a [`CallKind`] name) is a decision, the exchange a step's
-/// sight shows.
-pub(super) fn is_decision(kind: &str) -> bool {
-    kind == CallKind::DecisionGoat.as_str() || kind == CallKind::DecisionEqa.as_str()
 }

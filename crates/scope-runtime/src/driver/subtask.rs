@@ -4,7 +4,6 @@
 use super::Driver;
 use super::ProgressEvent;
 use super::record::decision_row;
-use super::sight::is_decision;
 use crate::messages::{Geodesic, Hop, Move, Moved, PlanHop, PlanTarget, RenderGoal};
 use crate::record::{SubtaskEnd, SubtaskRecord, VlmUsage};
 use crate::spec::{GoalKindTag, SubtaskGoal, SubtaskSpec};
@@ -194,11 +193,6 @@ impl Driver<'_> {
                     .graph_view(&obs, sub, &traj)
                     .instrument(span.clone())
                     .await?;
-                // The sight shows the step's decision exchange, prompt and images.
-                let step = self.step;
-                self.settle_transcripts(|x| x.step == step && is_decision(&x.kind))
-                    .instrument(span.clone())
-                    .await;
                 self.record_view(
                     sub,
                     obs.forward.clone(),
