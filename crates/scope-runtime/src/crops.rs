@@ -9,7 +9,7 @@
 //! mostly a neighbour says so. The pixels are cut only when a snapshot shows the object
 //! ([`cut_crop`]), from the frame's kept image; perception caches them per (frame, object).
 
-use crate::images::{ImageError, visible_instances};
+use crate::images::{ImageError, visible_instances_in_rows};
 use scope_core::config::SnapshotConfig;
 use scope_core::world::World;
 use scope_vlm::request::{Image, ImageId, VisibleInstance};
@@ -70,11 +70,10 @@ pub fn plan_crop(
     };
     let (fu0, fu1) = span(u0, u1, min_w, width);
     let (fv0, fv1) = span(v0, v1, min_h, height);
-    let mut inside = Vec::with_capacity(((fu1 - fu0) * (fv1 - fv0)) as usize);
-    for v in fv0..fv1 {
+    let inside = (fv0..fv1).map(|v| {
         let row = v as usize * width as usize;
-        inside.extend_from_slice(&instance[row + fu0 as usize..row + fu1 as usize]);
-    }
+        &instance[row + fu0 as usize..row + fu1 as usize]
+    });
     let to_small = |x: u32, s: f32, end: bool| -> u32 {
         let p = x as f32 / s;
         let p = if end { p.ceil() } else { p.floor() };
@@ -97,7 +96,7 @@ pub fn plan_crop(
     }
     Some(CropPlan {
         rect,
-        visible: visible_instances(&inside, world),
+        visible: visible_instances_in_rows(inside, world),
     })
 }
 

@@ -6,7 +6,6 @@
 use scope_core::InstanceId;
 use scope_core::world::{FrameView, World};
 use scope_vlm::request::{Image, ImageId, VisibleInstance};
-use std::collections::BTreeMap;
 
 /// What an image is, for its id.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -45,14 +44,26 @@ pub fn image_id(episode: u32, role: ImageRole) -> ImageId {
 /// Instances visible in an instance channel with their share of the pixels, largest first
 /// (ties by id); ids without a category in `world` (0 = nothing) are left out.
 pub fn visible_instances(instance: &[u32], world: &dyn World) -> Vec<VisibleInstance> {
-    let mut counts: BTreeMap<u32, u32> = BTreeMap::new();
-    for &i in instance {
-        if i != 0 {
-            *counts.entry(i).or_insert(0) += 1;
-        }
+    visible_instances_in_rows(std::iter::once(instance), world)
+}
+
+/// [`visible_instances`] over a region given as its rows (slices of an instance channel, in
+/// any order): each id's share is of all the rows' pixels together. Nothing is copied; the
+/// pixels are counted run by run of one id, so a rendered channel (long runs) costs about a
+/// comparison per pixel.
+pub fn visible_instances_in_rows<'a>(
+    rows: impl IntoIterator<Item = &'a [u32]>,
+    world: &dyn World,
+) -> Vec<VisibleInstance> {
+    let mut counts = InstanceCounts::default();
+    let mut total = 0usize;
+    for row in rows {
+        total += row.len();
+        counts.add_row(row);
     }
-    let n = instance.len().max(1) as f32;
+    let n = total.max(1) as f32;
     let mut out: Vec<VisibleInstance> = counts
+        .into_sorted()
         .into_iter()
         .filter_map(|(id, c)| {
             let cat = world.category_of(InstanceId(id))?;
@@ -69,6 +80,70 @@ pub fn visible_instances(instance: &[u32], world: &dyn World) -> Vec<VisibleInst
             .then(a.id.cmp(&b.id))
     });
     out
+}
+
+/// Pixel counts per non-zero instance id, gathered run by run.
+#[derive(Default)]
+struct InstanceCounts {
+    /// `(id, pixels)`, in order of first sight (a frame shows tens of ids, so a linear search
+    /// from the last hit is cheaper than a map).
+    counts: Vec<(u32, u64)>,
+    /// Index in `counts` of the id last added.
+    last: usize,
+}
+
+impl InstanceCounts {
+    /// Counts one row's pixels.
+    fn add_row(&mut self, row: &[u32]) {
+        let mut i = 0;
+        while i < row.len() {
+            let id = row[i];
+            let len = run_length(&row[i..], id);
+            if id != 0 {
+                self.add(id, len as u64);
+            }
+            i += len;
+        }
+    }
+
+    fn add(&mut self, id: u32, n: u64) {
+        if let Some(e) = self.counts.get_mut(self.last)
+            && e.0 == id
+        {
+            e.1 += n;
+            return;
+        }
+        match self.counts.iter().position(|e| e.0 == id) {
+            Some(k) => {
+                self.counts[k].1 += n;
+                self.last = k;
+            }
+            None => {
+                self.last = self.counts.len();
+                self.counts.push((id, n));
+            }
+        }
+    }
+
+    /// The counts by increasing id.
+    fn into_sorted(mut self) -> Vec<(u32, u64)> {
+        self.counts.sort_unstable_by_key(|e| e.0);
+        self.counts
+    }
+}
+
+/// How many pixels from the start of `px` (whose first is `id`) hold `id`: whole blocks of 16
+/// are compared at once (the compiler vectorises the block test), the tail one by one.
+fn run_length(px: &[u32], id: u32) -> usize {
+    const BLOCK: usize = 16;
+    let mut n = 0;
+    while n + BLOCK <= px.len() && px[n..n + BLOCK].iter().fold(true, |a, &x| a & (x == id)) {
+        n += BLOCK;
+    }
+    while n < px.len() && px[n] == id {
+        n += 1;
+    }
+    n.max(1)
 }
 
 /// Errors making an image.
@@ -137,5 +212,33 @@ mod tests {
             }
         }
         assert_eq!(a, image_id(3, ImageRole::Frame(7)));
+    }
+
+    /// The counts a map of every pixel gives, by increasing id.
+    fn brute(rows: &[&[u32]]) -> Vec<(u32, u64)> {
+        let mut m = std::collections::BTreeMap::new();
+        for &i in rows.iter().flat_map(|r| r.iter()) {
+            if i != 0 {
+                *m.entry(i).or_insert(0u64) += 1;
+            }
+        }
+        m.into_iter().collect()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn run_counts_equal_a_count_of_every_pixel(
+            // Runs of a few ids (0 among them), cut into rows of any width.
+            runs in proptest::collection::vec((0u32..6, 1usize..40), 0..60),
+            width in 1usize..70,
+        ) {
+            let px: Vec<u32> = runs.iter().flat_map(|&(id, n)| std::iter::repeat_n(id, n)).collect();
+            let rows: Vec<&[u32]> = px.chunks(width).collect();
+            let mut c = InstanceCounts::default();
+            for r in &rows {
+                c.add_row(r);
+            }
+            proptest::prop_assert_eq!(c.into_sorted(), brute(&rows));
+        }
     }
 }

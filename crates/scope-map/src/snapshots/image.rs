@@ -41,75 +41,76 @@ pub fn downscale_rgb(
         let a = o * n / s;
         (a, ((o + 1) * n / s).max(a + 1).min(n))
     };
-    if w >= s && h >= s {
-        // Shrinking: the spans partition the input, so each input pixel adds to one output
-        // pixel. Sum each input row into its output row's column sums, one pass over the frame.
-        let bin: Vec<u32> = (0..s)
-            .flat_map(|ox| {
-                let (x0, x1) = span(ox, w);
-                std::iter::repeat_n(ox as u32, x1 - x0)
-            })
-            .collect();
-        let mut acc = vec![0u32; 3 * s];
-        for oy in 0..s {
-            let (y0, y1) = span(oy, h);
-            acc.fill(0);
-            for y in y0..y1 {
-                let row = &rgb[y * w * channels..(y + 1) * w * channels];
-                for (px, &ox) in row.chunks_exact(channels).zip(&bin) {
-                    let a = &mut acc[3 * ox as usize..3 * ox as usize + 3];
-                    a[0] += u32::from(px[0]);
-                    a[1] += u32::from(px[1]);
-                    a[2] += u32::from(px[2]);
-                }
-            }
-            for ox in 0..s {
-                let (x0, x1) = span(ox, w);
-                let cnt = ((y1 - y0) * (x1 - x0)) as u32;
-                let o = (oy * s + ox) * 3;
-                for c in 0..3 {
-                    buf[o + c] = ((acc[3 * ox + c] + cnt / 2) / cnt) as u8;
-                }
-            }
-        }
-        return Ok(out);
-    }
-    // Enlarging along an axis: spans overlap. Per output row, sum its input rows into column
-    // sums once, then each output pixel adds the columns of its span; an output row whose span
-    // equals the previous one's is a copy of it (enlarging repeats rows).
     let xs: Vec<(usize, usize)> = (0..s).map(|ox| span(ox, w)).collect();
-    let mut col = vec![0u32; 3 * w];
+    let ys: Vec<(usize, usize)> = (0..s).map(|oy| span(oy, h)).collect();
+    let frame = Frame { rgb, channels, w };
+    // A span holds at most h / s + 1 rows; 257 rows of 255 fit 16 bits, twice the lanes.
+    if h / s < 257 {
+        box_rows::<u16>(&frame, &xs, &ys, buf);
+    } else {
+        box_rows::<u32>(&frame, &xs, &ys, buf);
+    }
+    Ok(out)
+}
+
+/// An input frame: `channels` bytes per pixel, rows of `w` pixels.
+struct Frame<'a> {
+    rgb: &'a [u8],
+    channels: usize,
+    w: usize,
+}
+
+/// The box filter, output row by output row: its input rows (`ys`) are summed into column sums
+/// of type `T` (one flat, vectorised add per input row; `T` must hold a span's rows of 255),
+/// then each output pixel adds the columns of its span (`xs`). When enlarging, spans overlap
+/// and an output row whose span equals the previous one's is a copy of it.
+fn box_rows<T>(f: &Frame<'_>, xs: &[(usize, usize)], ys: &[(usize, usize)], buf: &mut [u8])
+where
+    T: Copy + Default + From<u8> + Into<u32> + std::ops::AddAssign,
+{
+    let s = xs.len();
+    let row_bytes = f.w * f.channels;
+    let mut col = vec![T::default(); row_bytes];
     let mut prev: Option<(usize, usize)> = None;
-    for oy in 0..s {
-        let (y0, y1) = span(oy, h);
+    for (oy, &(y0, y1)) in ys.iter().enumerate() {
         if prev == Some((y0, y1)) {
             buf.copy_within((oy - 1) * s * 3..oy * s * 3, oy * s * 3);
             continue;
         }
         prev = Some((y0, y1));
-        col.fill(0);
-        for y in y0..y1 {
-            let row = &rgb[y * w * channels..(y + 1) * w * channels];
-            for (c, px) in col.chunks_exact_mut(3).zip(row.chunks_exact(channels)) {
-                c[0] += u32::from(px[0]);
-                c[1] += u32::from(px[1]);
-                c[2] += u32::from(px[2]);
+        col.fill(T::default());
+        for row in f.rgb[y0 * row_bytes..y1 * row_bytes].chunks_exact(row_bytes) {
+            for (c, &p) in col.iter_mut().zip(row) {
+                *c += T::from(p);
             }
         }
         let rows = (y1 - y0) as u32;
-        for (ox, &(x0, x1)) in xs.iter().enumerate() {
-            let mut acc = [0u32; 3];
-            for c in col[3 * x0..3 * x1].chunks_exact(3) {
-                acc[0] += c[0];
-                acc[1] += c[1];
-                acc[2] += c[2];
-            }
-            let cnt = rows * (x1 - x0) as u32;
-            let o = (oy * s + ox) * 3;
-            for c in 0..3 {
-                buf[o + c] = ((acc[c] + cnt / 2) / cnt) as u8;
-            }
+        let out_row = &mut buf[oy * s * 3..(oy + 1) * s * 3];
+        match f.channels {
+            3 => average_spans::<3, T>(&col, xs, rows, out_row),
+            _ => average_spans::<4, T>(&col, xs, rows, out_row),
         }
     }
-    Ok(out)
+}
+
+/// One output row: each pixel is the rounded mean of the column sums `col` (`C` per input
+/// column, over `rows` input rows) in its span of `xs`, written as RGB into `out`.
+fn average_spans<const C: usize, T: Copy + Into<u32>>(
+    col: &[T],
+    xs: &[(usize, usize)],
+    rows: u32,
+    out: &mut [u8],
+) {
+    for (o, &(x0, x1)) in out.chunks_exact_mut(3).zip(xs) {
+        let mut acc = [0u32; 3];
+        for c in col[C * x0..C * x1].chunks_exact(C) {
+            acc[0] += c[0].into();
+            acc[1] += c[1].into();
+            acc[2] += c[2].into();
+        }
+        let cnt = rows * (x1 - x0) as u32;
+        for (b, a) in o.iter_mut().zip(acc) {
+            *b = ((a + cnt / 2) / cnt) as u8;
+        }
+    }
 }

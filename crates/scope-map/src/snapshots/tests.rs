@@ -552,6 +552,28 @@ fn downscale_plainly(rgb: &[u8], channels: usize, w: usize, h: usize, s: usize) 
     out
 }
 
+/// Spans of more than 257 rows (summed in 32 bits, not 16) give the plain filter's bytes too,
+/// with every byte 255 (the largest sums).
+#[test]
+fn downscale_of_tall_spans_matches_the_plain_box_filter() {
+    for (w, h, s) in [(3, 600, 2), (5, 1030, 4), (2, 515, 1)] {
+        let rgb = vec![255u8; w * h * 3];
+        let img = downscale_rgb(&rgb, 3, w as u32, h as u32, s as u32).unwrap();
+        assert_eq!(
+            img.into_raw(),
+            downscale_plainly(&rgb, 3, w, h, s),
+            "{w}x{h} to {s}"
+        );
+        let ramp: Vec<u8> = (0..w * h * 4).map(|i| (i % 251) as u8).collect();
+        let img = downscale_rgb(&ramp, 4, w as u32, h as u32, s as u32).unwrap();
+        assert_eq!(
+            img.into_raw(),
+            downscale_plainly(&ramp, 4, w, h, s),
+            "{w}x{h} RGBA to {s}"
+        );
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
     /// Shrinking, enlarging or both, RGB or RGBA: the one-pass filter gives the plain one's
