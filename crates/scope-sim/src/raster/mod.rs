@@ -174,6 +174,48 @@ struct PartBounds {
     tris: std::ops::Range<u32>,
 }
 
+/// Which build of the band drawing a view runs: the portable one (SSE2 on x86-64) or, where
+/// the CPU has it, the AVX2 one. Both do the same arithmetic lane for lane (no fused
+/// multiply-adds), so they write the same bytes; the test renders with both and compares.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Build {
+    Portable,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+impl Build {
+    /// The fastest build this CPU runs (the portable one where a test asks for it on this
+    /// thread).
+    fn detect() -> Self {
+        #[cfg(test)]
+        if FORCE_PORTABLE.with(std::cell::Cell::get) {
+            return Self::Portable;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            return Self::Avx2;
+        }
+        Self::Portable
+    }
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Set by a test to render with the portable build on this thread.
+    pub(crate) static FORCE_PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// One band of rows of a frame being drawn: its first row, the row width (pixels) and its
+/// slices of the three planes.
+struct Band<'a> {
+    row0: usize,
+    w: usize,
+    rgb: &'a mut [u8],
+    depth: &'a mut [f32],
+    inst: &'a mut [u32],
+}
+
 impl Rasterizer {
     /// Triangulates `parts`; cylinders become prisms over `cylinder_segments` sides (at least 3).
     pub fn from_parts(parts: &[Part], cylinder_segments: u32) -> Self {
@@ -295,22 +337,71 @@ impl Rasterizer {
             depth_m,
             instance,
         } = out;
+        let build = Build::detect();
         rgb.par_chunks_mut(3 * w * BAND_ROWS)
             .zip(depth_m.par_chunks_mut(w * BAND_ROWS))
             .zip(instance.par_chunks_mut(w * BAND_ROWS))
             .zip(bins.par_iter())
             .enumerate()
             .for_each(|(band, (((rgb, depth), inst), bin))| {
-                let row0 = band * BAND_ROWS;
-                let rows = depth.len() / w;
-                depth.fill(0.0);
-                inst.fill(0);
-                for &s in bin {
-                    scan(&screen[s as usize], row0, rows, w, depth, inst);
+                let b = Band {
+                    row0: band * BAND_ROWS,
+                    w,
+                    rgb,
+                    depth,
+                    inst,
+                };
+                let tris = bin.iter().map(|&s| &screen[s as usize]);
+                match build {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `Build::detect` found AVX2, the only feature the function enables.
+                    Build::Avx2 => unsafe { self.draw_band_avx2(view, b, tris, shading) },
+                    Build::Portable => self.draw_band(view, b, tris, shading),
                 }
-                self.shade_band(view, row0, w, rgb, depth, inst, shading);
             });
         SCRATCH.set(scratch);
+    }
+
+    /// [`Self::draw_band`] compiled for AVX2 (8 lanes of `f32`, where the portable build has
+    /// SSE2's 4): the same arithmetic, lane for lane, so the same bytes.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn draw_band_avx2<'s>(
+        &self,
+        view: &View<'_>,
+        b: Band<'_>,
+        tris: impl Iterator<Item = &'s ScreenTri>,
+        shading: &Shading,
+    ) {
+        self.draw_band(view, b, tris, shading);
+    }
+
+    /// Draws one band: scans its triangles into `1/d` and triangle numbers, then shades it.
+    #[inline(always)]
+    fn draw_band<'s>(
+        &self,
+        view: &View<'_>,
+        b: Band<'_>,
+        tris: impl Iterator<Item = &'s ScreenTri>,
+        shading: &Shading,
+    ) {
+        let Band {
+            row0,
+            w,
+            rgb,
+            depth,
+            inst,
+        } = b;
+        let rows = depth.len() / w;
+        depth.fill(0.0);
+        inst.fill(0);
+        for s in tris {
+            scan(s, row0, rows, w, depth, inst);
+        }
+        self.shade_band(view, row0, w, rgb, depth, inst, shading);
     }
 
     /// Turns a scanned band (`1/d` and triangle number + 1 per pixel) into depth, instance ids
@@ -319,6 +410,7 @@ impl Rasterizer {
     /// [`Surface`](crate::render::Shading::surface) when the triangle is flat: per pixel only the
     /// two texture coordinates and a texel are worked out.
     #[allow(clippy::too_many_arguments)] // one band's inputs and its three output slices
+    #[inline(always)] // into each of `draw_band`'s builds
     fn shade_band(
         &self,
         view: &View<'_>,
@@ -589,6 +681,7 @@ fn ceil_i(x: f32) -> i32 {
 
 /// Scans one screen triangle into a band (`rows` rows from image row `row0`; planes `1/d` and
 /// triangle number + 1).
+#[inline(always)] // into each of `draw_band`'s builds
 fn scan(s: &ScreenTri, row0: usize, rows: usize, w: usize, inv_d: &mut [f32], tri: &mut [u32]) {
     let first = (s.rows.0 as usize).max(row0);
     let last = (s.rows.1 as usize).min(row0 + rows);

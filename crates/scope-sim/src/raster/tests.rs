@@ -159,6 +159,33 @@ proptest! {
 
 /// The check: 20 poses in generated houses, both renderers: depth within 1 cm on at
 /// least 99.5 % of the pixels and the same instance on at least 99 %, silhouette edges excepted.
+/// The AVX2 build of the band drawing (where the CPU has it) writes the portable build's
+/// bytes: colour, depth and instance ids, in generated houses from poses in every room.
+#[test]
+fn both_builds_draw_the_same_bytes() {
+    let cfg = ScopeConfig::default();
+    let scene = generate(11, &cfg.scene, &cfg.agent).unwrap();
+    let (_, raster) = renderers(&scene);
+    let k = PinholeIntrinsics::from_hfov(96, 80, 120.0).unwrap();
+    for (i, room) in scene.rooms.iter().enumerate() {
+        let [x, z] = room.rect.center();
+        let pose = camera_pose(
+            &Point3::new(x, scene.floor_y, z),
+            i as f32 * 1.3,
+            cfg.agent.camera_height_m,
+            cfg.agent.camera_tilt_deg.to_radians(),
+        );
+        let fast = render(&raster, &pose, &k);
+        super::FORCE_PORTABLE.with(|f| f.set(true));
+        let portable = render(&raster, &pose, &k);
+        super::FORCE_PORTABLE.with(|f| f.set(false));
+        assert_eq!(fast.rgb, portable.rgb, "room {i}: colour");
+        assert_eq!(fast.instance, portable.instance, "room {i}: instance ids");
+        let bits = |f: &Frame| f.depth_m.iter().map(|d| d.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fast), bits(&portable), "room {i}: depth");
+    }
+}
+
 #[test]
 fn twenty_poses_in_generated_houses_agree_with_the_ray_caster() {
     let cfg = ScopeConfig::default();
