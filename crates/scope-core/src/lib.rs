@@ -20,6 +20,7 @@ pub mod camera;
 pub mod config;
 pub mod frame;
 pub mod ids;
+pub mod isa;
 pub mod phase;
 pub mod priors;
 pub mod world;

@@ -4,6 +4,7 @@
 //! which things happened — so runs are deterministic under any schedule.
 
 use scope_core::InstanceId;
+use scope_core::isa::Isa;
 use scope_core::world::{FrameView, World};
 use scope_vlm::request::{Image, ImageId, VisibleInstance};
 
@@ -55,12 +56,7 @@ pub fn visible_instances_in_rows<'a>(
     rows: impl IntoIterator<Item = &'a [u32]>,
     world: &dyn World,
 ) -> Vec<VisibleInstance> {
-    let mut counts = InstanceCounts::default();
-    let mut total = 0usize;
-    for row in rows {
-        total += row.len();
-        counts.add_row(row);
-    }
+    let (counts, total) = counts_of(rows.into_iter());
     let n = total.max(1) as f32;
     let mut out: Vec<VisibleInstance> = counts
         .into_sorted()
@@ -82,6 +78,38 @@ pub fn visible_instances_in_rows<'a>(
     out
 }
 
+/// [`count_rows`] in the fastest build this CPU runs.
+fn counts_of<'a>(rows: impl Iterator<Item = &'a [u32]>) -> (InstanceCounts, usize) {
+    match Isa::detect() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Isa::detect` found AVX2, the only feature the function enables.
+        Isa::Avx2 => unsafe { count_rows_avx2(rows) },
+        Isa::Portable => count_rows(rows),
+    }
+}
+
+/// [`count_rows`] compiled for AVX2 (a run's blocks compared 8 ids at a time).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn count_rows_avx2<'a>(rows: impl Iterator<Item = &'a [u32]>) -> (InstanceCounts, usize) {
+    count_rows(rows)
+}
+
+/// The counts of `rows`' ids, and how many pixels the rows hold.
+#[inline(always)] // into each build
+fn count_rows<'a>(rows: impl Iterator<Item = &'a [u32]>) -> (InstanceCounts, usize) {
+    let mut counts = InstanceCounts::default();
+    let mut total = 0usize;
+    for row in rows {
+        total += row.len();
+        counts.add_row(row);
+    }
+    (counts, total)
+}
+
 /// Pixel counts per non-zero instance id, gathered run by run.
 #[derive(Default)]
 struct InstanceCounts {
@@ -94,6 +122,7 @@ struct InstanceCounts {
 
 impl InstanceCounts {
     /// Counts one row's pixels.
+    #[inline(always)] // into each build of `count_rows`
     fn add_row(&mut self, row: &[u32]) {
         let mut i = 0;
         while i < row.len() {
@@ -134,6 +163,7 @@ impl InstanceCounts {
 
 /// How many pixels from the start of `px` (whose first is `id`) hold `id`: whole blocks of 16
 /// are compared at once (the compiler vectorises the block test), the tail one by one.
+#[inline(always)] // into each build of `count_rows`
 fn run_length(px: &[u32], id: u32) -> usize {
     const BLOCK: usize = 16;
     let mut n = 0;
@@ -239,6 +269,11 @@ mod tests {
                 c.add_row(r);
             }
             proptest::prop_assert_eq!(c.into_sorted(), brute(&rows));
+            let (fast, n) = counts_of(rows.iter().copied());
+            proptest::prop_assert_eq!(n, px.len());
+            proptest::prop_assert_eq!(fast.into_sorted(), brute(&rows));
+            let (portable, _) = Isa::portable_in(|| counts_of(rows.iter().copied()));
+            proptest::prop_assert_eq!(portable.into_sorted(), brute(&rows));
         }
     }
 }

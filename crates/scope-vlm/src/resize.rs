@@ -7,6 +7,8 @@
 //! Weights are computed once per axis, and both passes run over rows, so a 360² output costs
 //! about a millisecond where the image crate's per-pixel `thumbnail` cost several.
 
+use scope_core::isa::Isa;
+
 /// The input pixels one output pixel reads along an axis, with their weights (summing to 1).
 #[derive(Clone, Debug)]
 struct Taps {
@@ -54,6 +56,28 @@ fn axis(input: usize, out: usize) -> Vec<Taps> {
 pub(crate) fn resize_rgb(rgb: &[u8], width: u32, height: u32, size: u32) -> Vec<u8> {
     let (w, h, s) = (width as usize, height as usize, size as usize);
     let (xs, ys) = (axis(w, s), axis(h, s));
+    match Isa::detect() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Isa::detect` found AVX2, the only feature the function enables.
+        Isa::Avx2 => unsafe { passes_avx2(rgb, w, h, &xs, &ys) },
+        Isa::Portable => passes(rgb, w, h, &xs, &ys),
+    }
+}
+
+/// [`passes`] compiled for AVX2 (8 lanes of `f32`, and rounding without a libm call).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn passes_avx2(rgb: &[u8], w: usize, h: usize, xs: &[Taps], ys: &[Taps]) -> Vec<u8> {
+    passes(rgb, w, h, xs, ys)
+}
+
+/// The two passes over a `w × h` RGB8 image, to `xs.len()` columns and `ys.len()` rows.
+#[inline(always)] // into each build
+fn passes(rgb: &[u8], w: usize, h: usize, xs: &[Taps], ys: &[Taps]) -> Vec<u8> {
+    let s = xs.len();
     // Horizontal pass: every input row to `s` columns (f32, 3 channels).
     let mut mid = vec![0f32; h * s * 3];
     for (row, out) in rgb.chunks_exact(w * 3).zip(mid.chunks_exact_mut(s * 3)) {
@@ -158,6 +182,20 @@ mod tests {
                     / (b.len() / 3) as f64;
                 prop_assert!((mean(&rgb) - mean(&out)).abs() <= 0.5 + 1e-9);
             }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        /// The AVX2 build (where the CPU has it) gives the portable build's bytes.
+        #[test]
+        fn both_builds_give_the_same_bytes(
+            w in 1u32..80, h in 1u32..80, s in 1u32..90, seed in any::<u64>(),
+        ) {
+            let rgb = noise((w * h * 3) as usize, seed);
+            let fast = resize_rgb(&rgb, w, h, s);
+            let portable = scope_core::isa::Isa::portable_in(|| resize_rgb(&rgb, w, h, s));
+            prop_assert_eq!(fast, portable);
         }
     }
 }

@@ -2,6 +2,7 @@
 
 use crate::error::MapError;
 use image::RgbImage;
+use scope_core::isa::Isa;
 
 /// Downscales a colour frame (`channels` bytes per pixel, row-major: 3 for RGB, 4 for RGBA
 /// whose alpha is ignored) to a `size × size` RGB image with a box filter (each output pixel
@@ -45,10 +46,12 @@ pub fn downscale_rgb(
     let ys: Vec<(usize, usize)> = (0..s).map(|oy| span(oy, h)).collect();
     let frame = Frame { rgb, channels, w };
     // A span holds at most h / s + 1 rows; 257 rows of 255 fit 16 bits, twice the lanes.
-    if h / s < 257 {
-        box_rows::<u16>(&frame, &xs, &ys, buf);
-    } else {
-        box_rows::<u32>(&frame, &xs, &ys, buf);
+    let narrow = h / s < 257;
+    match Isa::detect() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Isa::detect` found AVX2, the only feature the function enables.
+        Isa::Avx2 => unsafe { box_filter_avx2(&frame, &xs, &ys, buf, narrow) },
+        Isa::Portable => box_filter(&frame, &xs, &ys, buf, narrow),
     }
     Ok(out)
 }
@@ -60,10 +63,43 @@ struct Frame<'a> {
     w: usize,
 }
 
+/// [`box_filter`] compiled for AVX2 (16 lanes of `u16` where SSE2 has 8).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn box_filter_avx2(
+    f: &Frame<'_>,
+    xs: &[(usize, usize)],
+    ys: &[(usize, usize)],
+    buf: &mut [u8],
+    narrow: bool,
+) {
+    box_filter(f, xs, ys, buf, narrow);
+}
+
+/// The box filter with 16-bit column sums when `narrow` (a span's rows of 255 fit), else 32.
+#[inline(always)] // into each build
+fn box_filter(
+    f: &Frame<'_>,
+    xs: &[(usize, usize)],
+    ys: &[(usize, usize)],
+    buf: &mut [u8],
+    narrow: bool,
+) {
+    if narrow {
+        box_rows::<u16>(f, xs, ys, buf);
+    } else {
+        box_rows::<u32>(f, xs, ys, buf);
+    }
+}
+
 /// The box filter, output row by output row: its input rows (`ys`) are summed into column sums
 /// of type `T` (one flat, vectorised add per input row; `T` must hold a span's rows of 255),
 /// then each output pixel adds the columns of its span (`xs`). When enlarging, spans overlap
 /// and an output row whose span equals the previous one's is a copy of it.
+#[inline(always)] // into each build
 fn box_rows<T>(f: &Frame<'_>, xs: &[(usize, usize)], ys: &[(usize, usize)], buf: &mut [u8])
 where
     T: Copy + Default + From<u8> + Into<u32> + std::ops::AddAssign,
@@ -95,6 +131,7 @@ where
 
 /// One output row: each pixel is the rounded mean of the column sums `col` (`C` per input
 /// column, over `rows` input rows) in its span of `xs`, written as RGB into `out`.
+#[inline(always)] // into each build
 fn average_spans<const C: usize, T: Copy + Into<u32>>(
     col: &[T],
     xs: &[(usize, usize)],

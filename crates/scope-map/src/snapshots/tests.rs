@@ -593,6 +593,10 @@ proptest! {
             })
             .collect();
         let img = downscale_rgb(&rgb, channels, w as u32, h as u32, s as u32).unwrap();
+        let portable = scope_core::isa::Isa::portable_in(|| {
+            downscale_rgb(&rgb, channels, w as u32, h as u32, s as u32).unwrap()
+        });
+        prop_assert_eq!(&img, &portable, "the AVX2 and portable builds differ");
         prop_assert_eq!(img.into_raw(), downscale_plainly(&rgb, channels, w, h, s));
     }
 }

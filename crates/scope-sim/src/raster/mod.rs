@@ -43,6 +43,7 @@ use crate::shapes::{Part, Primitive};
 use rayon::prelude::*;
 use scope_core::camera::PinholeIntrinsics;
 use scope_core::ids::InstanceId;
+use scope_core::isa::Isa;
 use scope_core::world::FrameBuffers;
 
 /// The near clipping plane (metres of planar depth): nothing nearer is drawn.
@@ -172,38 +173,6 @@ struct PartBounds {
     radius: f32,
     /// Its triangles (indices into the triangle list).
     tris: std::ops::Range<u32>,
-}
-
-/// Which build of the band drawing a view runs: the portable one (SSE2 on x86-64) or, where
-/// the CPU has it, the AVX2 one. Both do the same arithmetic lane for lane (no fused
-/// multiply-adds), so they write the same bytes; the test renders with both and compares.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Build {
-    Portable,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-}
-
-impl Build {
-    /// The fastest build this CPU runs (the portable one where a test asks for it on this
-    /// thread).
-    fn detect() -> Self {
-        #[cfg(test)]
-        if FORCE_PORTABLE.with(std::cell::Cell::get) {
-            return Self::Portable;
-        }
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            return Self::Avx2;
-        }
-        Self::Portable
-    }
-}
-
-#[cfg(test)]
-thread_local! {
-    /// Set by a test to render with the portable build on this thread.
-    pub(crate) static FORCE_PORTABLE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// One band of rows of a frame being drawn: its first row, the row width (pixels) and its
@@ -337,7 +306,7 @@ impl Rasterizer {
             depth_m,
             instance,
         } = out;
-        let build = Build::detect();
+        let isa = Isa::detect();
         rgb.par_chunks_mut(3 * w * BAND_ROWS)
             .zip(depth_m.par_chunks_mut(w * BAND_ROWS))
             .zip(instance.par_chunks_mut(w * BAND_ROWS))
@@ -352,11 +321,11 @@ impl Rasterizer {
                     inst,
                 };
                 let tris = bin.iter().map(|&s| &screen[s as usize]);
-                match build {
+                match isa {
                     #[cfg(target_arch = "x86_64")]
-                    // SAFETY: `Build::detect` found AVX2, the only feature the function enables.
-                    Build::Avx2 => unsafe { self.draw_band_avx2(view, b, tris, shading) },
-                    Build::Portable => self.draw_band(view, b, tris, shading),
+                    // SAFETY: `Isa::detect` found AVX2, the only feature the function enables.
+                    Isa::Avx2 => unsafe { self.draw_band_avx2(view, b, tris, shading) },
+                    Isa::Portable => self.draw_band(view, b, tris, shading),
                 }
             });
         SCRATCH.set(scratch);

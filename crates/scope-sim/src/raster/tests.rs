@@ -11,6 +11,7 @@ use rand::{Rng, SeedableRng};
 use scope_core::camera::PinholeIntrinsics;
 use scope_core::config::{RenderConfig, RendererKind, ScopeConfig};
 use scope_core::frame::{Point3, Pose, camera_pose};
+use scope_core::isa::Isa;
 
 fn renderers(scene: &crate::scene::SceneSpec) -> (Renderer, Renderer) {
     let ray = RenderConfig {
@@ -176,9 +177,7 @@ fn both_builds_draw_the_same_bytes() {
             cfg.agent.camera_tilt_deg.to_radians(),
         );
         let fast = render(&raster, &pose, &k);
-        super::FORCE_PORTABLE.with(|f| f.set(true));
-        let portable = render(&raster, &pose, &k);
-        super::FORCE_PORTABLE.with(|f| f.set(false));
+        let portable = Isa::portable_in(|| render(&raster, &pose, &k));
         assert_eq!(fast.rgb, portable.rgb, "room {i}: colour");
         assert_eq!(fast.instance, portable.instance, "room {i}: instance ids");
         let bits = |f: &Frame| f.depth_m.iter().map(|d| d.to_bits()).collect::<Vec<_>>();
