@@ -127,7 +127,7 @@ impl InstanceCounts {
         let mut i = 0;
         while i < row.len() {
             let id = row[i];
-            let len = run_length(&row[i..], id);
+            let len = scope_map::runs::run_length(&row[i..]);
             if id != 0 {
                 self.add(id, len as u64);
             }
@@ -159,21 +159,6 @@ impl InstanceCounts {
         self.counts.sort_unstable_by_key(|e| e.0);
         self.counts
     }
-}
-
-/// How many pixels from the start of `px` (whose first is `id`) hold `id`: whole blocks of 16
-/// are compared at once (the compiler vectorises the block test), the tail one by one.
-#[inline(always)] // into each build of `count_rows`
-fn run_length(px: &[u32], id: u32) -> usize {
-    const BLOCK: usize = 16;
-    let mut n = 0;
-    while n + BLOCK <= px.len() && px[n..n + BLOCK].iter().fold(true, |a, &x| a & (x == id)) {
-        n += BLOCK;
-    }
-    while n < px.len() && px[n] == id {
-        n += 1;
-    }
-    n.max(1)
 }
 
 /// Errors making an image.

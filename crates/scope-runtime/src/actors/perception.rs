@@ -177,12 +177,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     let mut forward = None;
     if !dets.is_empty() || last {
         let stride = (k.width / size).max(1) as usize;
-        let inst: Vec<u32> = frame
-            .instance()
-            .chunks(k.width as usize)
-            .step_by(stride)
-            .flat_map(|row| row.iter().step_by(stride).copied())
-            .collect();
+        let inst = every_nth(frame.instance(), k.width as usize, stride);
         let img = Image::from_rgb(
             image_id(st.episode, ImageRole::Frame(fid.0)),
             size,
@@ -440,5 +435,40 @@ impl Handler<Stop> for PerceptionActor {
 
     fn handle(&mut self, _msg: Stop, ctx: &mut Context<Self>) {
         ctx.stop();
+    }
+}
+
+/// The pixels of `plane` (rows of `width`) at every `stride`-th column of every `stride`-th row
+/// (from the first), row by row; a partial last row counts as a row.
+fn every_nth(plane: &[u32], width: usize, stride: usize) -> Vec<u32> {
+    let stride = stride.max(1);
+    let rows = plane.chunks(width.max(1)).step_by(stride);
+    let mut out = Vec::with_capacity(plane.len() / (stride * stride) + width);
+    for row in rows {
+        let n = row.len().div_ceil(stride);
+        out.extend((0..n).map(|i| row[i * stride]));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::every_nth;
+
+    proptest::proptest! {
+        /// The same pixels as stepping over the rows and then over each row.
+        #[test]
+        fn every_nth_steps_rows_then_columns(
+            plane in proptest::collection::vec(0u32..9, 0..400),
+            width in 1usize..30,
+            stride in 1usize..6,
+        ) {
+            let plainly: Vec<u32> = plane
+                .chunks(width)
+                .step_by(stride)
+                .flat_map(|row| row.iter().step_by(stride).copied())
+                .collect();
+            proptest::prop_assert_eq!(every_nth(&plane, width, stride), plainly);
+        }
     }
 }
