@@ -23,6 +23,7 @@ pub mod ids;
 pub mod isa;
 pub mod phase;
 pub mod priors;
+pub mod runs;
 pub mod world;
 
 pub use camera::PinholeIntrinsics;

@@ -149,7 +149,7 @@ impl Detector {
             while u < row.len() {
                 let id = row[u];
                 let start = u;
-                u += crate::runs::run_length(&row[u..]);
+                u += scope_core::runs::run_length(&row[u..]);
                 if id == 0 {
                     continue;
                 }

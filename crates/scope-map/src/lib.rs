@@ -33,7 +33,6 @@ pub mod frontier;
 pub mod grid;
 pub mod objects;
 pub mod planning;
-pub mod runs;
 pub mod snapshots;
 pub mod topdown;
 pub mod volume;

@@ -58,8 +58,9 @@ pub fn visible_instances_in_rows<'a>(
 ) -> Vec<VisibleInstance> {
     let (counts, total) = counts_of(rows.into_iter());
     let n = total.max(1) as f32;
+    // The sort below orders them wholly (ties by id), so the counts go in as first seen.
     let mut out: Vec<VisibleInstance> = counts
-        .into_sorted()
+        .counts
         .into_iter()
         .filter_map(|(id, c)| {
             let cat = world.category_of(InstanceId(id))?;
@@ -127,7 +128,7 @@ impl InstanceCounts {
         let mut i = 0;
         while i < row.len() {
             let id = row[i];
-            let len = scope_map::runs::run_length(&row[i..]);
+            let len = scope_core::runs::run_length(&row[i..]);
             if id != 0 {
                 self.add(id, len as u64);
             }
@@ -155,6 +156,7 @@ impl InstanceCounts {
     }
 
     /// The counts by increasing id.
+    #[cfg(test)]
     fn into_sorted(mut self) -> Vec<(u32, u64)> {
         self.counts.sort_unstable_by_key(|e| e.0);
         self.counts

@@ -44,6 +44,7 @@ use rayon::prelude::*;
 use scope_core::camera::PinholeIntrinsics;
 use scope_core::ids::InstanceId;
 use scope_core::isa::Isa;
+use scope_core::runs::run_length;
 use scope_core::world::FrameBuffers;
 
 /// The near clipping plane (metres of planar depth): nothing nearer is drawn.
@@ -416,11 +417,7 @@ impl Rasterizer {
             let mut start = 0;
             while start < w {
                 let number = inst_row[start];
-                let end = start
-                    + inst_row[start..]
-                        .iter()
-                        .take_while(|&&n| n == number)
-                        .count();
+                let end = start + run_length(&inst_row[start..]);
                 let px = &mut rgb_row[3 * start..3 * end];
                 let (ds, ids) = (&depth_row[start..end], &mut inst_row[start..end]);
                 if number == 0 {
