@@ -37,15 +37,17 @@
 //! instance 0, black.
 
 use crate::gltf_io::mesh::TriMesh;
-use crate::render::{Shading, texel};
+use crate::render::{Palette, Shading, texel};
 use crate::scene::Material;
 use crate::shapes::{Part, Primitive};
 use rayon::prelude::*;
 use scope_core::camera::PinholeIntrinsics;
+use scope_core::config::RenderConfig;
 use scope_core::ids::InstanceId;
 use scope_core::isa::Isa;
 use scope_core::runs::run_length;
 use scope_core::world::FrameBuffers;
+use std::sync::OnceLock;
 
 /// The near clipping plane (metres of planar depth): nothing nearer is drawn.
 pub const NEAR_M: f32 = 0.005;
@@ -157,12 +159,34 @@ pub(crate) struct View<'a> {
     pub miss_depth_m: f32,
 }
 
-/// The scene's triangles (see the module docs). Shared between threads.
-#[derive(Clone, Debug, Default)]
+/// The scene's triangles (see the module docs), with the shading they are drawn with. Shared
+/// between threads.
+#[derive(Clone, Debug)]
 pub struct Rasterizer {
     tris: Vec<Tri>,
     /// Per part: its solid, bounding sphere and triangles.
     parts: Vec<PartBounds>,
+    shading: Shading,
+    palettes: Palettes,
+}
+
+/// Per triangle and side, the palette of the flat surface it shows from that side (a flat
+/// triangle's shading depends on its normal turned towards the camera, not on the view), made
+/// the first time a view draws it and kept for every later view. Side 0 is the plane normal's
+/// own side, side 1 the other.
+#[derive(Clone, Default)]
+struct Palettes(Vec<[OnceLock<Box<Palette>>; 2]>);
+
+impl std::fmt::Debug for Palettes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let made = self
+            .0
+            .iter()
+            .flatten()
+            .filter(|p| p.get().is_some())
+            .count();
+        write!(f, "Palettes({made} made for {} triangles)", self.0.len())
+    }
 }
 
 /// A part as the per-view culling sees it.
@@ -187,8 +211,10 @@ struct Band<'a> {
 }
 
 impl Rasterizer {
-    /// Triangulates `parts`; cylinders become prisms over `cylinder_segments` sides (at least 3).
-    pub fn from_parts(parts: &[Part], cylinder_segments: u32) -> Self {
+    /// Triangulates `parts`, to be drawn with the light and textures of `cfg`; cylinders become
+    /// prisms over `cfg.raster_cylinder_segments` sides (at least 3).
+    pub fn from_parts(parts: &[Part], cfg: &RenderConfig) -> Self {
+        let cylinder_segments = cfg.raster_cylinder_segments;
         let mut tris = Vec::new();
         let mut bounds = Vec::with_capacity(parts.len());
         for part in parts {
@@ -256,8 +282,10 @@ impl Rasterizer {
             });
         }
         Self {
+            palettes: Palettes(vec![Default::default(); tris.len()]),
             tris,
             parts: bounds,
+            shading: Shading::new(cfg),
         }
     }
 
@@ -266,9 +294,8 @@ impl Rasterizer {
         self.tris.len()
     }
 
-    /// Renders `view` into `out` (sizes already checked against `view.k`), shading every seen
-    /// surface with `shading`.
-    pub(crate) fn render(&self, view: &View<'_>, out: FrameBuffers<'_>, shading: &Shading) {
+    /// Renders `view` into `out` (sizes already checked against `view.k`).
+    pub(crate) fn render(&self, view: &View<'_>, out: FrameBuffers<'_>) {
         let k = view.k;
         let (w, h) = (k.width as usize, k.height as usize);
         // This thread's scratch, taken out for the view (a render nested in this one, run by
@@ -325,8 +352,8 @@ impl Rasterizer {
                 match isa {
                     #[cfg(target_arch = "x86_64")]
                     // SAFETY: `Isa::detect` found AVX2, the only feature the function enables.
-                    Isa::Avx2 => unsafe { self.draw_band_avx2(view, b, tris, shading) },
-                    Isa::Portable => self.draw_band(view, b, tris, shading),
+                    Isa::Avx2 => unsafe { self.draw_band_avx2(view, b, tris) },
+                    Isa::Portable => self.draw_band(view, b, tris),
                 }
             });
         SCRATCH.set(scratch);
@@ -344,9 +371,8 @@ impl Rasterizer {
         view: &View<'_>,
         b: Band<'_>,
         tris: impl Iterator<Item = &'s ScreenTri>,
-        shading: &Shading,
     ) {
-        self.draw_band(view, b, tris, shading);
+        self.draw_band(view, b, tris);
     }
 
     /// Draws one band: scans its triangles into `1/d` and triangle numbers, then shades it.
@@ -356,7 +382,6 @@ impl Rasterizer {
         view: &View<'_>,
         b: Band<'_>,
         tris: impl Iterator<Item = &'s ScreenTri>,
-        shading: &Shading,
     ) {
         let Band {
             row0,
@@ -371,15 +396,14 @@ impl Rasterizer {
         for s in tris {
             scan(s, row0, rows, w, depth, inst);
         }
-        self.shade_band(view, row0, w, rgb, depth, inst, shading);
+        self.shade_band(view, row0, w, rgb, depth, inst);
     }
 
     /// Turns a scanned band (`1/d` and triangle number + 1 per pixel) into depth, instance ids
     /// and colour, row by row: first the depth of every pixel (one pass the compiler
-    /// vectorises), then run by run of pixels of one triangle, which share one lit
-    /// [`Surface`](crate::render::Shading::surface) when the triangle is flat: per pixel only the
-    /// two texture coordinates and a texel are worked out.
-    #[allow(clippy::too_many_arguments)] // one band's inputs and its three output slices
+    /// vectorises), then run by run of pixels of one triangle, which share one palette when
+    /// the triangle is flat: per pixel only the two texture coordinates, a texel and its colour
+    /// in the palette are looked up.
     #[inline(always)] // into each of `draw_band`'s builds
     fn shade_band(
         &self,
@@ -389,8 +413,8 @@ impl Rasterizer {
         rgb: &mut [u8],
         depth: &mut [f32],
         inst: &mut [u32],
-        shading: &Shading,
     ) {
+        let shading = &self.shading;
         let (k, rot, o) = (view.k, view.rot, view.origin);
         let col = [rot[0][0], rot[1][0], rot[2][0]];
         let (inv_fx, cx) = (1.0 / k.fx, k.cx);
@@ -429,7 +453,12 @@ impl Rasterizer {
                 ids.fill(t.instance.0);
                 match t.normal {
                     Normal::Flat(n) => {
-                        let s = shading.surface(t.rgb, t.material, facing(n, &dir_at(start)));
+                        let side = usize::from(turns(n, &dir_at(start)));
+                        let n = if side == 1 { n.map(|c| -c) } else { n };
+                        let s = shading.surface(t.rgb, t.material, n);
+                        let palette =
+                            self.palettes.0[number as usize - 1][side].get_or_init(|| s.palette());
+                        let table = s.table();
                         let (ia, ib) = s.axes();
                         let (ca, cb) = (col[ia] * inv_fx, col[ib] * inv_fx);
                         let (ra, rb) = (
@@ -450,7 +479,8 @@ impl Rasterizer {
                                 *t = texel(o[ia] + toi * da, o[ib] + toi * db);
                             }
                             for (c, &t) in pxs.chunks_exact_mut(3).zip(&texels) {
-                                c.copy_from_slice(&s.color_at(t));
+                                let q = table[t & (table.len() - 1)];
+                                c.copy_from_slice(&palette[q as usize].to_le_bytes()[..3]);
                             }
                         }
                     }
@@ -524,11 +554,13 @@ fn faces_away(t: &Tri, origin: &[f32; 3]) -> bool {
 /// reports (turned towards the ray's origin).
 #[inline]
 fn facing(n: [f32; 3], dir: &[f32; 3]) -> [f32; 3] {
-    if n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2] > 0.0 {
-        n.map(|c| -c)
-    } else {
-        n
-    }
+    if turns(n, dir) { n.map(|c| -c) } else { n }
+}
+
+/// Whether [`facing`] turns `n` round for a ray along `dir` (`n` faces away from the ray).
+#[inline]
+fn turns(n: [f32; 3], dir: &[f32; 3]) -> bool {
+    n[0] * dir[0] + n[1] * dir[1] + n[2] * dir[2] > 0.0
 }
 
 /// The unit normal of a triangle's plane, `None` when it has no area.

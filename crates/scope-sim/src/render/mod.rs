@@ -75,10 +75,7 @@ impl Renderer {
     pub fn new(scene: &SceneSpec, cfg: &RenderConfig) -> Self {
         let mut r = Self::from_world(RayWorld::from_scene(scene), cfg);
         if cfg.renderer == RendererKind::Raster {
-            r.raster = Some(Rasterizer::from_parts(
-                &scene_parts(scene),
-                cfg.raster_cylinder_segments,
-            ));
+            r.raster = Some(Rasterizer::from_parts(&scene_parts(scene), cfg));
         }
         r
     }
@@ -150,7 +147,7 @@ impl Renderer {
                 max_range_m: self.cfg.max_range_m,
                 miss_depth_m: self.cfg.miss_depth_m,
             };
-            raster.render(&view, out, &self.shading);
+            raster.render(&view, out);
             return Ok(());
         }
         let w = k.width as usize;
@@ -220,7 +217,7 @@ mod shading;
 mod texture;
 
 pub use png::{instance_color, save_depth_png, save_instance_png, save_rgb_png};
-pub(crate) use shading::Shading;
+pub(crate) use shading::{Palette, Shading};
 pub(crate) use texture::texel;
 
 #[cfg(test)]

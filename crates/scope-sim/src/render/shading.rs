@@ -2,8 +2,10 @@
 //! × (ambient + diffuse) under the configured directional light.
 //!
 //! [`Shading::surface`] works out what is fixed over a flat face (the lit albedo, the texture
-//! table and axes), so the rasterizer pays only a texel load and three multiplications per
-//! pixel; [`Shading::shade`] is the same arithmetic for one ray-cast hit.
+//! table and axes); [`Surface::palette`] goes one step further and works out the face's 256
+//! possible colours (one per quantised texel value), so the rasterizer, which keeps each flat
+//! triangle's palette from view to view, pays a texel load and a palette load per pixel.
+//! [`Shading::shade`] is the same arithmetic for one ray-cast hit.
 
 use super::texture::{TextureBank, texel, texture_axes, to_byte};
 use crate::raycast::Hit;
@@ -31,6 +33,9 @@ impl std::fmt::Debug for Shading {
             .finish_non_exhaustive()
     }
 }
+
+/// A flat surface's colours by quantised texel value (see [`Surface::palette`]).
+pub(crate) type Palette = [u32; 256];
 
 /// A flat piece of surface as seen in one view: what its pixels' colours are made of.
 #[derive(Clone, Copy)]
@@ -106,8 +111,30 @@ impl Surface<'_> {
     /// The colour of texel `t` (an index from [`texel`]).
     #[inline]
     pub(crate) fn color_at(&self, t: usize) -> [u8; 3] {
-        let f = self.factor[self.table[t & (self.table.len() - 1)] as usize];
+        self.color_of(self.table[t & (self.table.len() - 1)])
+    }
+
+    /// The colour of a texel whose quantised value is `q`.
+    #[inline]
+    fn color_of(&self, q: u8) -> [u8; 3] {
+        let f = self.factor[q as usize];
         self.lit.map(|c| to_byte(c * f))
+    }
+
+    /// The material's texture table ([`TEXELS`](super::texture::TEXELS)² quantised texel
+    /// values, indexed by [`texel`]).
+    #[inline]
+    pub(crate) fn table(&self) -> &[u8] {
+        self.table
+    }
+
+    /// The surface's colour for every quantised texel value `q`, packed as
+    /// `r | g << 8 | b << 16`: entry `table()[t]` is [`Surface::color_at`]`(t)`.
+    pub(crate) fn palette(&self) -> Box<Palette> {
+        Box::new(std::array::from_fn(|q| {
+            let [r, g, b] = self.color_of(q as u8);
+            u32::from_le_bytes([r, g, b, 0])
+        }))
     }
 
     /// The colour at world point `(x, y, z)` (metres, habitat frame).
@@ -115,5 +142,28 @@ impl Surface<'_> {
     pub(crate) fn color(&self, x: f32, y: f32, z: f32) -> [u8; 3] {
         let p = [x, y, z];
         self.color_ab(p[self.axes.0], p[self.axes.1])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A palette entry is the colour [`Surface::color_at`] gives every texel of that value,
+    /// for every material, a lit and an unlit side, and every texel of a row of the table.
+    #[test]
+    fn a_palette_holds_the_colour_of_every_texel_value() {
+        let shading = Shading::new(&RenderConfig::default());
+        for &material in Material::ALL.iter() {
+            for n in [[0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.6, 0.0, 0.8]] {
+                let s = shading.surface([200, 120, 37], material, n);
+                let palette = s.palette();
+                for t in (0..s.table().len()).step_by(97) {
+                    let [r, g, b, pad] = palette[s.table()[t] as usize].to_le_bytes();
+                    assert_eq!([r, g, b], s.color_at(t), "{material:?}, texel {t}");
+                    assert_eq!(pad, 0);
+                }
+            }
+        }
     }
 }
