@@ -22,8 +22,10 @@
 //!    the instance plane the triangle's number until the band is shaded: then the world point
 //!    (camera origin + `d`·`R·(x, y, −1)`) and the normal (turned to face the camera) go through
 //!    the ray caster's own shading (`render::Shading`), so a surface has the same colour both
-//!    ways; a run of one flat triangle's pixels shares one lit surface, so a pixel costs its
-//!    depth, two texture coordinates and a texel.
+//!    ways. A flat triangle's shading depends only on which side the camera sees, so each
+//!    side keeps the palette of its 256 colours (one per texel value) from the first view that
+//!    draws it on: a pixel of a flat triangle costs its depth, two texture coordinates, a
+//!    texel and a palette entry.
 //!
 //! Before set-up, whole parts are culled by their bounding spheres against the near plane, the
 //! range and the image's four side planes. The triangle list and band bins live in a per-thread
