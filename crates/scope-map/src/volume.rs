@@ -438,16 +438,14 @@ impl FreeSpaceMap {
 
         let rot = q.to_rotation_matrix();
         let ctx = CarveCtx::new(self, &o, &rot, k, depth_m);
+        let isa = scope_core::isa::Isa::detect();
         // Rows of the footprint in parallel; each row's columns one after another.
         let (columns, voxel_tests) = ctx
             .rows()
             .into_par_iter()
             .map(|iz| {
                 let span = ctx.span(iz);
-                let tests: usize = span
-                    .clone()
-                    .map(|ix| ctx.carve_column(&self.columns, ix, iz))
-                    .sum();
+                let tests = ctx.carve_row(isa, &self.columns, iz, span.clone());
                 (span.len(), tests)
             })
             .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));

@@ -1,8 +1,14 @@
 //! The carve of depth integration: per-frame constants in voxel-grid units, the floor
 //! footprint of the camera's frustum truncated at `max_range_m`, and the voxel rule applied to
 //! every voxel of one column inside it.
+//!
+//! The rule has two builds, picked per frame by [`Isa`]: the portable one walks a column layer
+//! by layer ([`CarveCtx::carve_column`]); the AVX2 one tests eight layers at once, gathering
+//! their pixels' depths. Both accumulate the voxel centres up the column in the same order and
+//! do the same arithmetic per voxel, so they carve the same voxels (a test compares them).
 
 use super::*;
+use scope_core::isa::Isa;
 
 /// Per-frame constants of the carve, in voxel-grid units (voxel (i, j, k) spans
 /// [i, i+1) × [j, j+1) × [k, k+1); x and z from the map window's corner, y from the lowest
@@ -124,6 +130,123 @@ impl<'a> CarveCtx<'a> {
         let first = ((lo - SPAN_SLACK - 0.5).ceil() as i32).max(0);
         let last = ((hi + SPAN_SLACK - 0.5).floor() as i32).min(self.width - 1);
         first..(last + 1).max(first)
+    }
+
+    /// Applies the voxel rule to the columns `span` of row `iz` with build `isa` (decided by
+    /// the caller, once per frame); returns the voxels tested.
+    pub(super) fn carve_row(
+        &self,
+        isa: Isa,
+        columns: &[AtomicU64],
+        iz: i32,
+        span: std::ops::Range<i32>,
+    ) -> usize {
+        match isa {
+            // The gather's offsets are `i32`, and a column's layers fit one 64-lane buffer.
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::detect` found AVX2, the only feature the function enables.
+            Isa::Avx2 if self.depth.len() <= i32::MAX as usize && self.layers <= 64 => unsafe {
+                span.map(|ix| self.carve_column_avx2(columns, ix, iz)).sum()
+            },
+            _ => span.map(|ix| self.carve_column(columns, ix, iz)).sum(),
+        }
+    }
+
+    /// [`Self::carve_column`] eight layers at a time: the same voxel centres (accumulated up
+    /// the column in the same order), the same projection and comparisons per lane, the
+    /// pixel's depth gathered for the lanes that land in the image.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2; `self.depth.len() ≤ i32::MAX` and `self.layers ≤ 64`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn carve_column_avx2(&self, columns: &[AtomicU64], ix: i32, iz: i32) -> usize {
+        use std::arch::x86_64::*;
+        let col = &columns[iz as usize * self.width as usize + ix as usize];
+        let word = col.load(Relaxed);
+        let cx = ix as f32 + 0.5 - self.g0.x;
+        let cz = iz as f32 + 0.5 - self.g0.z;
+        let near = cx * cx + cz * cz <= self.explored_r2;
+        let retest = near && word & EXPLORED == 0;
+        let all = if self.layers == 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.layers) - 1
+        };
+        let wanted = if retest { all } else { !word & all };
+        if wanted == 0 {
+            return 0;
+        }
+        // The column's voxel centres in the camera frame, layer by layer (lanes past the top
+        // layer stay at z = 0, which no test passes).
+        let (mut xs, mut ys, mut zs) = ([0f32; 64], [0f32; 64], [0f32; 64]);
+        let mut pc = self.grid0_cam
+            + self.step_cam[0] * (ix as f32 + 0.5)
+            + self.step_cam[1] * 0.5
+            + self.step_cam[2] * (iz as f32 + 0.5);
+        for layer in 0..self.layers {
+            (xs[layer], ys[layer], zs[layer]) = (pc.x, pc.y, pc.z);
+            pc += self.step_cam[1];
+        }
+        let k = &self.k;
+        let splat = _mm256_set1_ps;
+        let (fx, fy, kcx, kcy) = (splat(k.fx), splat(k.fy), splat(k.cx), splat(k.cy));
+        let (w, h) = (splat(k.width as f32), splat(k.height as f32));
+        let (near_z, range, margin) = (splat(1e-4), splat(self.range_m), splat(self.margin_m));
+        let (zero, sign) = (_mm256_setzero_ps(), splat(-0.0));
+        let wi = _mm256_set1_epi32(k.width as i32);
+        let mut carved = 0u64;
+        for block in (0..self.layers).step_by(8) {
+            // SAFETY: `block + 8 ≤ 64`, inside the three buffers.
+            let (x, y, z) = unsafe {
+                (
+                    _mm256_loadu_ps(xs.as_ptr().add(block)),
+                    _mm256_loadu_ps(ys.as_ptr().add(block)),
+                    _mm256_xor_ps(_mm256_loadu_ps(zs.as_ptr().add(block)), sign),
+                )
+            };
+            let in_range = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GT_OQ>(z, near_z),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(z, range),
+            );
+            let pu = _mm256_add_ps(kcx, _mm256_div_ps(_mm256_mul_ps(fx, x), z));
+            let pv = _mm256_sub_ps(kcy, _mm256_div_ps(_mm256_mul_ps(fy, y), z));
+            let inside = _mm256_and_ps(
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(pu, zero),
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(pv, zero),
+                ),
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(pu, w),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(pv, h),
+                ),
+            );
+            let seen = _mm256_and_ps(in_range, inside);
+            // Truncation, as `as usize` of the portable build for pixels inside the image.
+            let pixel = _mm256_add_epi32(
+                _mm256_mullo_epi32(_mm256_cvttps_epi32(pv), wi),
+                _mm256_cvttps_epi32(pu),
+            );
+            // SAFETY: only lanes that land inside the image (so below `depth.len()`) are read.
+            let d =
+                unsafe { _mm256_mask_i32gather_ps::<4>(zero, self.depth.as_ptr(), pixel, seen) };
+            let hit = _mm256_and_ps(
+                seen,
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(z, _mm256_sub_ps(d, margin)),
+                ),
+            );
+            carved |= u64::from(_mm256_movemask_ps(hit) as u8) << block;
+        }
+        carved &= wanted;
+        if carved != 0 {
+            let set = if near { carved | EXPLORED } else { carved };
+            if word & set != set {
+                col.fetch_or(set, Relaxed);
+            }
+        }
+        wanted.count_ones() as usize
     }
 
     /// Applies the voxel rule to the voxels of column (`ix`, `iz`): a voxel is carved when its

@@ -394,3 +394,39 @@ fn an_occupancy_with_nothing_new_recomputes_nothing() {
     let w = *m.window();
     assert_eq!(d.refresh(&w, &m.columns, 1, 2, EXPLORED), 0);
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(12))]
+    /// The AVX2 carve (where the CPU has it) and the portable one carve the same voxels and
+    /// mark the same cells explored, frame after frame of a walk (so later frames meet voxels
+    /// already free, and the retest of near columns), with holes (zeros and NaNs) in the depth.
+    #[test]
+    fn both_builds_carve_the_same_voxels(
+        walk in proptest::collection::vec(
+            (-2.0f32..2.0, -2.0f32..2.0, -3.1f32..3.1, -0.9f32..0.3), 1..5),
+    ) {
+        let room = ([-3.0, 3.0], [-3.0, 3.0], 2.6);
+        let k = PinholeIntrinsics::from_hfov(96, 96, 120.0).unwrap();
+        let (_, mut fast) = fresh(Point3::origin());
+        let (_, mut portable) = fresh(Point3::origin());
+        for (step, &(x, z, yaw, tilt)) in walk.iter().enumerate() {
+            let pose = camera_pose(&Point3::new(x, 0.0, z), yaw, 1.5, tilt);
+            let mut depth = box_room_depth(&k, &pose, room);
+            for (i, d) in depth.iter_mut().enumerate() {
+                if i % 37 == step {
+                    *d = 0.0;
+                } else if i % 53 == step {
+                    *d = f32::NAN;
+                }
+            }
+            let a = fast.integrate(&depth, &k, &pose).unwrap();
+            let b = scope_core::isa::Isa::portable_in(|| portable.integrate(&depth, &k, &pose))
+                .unwrap();
+            prop_assert_eq!(a, b);
+            let words = |m: &FreeSpaceMap| -> Vec<u64> {
+                m.columns.iter().map(|c| c.load(Relaxed)).collect()
+            };
+            prop_assert_eq!(words(&fast), words(&portable), "step {}", step);
+        }
+    }
+}
