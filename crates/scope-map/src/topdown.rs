@@ -13,7 +13,6 @@
 
 use crate::error::MapError;
 use crate::frontier::Frontier;
-use crate::grid::Cell;
 use crate::volume::OccupancyGrid;
 use image::{Rgb, RgbImage};
 use scope_core::Point3;
@@ -123,55 +122,69 @@ fn ramp(t: f32) -> [f32; 3] {
     }
 }
 
+/// The colour of window cell `i` (row-major): its occupancy, blended with the scalar layer on
+/// the agent's island, orange when it is a `frontier` cell.
+fn cell_colour(layers: &TopDownLayers<'_>, i: usize, frontier: bool) -> [u8; 3] {
+    if frontier {
+        return [255, 140, 0];
+    }
+    let occ = layers.occupancy;
+    let win = occ.window;
+    let mut col = if !occ.navigable[i] {
+        [45.0, 45.0, 48.0]
+    } else if !occ.island[i] {
+        [95.0, 95.0, 120.0]
+    } else if occ.explored[i] {
+        [236.0, 236.0, 232.0]
+    } else {
+        [160.0, 180.0, 210.0]
+    };
+    if let Some(sc) = &layers.scalar
+        && occ.island[i]
+    {
+        let [x, z] = win.cell(i).center_xz(win.cell_m);
+        let gx = ((x - sc.origin_xz[0]) / sc.cell_m).floor();
+        let gz = ((z - sc.origin_xz[1]) / sc.cell_m).floor();
+        if gx >= 0.0 && gz >= 0.0 && (gx as usize) < sc.width && (gz as usize) < sc.depth {
+            let v = sc.values[gz as usize * sc.width + gx as usize];
+            if v.is_finite() {
+                let span = (sc.range.1 - sc.range.0).max(1e-6);
+                let r = ramp((v - sc.range.0) / span);
+                let a = sc.alpha.clamp(0.0, 1.0);
+                for k in 0..3 {
+                    col[k] = col[k] * (1.0 - a) + r[k] * a;
+                }
+            }
+        }
+    }
+    col.map(|c| c as u8)
+}
+
 /// Renders the layers with `px_per_cell` (at least 1) pixels per map cell.
 pub fn render_topdown(layers: &TopDownLayers<'_>, px_per_cell: u32) -> RgbImage {
     let occ = layers.occupancy;
     let win = occ.window;
     let s = px_per_cell.max(1);
     let mut img = RgbImage::new(win.width as u32 * s, win.depth as u32 * s);
-    let frontier_cells: std::collections::HashSet<Cell> = layers
-        .frontiers
-        .iter()
-        .flat_map(|f| f.cells.iter().copied())
-        .collect();
-    for i in 0..win.len() {
-        let c = win.cell(i);
-        let mut col = if !occ.navigable[i] {
-            [45.0, 45.0, 48.0]
-        } else if !occ.island[i] {
-            [95.0, 95.0, 120.0]
-        } else if occ.explored[i] {
-            [236.0, 236.0, 232.0]
-        } else {
-            [160.0, 180.0, 210.0]
-        };
-        if let Some(sc) = &layers.scalar
-            && occ.island[i]
-        {
-            let [x, z] = c.center_xz(win.cell_m);
-            let gx = ((x - sc.origin_xz[0]) / sc.cell_m).floor();
-            let gz = ((z - sc.origin_xz[1]) / sc.cell_m).floor();
-            if gx >= 0.0 && gz >= 0.0 && (gx as usize) < sc.width && (gz as usize) < sc.depth {
-                let v = sc.values[gz as usize * sc.width + gx as usize];
-                if v.is_finite() {
-                    let span = (sc.range.1 - sc.range.0).max(1e-6);
-                    let r = ramp((v - sc.range.0) / span);
-                    let a = sc.alpha.clamp(0.0, 1.0);
-                    for k in 0..3 {
-                        col[k] = col[k] * (1.0 - a) + r[k] * a;
-                    }
-                }
+    // The frontier cells as a mask over the window (cells outside it are not drawn).
+    let mut frontier = vec![false; win.len()];
+    for c in layers.frontiers.iter().flat_map(|f| f.cells.iter()) {
+        if let Some(i) = win.index(*c) {
+            frontier[i] = true;
+        }
+    }
+    let (s_px, row_px) = (s as usize, win.width * s as usize);
+    let mut row_rgb = vec![0u8; 3 * row_px];
+    for (r, out) in img.chunks_exact_mut(3 * row_px * s_px).enumerate() {
+        // One image row per map row, then copied down to the cell's other pixel rows.
+        for (col, px) in row_rgb.chunks_exact_mut(3 * s_px).enumerate() {
+            let colour = cell_colour(layers, r * win.width + col, frontier[r * win.width + col]);
+            for p in px.chunks_exact_mut(3) {
+                p.copy_from_slice(&colour);
             }
         }
-        if frontier_cells.contains(&c) {
-            col = [255.0, 140.0, 0.0];
-        }
-        let px = Rgb([col[0] as u8, col[1] as u8, col[2] as u8]);
-        let (x0, y0) = ((c.x - win.min.x) as u32 * s, (c.z - win.min.z) as u32 * s);
-        for dy in 0..s {
-            for dx in 0..s {
-                img.put_pixel(x0 + dx, y0 + dy, px);
-            }
+        for line in out.chunks_exact_mut(3 * row_px) {
+            line.copy_from_slice(&row_rgb);
         }
     }
     let to_px = |p: &Point3| -> (i64, i64) {
@@ -245,6 +258,7 @@ pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, MapError> {
 mod tests {
     use super::*;
     use crate::frontier::FrontierTracker;
+    use crate::grid::Cell;
     use crate::grid::GridWindow;
     use scope_core::config::FrontierConfig;
 
