@@ -99,8 +99,9 @@ impl Default for RuntimeConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct TransportConfig {
     /// Samples a frame subscriber buffers; when full, the publisher (the renderer) waits until
-    /// one is taken — nothing is dropped. Every sample of a 1280² frame channel costs 18 MB of
-    /// shared memory once touched, so keep this small.
+    /// one is taken before it loans the next sample to draw in — nothing is dropped. Every
+    /// sample of a 1280² frame channel costs 18 MB of shared memory once touched (a channel
+    /// draws into `frame_buffer + 1` of them), so keep this small.
     pub frame_buffer: u32,
     /// Samples a publisher may hold on loan (and a subscriber hold received) at once.
     pub max_loaned: u32,

@@ -48,13 +48,19 @@ const ROOM_WAIT_MAX: std::time::Duration = std::time::Duration::from_millis(1);
 /// sleeps: with 32 episodes' renderers ahead of their perception at once, that spinning took
 /// a tenth of the CPU at a run's start, where every episode waits for CPU.
 fn wait_for_room(info: &BackpressureInfo) -> BackpressureAction {
-    let doublings = info.retries.min(16) as u32;
+    sleep_for_room(info.retries);
+    BackpressureAction::Retry
+}
+
+/// The `retries`-th sleep of a wait for room: [`ROOM_WAIT_FIRST`] doubling per retry up to
+/// [`ROOM_WAIT_MAX`].
+pub(super) fn sleep_for_room(retries: u64) {
+    let doublings = retries.min(16) as u32;
     std::thread::sleep(
         ROOM_WAIT_FIRST
             .saturating_mul(1 << doublings)
             .min(ROOM_WAIT_MAX),
     );
-    BackpressureAction::Retry
 }
 
 /// A user header for blob channels. Implementors must be `#[repr(C)]` plain data (no pointers,

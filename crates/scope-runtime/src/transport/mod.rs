@@ -226,8 +226,9 @@ impl TransportNode {
     /// A frame channel `name` (unique within the node, e.g. `ep3/frames`) for frames of up to
     /// `max_width × max_height` pixels (11 bytes per pixel: depth f32, instance u32, RGB8). One
     /// publisher and one subscriber, both returned; the subscriber buffers
-    /// `cfg.frame_buffer` frames (when it is full the publisher waits: no frame is ever dropped), the publisher lends at most
-    /// `cfg.max_loaned` at once.
+    /// `cfg.frame_buffer` frames (while it is full, a loan waits: no frame is ever dropped, and
+    /// no sample is drawn ahead of room for it), the publisher lends at most `cfg.max_loaned`
+    /// at once.
     ///
     /// # Errors
     /// [`TransportError::ZeroSize`] for a zero dimension, [`TransportError::InvalidName`],
@@ -255,9 +256,10 @@ impl TransportNode {
             cfg.max_loaned as usize,
         )?;
         let (held_tx, held_rx) = frame::held_queue(cfg.frame_buffer as usize);
+        let backlog = frame::Backlog::new(cfg.frame_buffer as usize);
         Ok((
-            FramePublisher::new(publisher, held_tx, max_width, max_height),
-            FrameSubscriber::new(subscriber, held_rx),
+            FramePublisher::new(publisher, held_tx, backlog.clone(), max_width, max_height),
+            FrameSubscriber::new(subscriber, held_rx, backlog),
         ))
     }
 

@@ -451,3 +451,67 @@ fn publisher_for_gone(node: &TransportNode) -> TransportError {
         .send_held(header(0, 64, 48), held(64, 48, 1))
         .unwrap_err()
 }
+
+/// A renderer faster than its consumer waits for room before it loans, so a channel with a
+/// buffer of one frame draws into two samples only (the one being read and the one being
+/// drawn), frame after frame, and every frame arrives in order.
+#[test]
+fn a_renderer_ahead_of_its_consumer_draws_into_two_samples_only() {
+    let p = prefix("frame_two_samples");
+    let node = TransportNode::new(&p).unwrap();
+    let cfg = TransportConfig::default();
+    assert_eq!((cfg.frame_buffer, cfg.max_loaned), (1, 1));
+    let (publisher, mut subscriber) = node.frame_channel("ep0/frames", 64, 64, &cfg).unwrap();
+    const FRAMES: u64 = 10;
+    let producer = std::thread::spawn(move || {
+        let mut used = std::collections::BTreeSet::new();
+        for seq in 0..FRAMES {
+            let mut loan = publisher.loan(header(seq, 64, 64)).unwrap();
+            used.insert(loan.payload_range().start);
+            loan.buffers().rgb.fill(seq as u8);
+            loan.send().unwrap();
+        }
+        (publisher, used)
+    });
+    let got: Vec<(u64, u8)> = runtime().block_on(async {
+        let mut got = Vec::new();
+        for _ in 0..FRAMES {
+            let f = tokio::time::timeout(TIMEOUT, subscriber.recv())
+                .await
+                .unwrap()
+                .unwrap();
+            // Read slowly: the renderer is ahead and must wait for room.
+            tokio::time::sleep(Duration::from_millis(15)).await;
+            got.push((f.header().seq, f.view().rgb[0]));
+        }
+        got
+    });
+    let (publisher, used) = producer.join().unwrap();
+    let want: Vec<(u64, u8)> = (0..FRAMES).map(|s| (s, s as u8)).collect();
+    assert_eq!(got, want);
+    assert!(
+        used.len() <= 2,
+        "{} samples drawn into: {used:?}",
+        used.len()
+    );
+    drop((publisher, subscriber));
+    drop(node);
+    assert_clean(&p);
+}
+
+/// A loan does not wait for room that can never come: with the subscriber gone, it returns
+/// and its send is the usual error.
+#[test]
+fn a_loan_with_a_full_buffer_and_no_subscriber_does_not_wait() {
+    let p = prefix("frame_gone_full");
+    let node = TransportNode::new(&p).unwrap();
+    let cfg = TransportConfig::default();
+    let (publisher, subscriber) = node.frame_channel("ep0/frames", 16, 16, &cfg).unwrap();
+    publisher.loan(header(0, 16, 16)).unwrap().send().unwrap();
+    drop(subscriber);
+    let err = publisher.loan(header(1, 16, 16)).and_then(FrameLoan::send);
+    assert!(err.is_err(), "{err:?}");
+    drop(publisher);
+    drop(node);
+    assert_clean(&p);
+}
