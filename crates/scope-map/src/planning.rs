@@ -62,36 +62,52 @@ pub(crate) fn chamfer(dist: &mut [f32], w: usize, d: usize) {
     chamfer_with_border(dist, w, d, f32::MAX / 4.0);
 }
 
+/// [`chamfer`] with `border` as the distance of every cell outside the grid. The grid is
+/// copied into one with a ring of `border` cells around it, so no neighbour needs a bounds
+/// check; each pass then takes a row's three neighbours in the row already done (a loop the
+/// compiler vectorises) before the one neighbour in the same row (a serial scan). `min` of
+/// finite values does not depend on the order it is taken in, so this is the cell-by-cell
+/// transform's result exactly.
 fn chamfer_with_border(dist: &mut [f32], w: usize, d: usize, border: f32) {
+    if w == 0 || d == 0 {
+        return;
+    }
     let s2 = std::f32::consts::SQRT_2;
-    let at = |dist: &[f32], x: isize, z: isize| -> f32 {
-        if x < 0 || z < 0 || x >= w as isize || z >= d as isize {
-            border
-        } else {
-            dist[z as usize * w + x as usize]
+    let pw = w + 2;
+    let mut pad = vec![border; pw * (d + 2)];
+    for (z, row) in dist.chunks_exact(w).enumerate() {
+        pad[(z + 1) * pw + 1..(z + 1) * pw + 1 + w].copy_from_slice(row);
+    }
+    for z in 1..=d {
+        let (done, rest) = pad.split_at_mut(z * pw);
+        let up = &done[(z - 1) * pw..];
+        let row = &mut rest[..pw];
+        for x in 1..=w {
+            row[x] = row[x]
+                .min(up[x] + 1.0)
+                .min(up[x - 1] + s2)
+                .min(up[x + 1] + s2);
         }
-    };
-    for z in 0..d as isize {
-        for x in 0..w as isize {
-            let i = z as usize * w + x as usize;
-            let v = dist[i]
-                .min(at(dist, x - 1, z) + 1.0)
-                .min(at(dist, x, z - 1) + 1.0)
-                .min(at(dist, x - 1, z - 1) + s2)
-                .min(at(dist, x + 1, z - 1) + s2);
-            dist[i] = v;
+        for x in 1..=w {
+            row[x] = row[x].min(row[x - 1] + 1.0);
         }
     }
-    for z in (0..d as isize).rev() {
-        for x in (0..w as isize).rev() {
-            let i = z as usize * w + x as usize;
-            let v = dist[i]
-                .min(at(dist, x + 1, z) + 1.0)
-                .min(at(dist, x, z + 1) + 1.0)
-                .min(at(dist, x + 1, z + 1) + s2)
-                .min(at(dist, x - 1, z + 1) + s2);
-            dist[i] = v;
+    for z in (1..=d).rev() {
+        let (rest, done) = pad.split_at_mut((z + 1) * pw);
+        let down = &done[..pw];
+        let row = &mut rest[z * pw..];
+        for x in 1..=w {
+            row[x] = row[x]
+                .min(down[x] + 1.0)
+                .min(down[x + 1] + s2)
+                .min(down[x - 1] + s2);
         }
+        for x in (1..=w).rev() {
+            row[x] = row[x].min(row[x + 1] + 1.0);
+        }
+    }
+    for (z, row) in dist.chunks_exact_mut(w).enumerate() {
+        row.copy_from_slice(&pad[(z + 1) * pw + 1..(z + 1) * pw + 1 + w]);
     }
 }
 
@@ -545,6 +561,63 @@ mod tests {
         let p = pg.observe_point(&field, &target, 0.75).unwrap();
         let d = ((p.x - 3.0).powi(2) + (p.z - 3.0).powi(2)).sqrt();
         assert!((d - 0.75).abs() < 0.08, "{d}");
+    }
+
+    /// The transform as first written, cell by cell with bounds-checked neighbours: the
+    /// reference the padded, row-wise one must equal.
+    fn chamfer_cell_by_cell(dist: &mut [f32], w: usize, d: usize, border: f32) {
+        let s2 = std::f32::consts::SQRT_2;
+        let at = |dist: &[f32], x: isize, z: isize| -> f32 {
+            if x < 0 || z < 0 || x >= w as isize || z >= d as isize {
+                border
+            } else {
+                dist[z as usize * w + x as usize]
+            }
+        };
+        for z in 0..d as isize {
+            for x in 0..w as isize {
+                let i = z as usize * w + x as usize;
+                let v = dist[i]
+                    .min(at(dist, x - 1, z) + 1.0)
+                    .min(at(dist, x, z - 1) + 1.0)
+                    .min(at(dist, x - 1, z - 1) + s2)
+                    .min(at(dist, x + 1, z - 1) + s2);
+                dist[i] = v;
+            }
+        }
+        for z in (0..d as isize).rev() {
+            for x in (0..w as isize).rev() {
+                let i = z as usize * w + x as usize;
+                let v = dist[i]
+                    .min(at(dist, x + 1, z) + 1.0)
+                    .min(at(dist, x, z + 1) + 1.0)
+                    .min(at(dist, x + 1, z + 1) + s2)
+                    .min(at(dist, x - 1, z + 1) + s2);
+                dist[i] = v;
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// On random grids (any size, sources anywhere, either border), the row-wise transform
+        /// gives exactly the cell-by-cell one's distances.
+        #[test]
+        fn chamfer_equals_the_cell_by_cell_transform(
+            w in 1usize..40, d in 1usize..40, seed in 0u64..10_000, far_border in any::<bool>(),
+        ) {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let big = f32::MAX / 4.0;
+            let grid: Vec<f32> = (0..w * d)
+                .map(|_| if rng.random::<f32>() < 0.08 { 0.0 } else { big })
+                .collect();
+            let border = if far_border { big } else { 0.0 };
+            let (mut fast, mut reference) = (grid.clone(), grid);
+            chamfer_with_border(&mut fast, w, d, border);
+            chamfer_cell_by_cell(&mut reference, w, d, border);
+            prop_assert_eq!(fast, reference);
+        }
     }
 
     proptest! {
