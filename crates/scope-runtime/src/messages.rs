@@ -89,6 +89,10 @@ pub struct Geodesic {
     pub from: Point3,
     /// Targets.
     pub targets: Vec<Point3>,
+    /// Whether the answer is only wanted later (a subtask's start distance, read when it ends):
+    /// then it is worked out on the low-priority [`crate::background`] pool, with the CPU the
+    /// episodes' steps leave, instead of beside them.
+    pub later: bool,
 }
 
 // ---- driver → perception --------------------------------------------------------------------

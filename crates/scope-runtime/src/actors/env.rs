@@ -17,6 +17,7 @@ use scope_core::phase::phase;
 use scope_core::world::{HeldFrame as _, MoveOutcome, OwnedFrame, World, WorldError};
 use scope_vlm::Image;
 use std::sync::{Arc, Mutex};
+use tracing::Instrument as _;
 
 const NAME: &str = "env";
 
@@ -204,8 +205,9 @@ impl Handler<Geodesic> for EnvActor {
     fn handle(&mut self, msg: Geodesic, _ctx: &mut Context<Self>) -> Self::Result {
         let world = self.world.clone();
         let span = tracing::info_span!(parent: &msg.parent, "actor.env", kind = "geodesic",
-            episode = self.episode, targets = msg.targets.len());
-        Box::pin(traced_blocking(NAME, span, move || {
+            episode = self.episode, targets = msg.targets.len(), later = msg.later);
+        let later = msg.later;
+        let work = move || {
             if msg.targets.is_empty() {
                 return Ok(None);
             }
@@ -214,7 +216,21 @@ impl Handler<Geodesic> for EnvActor {
                 Err(WorldError::Unreachable | WorldError::OffMap { .. }) => Ok(None),
                 Err(e) => Err(world_err(e)),
             }
-        }))
+        };
+        if !later {
+            return Box::pin(traced_blocking(NAME, span, work));
+        }
+        Box::pin(
+            async move {
+                crate::background::run(work).await.unwrap_or_else(|p| {
+                    Err(ActorError::Panicked {
+                        actor: NAME,
+                        message: crate::supervise::panic_message(&*p),
+                    })
+                })
+            }
+            .instrument(span),
+        )
     }
 }
 

@@ -113,15 +113,23 @@ impl Driver<'_> {
     }
 
     async fn geodesic(&self, targets: &[Point3]) -> Result<Option<f32>, ActorError> {
-        self.actors
-            .env
-            .send(Geodesic {
-                parent: tracing::Span::current(),
-                from: self.pos,
-                targets: targets.to_vec(),
-            })
-            .await
-            .map_err(gone("env"))?
+        self.geodesic_later(targets, false).await
+    }
+
+    /// The geodesic distance from here to the nearest of `targets`, asked now and answered when
+    /// awaited; with `later`, worked out at low priority (see [`Geodesic::later`]).
+    fn geodesic_later(
+        &self,
+        targets: &[Point3],
+        later: bool,
+    ) -> impl Future<Output = Result<Option<f32>, ActorError>> + use<> {
+        let asked = self.actors.env.send(Geodesic {
+            parent: tracing::Span::current(),
+            from: self.pos,
+            targets: targets.to_vec(),
+            later,
+        });
+        async move { asked.await.map_err(gone("env"))? }
     }
 
     pub(super) async fn run_subtask(
@@ -129,11 +137,10 @@ impl Driver<'_> {
         sub: &SubtaskSpec,
     ) -> Result<SubtaskRecord, ActorError> {
         let cfg = self.ctx.cfg.clone();
-        let d_gt = if sub.view_points.is_empty() {
-            None
-        } else {
-            self.geodesic(&sub.view_points).await?
-        };
+        // The start distance only scores the subtask: it is worked out beside the steps, at
+        // low priority, and read at the end.
+        let d_gt_pending =
+            (!sub.view_points.is_empty()).then(|| self.geodesic_later(&sub.view_points, true));
         let mut usage = VlmUsage::default();
         let mut traj = vec![[self.pos.x, self.pos.y, self.pos.z]];
         let mut decisions = Vec::new();
@@ -342,6 +349,10 @@ impl Driver<'_> {
                 }
             }
             self.step += 1;
+        };
+        let d_gt = match d_gt_pending {
+            Some(pending) => pending.await?,
+            None => None,
         };
         // Success and SPL are GOAT's; a question's view points only give LLM-SPL its d_gt.
         let (final_d, success, spl) =
