@@ -24,7 +24,6 @@
 #![warn(missing_docs)]
 
 pub mod actors;
-pub mod allocator;
 pub mod background;
 pub mod crops;
 pub mod driver;

@@ -227,9 +227,6 @@ pub async fn run_in_system(
         Ok(n) => tracing::debug!(soft_limit = n, "RLIMIT_NOFILE"),
         Err(e) => tracing::warn!(error = %e, "cannot raise RLIMIT_NOFILE"),
     }
-    if !crate::allocator::tune_malloc(&cfg.runtime) {
-        tracing::warn!("malloc settings (runtime.malloc_*) not all accepted");
-    }
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let threads = cores.max(2);
     let prefix = plan.prefix.clone();

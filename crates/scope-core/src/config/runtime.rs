@@ -62,15 +62,6 @@ pub struct RuntimeConfig {
     /// agent's forward view and its top-down map. Off: transcripts keep the prompt text and
     /// the image hashes only (the images are still encoded, to hash what the backend gets).
     pub transcript_images: bool,
-    /// glibc's malloc: allocations up to this size (MiB) come from its arenas instead of a
-    /// fresh `mmap` each (0 keeps glibc's own, adaptive threshold). The hot paths allocate a
-    /// few buffers per view of a few hundred kB to a few MB; from fresh pages, each costs its
-    /// page faults (about a millisecond per megabyte here) every time.
-    pub malloc_mmap_threshold_mb: u32,
-    /// glibc's malloc: free memory at the top of an arena is given back to the kernel only
-    /// beyond this much (MiB; 0 keeps glibc's default of 128 KiB), so the next view's buffers
-    /// reuse pages already touched.
-    pub malloc_trim_threshold_mb: u32,
     /// iceoryx2 transport sizing.
     pub transport: TransportConfig,
     /// Fault injection for supervision tests (off by default).
@@ -97,8 +88,6 @@ impl Default for RuntimeConfig {
             live_map: true,
             map_px_per_cell: 2,
             transcript_images: true,
-            malloc_mmap_threshold_mb: 32,
-            malloc_trim_threshold_mb: 256,
             transport: TransportConfig::default(),
             fault: RuntimeFaultConfig::default(),
         }
@@ -170,18 +159,6 @@ impl RuntimeConfig {
             self.parallel_episodes,
             (1..=1024).contains(&self.parallel_episodes),
             "must be in 1..=1024",
-        )?;
-        check(
-            "runtime.malloc_mmap_threshold_mb",
-            self.malloc_mmap_threshold_mb,
-            self.malloc_mmap_threshold_mb <= 1024,
-            "must be at most 1024",
-        )?;
-        check(
-            "runtime.malloc_trim_threshold_mb",
-            self.malloc_trim_threshold_mb,
-            self.malloc_trim_threshold_mb <= 2047,
-            "must be at most 2047",
         )?;
         positive("runtime.success_distance_m", self.success_distance_m)?;
         positive("runtime.arrive_distance_m", self.arrive_distance_m)?;
