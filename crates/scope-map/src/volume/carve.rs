@@ -34,6 +34,29 @@ pub(super) struct CarveCtx<'a> {
     hull: [(f32, f32); 5],
 }
 
+/// One column of the map as the carve sees it: its word of free bits (and the explored bit)
+/// when the frame began with it, whether its cell lies within the explored radius of the
+/// camera, and whether its free voxels are tested again (they could still mark it explored).
+struct Column<'c> {
+    cell: &'c AtomicU64,
+    word: u64,
+    near: bool,
+    retest: bool,
+}
+
+impl Column<'_> {
+    /// Sets the `carved` voxels free (and the cell explored when it is near), writing only
+    /// when that changes the word.
+    fn commit(&self, carved: u64) {
+        if carved != 0 {
+            let set = if self.near { carved | EXPLORED } else { carved };
+            if self.word & set != set {
+                self.cell.fetch_or(set, Relaxed);
+            }
+        }
+    }
+}
+
 /// Slack on a footprint row's span (grid units): the span only selects columns to test, so it
 /// may be generous, never short.
 const SPAN_SLACK: f32 = 1e-3;
@@ -132,6 +155,30 @@ impl<'a> CarveCtx<'a> {
         first..(last + 1).max(first)
     }
 
+    /// Column (`ix`, `iz`) as both builds of the rule start it.
+    fn column<'c>(&self, columns: &'c [AtomicU64], ix: i32, iz: i32) -> Column<'c> {
+        let cell = &columns[iz as usize * self.width as usize + ix as usize];
+        let word = cell.load(Relaxed);
+        let cx = ix as f32 + 0.5 - self.g0.x;
+        let cz = iz as f32 + 0.5 - self.g0.z;
+        let near = cx * cx + cz * cz <= self.explored_r2;
+        Column {
+            cell,
+            word,
+            near,
+            retest: near && word & EXPLORED == 0,
+        }
+    }
+
+    /// The camera-frame centre of column (`ix`, `iz`)'s voxel in layer 0 (metres); a layer up
+    /// is `step_cam[1]` more, added one layer at a time by both builds.
+    fn layer0_centre(&self, ix: i32, iz: i32) -> Vec3 {
+        self.grid0_cam
+            + self.step_cam[0] * (ix as f32 + 0.5)
+            + self.step_cam[1] * 0.5
+            + self.step_cam[2] * (iz as f32 + 0.5)
+    }
+
     /// Applies the voxel rule to the columns `span` of row `iz` with build `isa` (decided by
     /// the caller, once per frame); returns the voxels tested.
     pub(super) fn carve_row(
@@ -162,12 +209,8 @@ impl<'a> CarveCtx<'a> {
     #[target_feature(enable = "avx2")]
     unsafe fn carve_column_avx2(&self, columns: &[AtomicU64], ix: i32, iz: i32) -> usize {
         use std::arch::x86_64::*;
-        let col = &columns[iz as usize * self.width as usize + ix as usize];
-        let word = col.load(Relaxed);
-        let cx = ix as f32 + 0.5 - self.g0.x;
-        let cz = iz as f32 + 0.5 - self.g0.z;
-        let near = cx * cx + cz * cz <= self.explored_r2;
-        let retest = near && word & EXPLORED == 0;
+        let column = self.column(columns, ix, iz);
+        let (word, retest) = (column.word, column.retest);
         let all = if self.layers == 64 {
             u64::MAX
         } else {
@@ -180,10 +223,7 @@ impl<'a> CarveCtx<'a> {
         // The column's voxel centres in the camera frame, layer by layer (lanes past the top
         // layer stay at z = 0, which no test passes).
         let (mut xs, mut ys, mut zs) = ([0f32; 64], [0f32; 64], [0f32; 64]);
-        let mut pc = self.grid0_cam
-            + self.step_cam[0] * (ix as f32 + 0.5)
-            + self.step_cam[1] * 0.5
-            + self.step_cam[2] * (iz as f32 + 0.5);
+        let mut pc = self.layer0_centre(ix, iz);
         for layer in 0..self.layers {
             (xs[layer], ys[layer], zs[layer]) = (pc.x, pc.y, pc.z);
             pc += self.step_cam[1];
@@ -239,13 +279,7 @@ impl<'a> CarveCtx<'a> {
             );
             carved |= u64::from(_mm256_movemask_ps(hit) as u8) << block;
         }
-        carved &= wanted;
-        if carved != 0 {
-            let set = if near { carved | EXPLORED } else { carved };
-            if word & set != set {
-                col.fetch_or(set, Relaxed);
-            }
-        }
+        column.commit(carved & wanted);
         wanted.count_ones() as usize
     }
 
@@ -256,19 +290,12 @@ impl<'a> CarveCtx<'a> {
     /// (carved within `explored_radius_m` horizontally of the camera). Returns the voxels
     /// tested.
     pub(super) fn carve_column(&self, columns: &[AtomicU64], ix: i32, iz: i32) -> usize {
-        let col = &columns[iz as usize * self.width as usize + ix as usize];
-        let word = col.load(Relaxed);
-        let cx = ix as f32 + 0.5 - self.g0.x;
-        let cz = iz as f32 + 0.5 - self.g0.z;
-        let near = cx * cx + cz * cz <= self.explored_r2;
-        let retest = near && word & EXPLORED == 0;
+        let column = self.column(columns, ix, iz);
+        let (word, retest) = (column.word, column.retest);
         let (w, h) = (self.k.width as f32, self.k.height as f32);
         let wi = self.k.width as usize;
         // Camera-frame centre of the column's voxel in layer 0, then one layer up per step.
-        let mut pc = self.grid0_cam
-            + self.step_cam[0] * (ix as f32 + 0.5)
-            + self.step_cam[1] * 0.5
-            + self.step_cam[2] * (iz as f32 + 0.5);
+        let mut pc = self.layer0_centre(ix, iz);
         let mut carved = 0u64;
         let mut tested = 0usize;
         for layer in 0..self.layers {
@@ -289,12 +316,7 @@ impl<'a> CarveCtx<'a> {
             }
             pc += self.step_cam[1];
         }
-        if carved != 0 {
-            let set = if near { carved | EXPLORED } else { carved };
-            if word & set != set {
-                col.fetch_or(set, Relaxed);
-            }
-        }
+        column.commit(carved);
         tested
     }
 }
