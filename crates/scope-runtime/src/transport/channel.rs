@@ -6,7 +6,11 @@
 //! send delivers the sample, then notifies; a receive takes samples and, when there are none,
 //! awaits the listener's file descriptor through tokio's `AsyncFd`. A send into a full
 //! subscriber buffer waits for room by sleeping ([`wait_for_room`]), not by iceoryx2's own
-//! retry loop, which yields the thread 10 000 times before it first sleeps.
+//! retry loop, which yields the thread 10 000 times before it first sleeps. A loan already
+//! waits until the buffer has room ([`Backlog`]), so a publisher never fills a sample it could
+//! not send yet: a sample a channel has never used costs the first touch of its pages (about a
+//! millisecond of page faults per megabyte here), and drawing ahead bought nothing, since the
+//! sample would wait in the buffer anyway.
 
 use super::{Svc, TransportError};
 use iceoryx2::node::Node;
@@ -25,6 +29,7 @@ use std::fmt;
 use std::ops::Range;
 use std::os::fd::{AsRawFd, RawFd};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use tokio::io::Interest;
 use tokio::io::unix::AsyncFd;
 
@@ -54,13 +59,56 @@ fn wait_for_room(info: &BackpressureInfo) -> BackpressureAction {
 
 /// The `retries`-th sleep of a wait for room: [`ROOM_WAIT_FIRST`] doubling per retry up to
 /// [`ROOM_WAIT_MAX`].
-pub(super) fn sleep_for_room(retries: u64) {
+fn sleep_for_room(retries: u64) {
     let doublings = retries.min(16) as u32;
     std::thread::sleep(
         ROOM_WAIT_FIRST
             .saturating_mul(1 << doublings)
             .min(ROOM_WAIT_MAX),
     );
+}
+
+/// The samples sent on a channel and not yet taken by its subscriber, shared by its two ends
+/// (within one process; a subscriber elsewhere leaves the count at zero and loans never wait).
+#[derive(Debug)]
+struct Backlog {
+    /// Samples sent (or being sent) and not yet received.
+    unreceived: AtomicUsize,
+    /// How many the subscriber buffers.
+    buffer: usize,
+    /// False once the subscriber is dropped (a loan then stops waiting; its send fails).
+    subscribed: AtomicBool,
+}
+
+impl Backlog {
+    /// The backlog of a new channel whose subscriber buffers `buffer` samples (at least 1).
+    fn new(buffer: usize) -> Arc<Self> {
+        Arc::new(Self {
+            unreceived: AtomicUsize::new(0),
+            buffer: buffer.max(1),
+            subscribed: AtomicBool::new(true),
+        })
+    }
+
+    /// Waits (sleeping, as a send into a full buffer does) until the buffer has room for one
+    /// more sample or the subscriber is gone.
+    fn wait_for_room(&self) {
+        let mut retries = 0;
+        while self.unreceived.load(Ordering::Acquire) >= self.buffer
+            && self.subscribed.load(Ordering::Acquire)
+        {
+            sleep_for_room(retries);
+            retries += 1;
+        }
+    }
+
+    /// One sample fewer waits in the buffer.
+    fn taken(&self) {
+        // Never below zero, whatever the order of a send's count and its receipt.
+        let _ = self
+            .unreceived
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| n.checked_sub(1));
+    }
 }
 
 /// A user header for blob channels. Implementors must be `#[repr(C)]` plain data (no pointers,
@@ -211,6 +259,7 @@ pub(super) fn open<H: BlobHeader>(
         .listener_builder()
         .create()
         .map_err(|e| setup("event listener")(&e))?;
+    let backlog = Backlog::new(buffer);
     tracing::debug!(
         channel = name,
         max_bytes,
@@ -224,12 +273,14 @@ pub(super) fn open<H: BlobHeader>(
             max_bytes,
             publisher,
             notifier: Arc::new(notifier),
+            backlog: backlog.clone(),
         },
         BlobSubscriber {
             async_fd: None,
             channel,
             subscriber,
             listener,
+            backlog,
         },
     ))
 }
@@ -240,6 +291,7 @@ pub struct BlobPublisher<H: BlobHeader> {
     max_bytes: usize,
     publisher: Publisher<Svc, [u8], H>,
     notifier: Arc<Notifier<Svc>>,
+    backlog: Arc<Backlog>,
 }
 
 impl<H: BlobHeader> fmt::Debug for BlobPublisher<H> {
@@ -262,8 +314,10 @@ impl<H: BlobHeader> BlobPublisher<H> {
         self.max_bytes
     }
 
-    /// Loans a sample of exactly `len` payload bytes with `header` already in place. The bytes
-    /// hold whatever an earlier sample left there (zeros at first): write all of them.
+    /// Loans a sample of exactly `len` payload bytes with `header` already in place, once the
+    /// subscriber's buffer has room for it (until then it waits, sleeping: call it from a
+    /// thread that may block). The bytes hold whatever an earlier sample left there (zeros at
+    /// first): write all of them.
     ///
     /// # Errors
     /// [`TransportError::TooLarge`] when `len` exceeds the channel's maximum,
@@ -277,6 +331,7 @@ impl<H: BlobHeader> BlobPublisher<H> {
                 max: self.max_bytes,
             });
         }
+        self.backlog.wait_for_room();
         let mut uninit =
             self.publisher
                 .loan_slice_uninit(len)
@@ -307,6 +362,7 @@ impl<H: BlobHeader> BlobPublisher<H> {
             channel: self.channel.clone(),
             sample,
             notifier: self.notifier.clone(),
+            backlog: self.backlog.clone(),
         })
     }
 }
@@ -317,6 +373,7 @@ pub struct BlobLoan<H: BlobHeader> {
     channel: Arc<str>,
     sample: SampleMut<Svc, [u8], H>,
     notifier: Arc<Notifier<Svc>>,
+    backlog: Arc<Backlog>,
 }
 
 impl<H: BlobHeader> fmt::Debug for BlobLoan<H> {
@@ -357,11 +414,17 @@ impl<H: BlobHeader> BlobLoan<H> {
     /// [`TransportError::NoSubscriber`] when the sample reached no subscriber,
     /// [`TransportError::Send`] / [`TransportError::Notify`] when iceoryx2 fails.
     pub fn send(self) -> Result<(), TransportError> {
-        let reached = self.sample.send().map_err(|e| TransportError::Send {
-            channel: self.channel.to_string(),
-            detail: e.to_string(),
+        // Counted before it can be received, so the count never runs behind.
+        self.backlog.unreceived.fetch_add(1, Ordering::AcqRel);
+        let reached = self.sample.send().map_err(|e| {
+            self.backlog.taken();
+            TransportError::Send {
+                channel: self.channel.to_string(),
+                detail: e.to_string(),
+            }
         })?;
         if reached == 0 {
+            self.backlog.taken();
             return Err(TransportError::NoSubscriber {
                 channel: self.channel.to_string(),
             });
@@ -392,6 +455,13 @@ pub struct BlobSubscriber<H: BlobHeader> {
     channel: Arc<str>,
     subscriber: Subscriber<Svc, [u8], H>,
     listener: Listener<Svc>,
+    backlog: Arc<Backlog>,
+}
+
+impl<H: BlobHeader> Drop for BlobSubscriber<H> {
+    fn drop(&mut self) {
+        self.backlog.subscribed.store(false, Ordering::Release);
+    }
 }
 
 impl<H: BlobHeader> fmt::Debug for BlobSubscriber<H> {
@@ -418,6 +488,9 @@ impl<H: BlobHeader> BlobSubscriber<H> {
             .subscriber
             .receive()
             .map_err(|e| self.receive_error(e.to_string()))?;
+        if sample.is_some() {
+            self.backlog.taken();
+        }
         Ok(sample.map(|sample| ReceivedBlob {
             channel: self.channel.clone(),
             sample,

@@ -256,10 +256,9 @@ impl TransportNode {
             cfg.max_loaned as usize,
         )?;
         let (held_tx, held_rx) = frame::held_queue(cfg.frame_buffer as usize);
-        let backlog = frame::Backlog::new(cfg.frame_buffer as usize);
         Ok((
-            FramePublisher::new(publisher, held_tx, backlog.clone(), max_width, max_height),
-            FrameSubscriber::new(subscriber, held_rx, backlog),
+            FramePublisher::new(publisher, held_tx, max_width, max_height),
+            FrameSubscriber::new(subscriber, held_rx),
         ))
     }
 

@@ -6,14 +6,10 @@
 //! publisher sizes its samples for the channel's maximum frame and lends each one at the size
 //! of the frame in hand.
 //!
-//! A loan waits until the subscriber's buffer has room for the frame (the frames sent and not
-//! yet taken are counted on both ends, [`Backlog`]), so a renderer never holds a drawn sample
-//! while the buffer is full: with a buffer of one frame, the channel's samples in use are the
-//! one perception reads and the one being drawn. A renderer that loaned ahead would draw into
-//! a third sample, and each sample a channel ever uses costs the first touch of every page of
-//! its shared memory (kernel page faults, about a millisecond per megabyte here), which at
-//! 1280² is 18 MB per episode for nothing: perception is not faster than rendering, so the
-//! frame drawn ahead would wait in the buffer anyway.
+//! A loan waits until the subscriber's buffer has room (as every blob channel's does), so with
+//! a buffer of one frame a channel draws into two samples: the one perception reads and the
+//! one being drawn. A renderer that loaned ahead would draw into a third, and each sample a
+//! channel ever uses costs the first touch of its pages: 18 MB of page faults at 1280².
 //!
 //! A frame a world holds in memory of its own ([`HeldFrame`]: the habitat-sim bridge's
 //! shared-memory sample) travels the same channel without a copy: [`FramePublisher::send_held`]
@@ -28,8 +24,7 @@ use scope_core::world::{FrameBuffers, FrameView, HeldFrame};
 use scope_core::{PinholeIntrinsics, Pose, QuatXyzw, Vec3};
 use std::fmt;
 use std::ops::Range;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 use tokio::sync::mpsc;
 
 /// A held frame on its way: the header the sender gave it and the frame itself.
@@ -48,48 +43,6 @@ pub(super) struct HeldSender(mpsc::Sender<HeldDelivery>);
 /// The receiving end of a channel's held-frame queue.
 #[derive(Debug)]
 pub(super) struct HeldReceiver(mpsc::Receiver<HeldDelivery>);
-
-/// The frames sent on a channel and not yet taken by its subscriber, shared by its two ends.
-#[derive(Debug)]
-pub(super) struct Backlog {
-    /// Frames sent (or being sent) and not yet received.
-    unreceived: AtomicUsize,
-    /// How many the subscriber buffers.
-    buffer: usize,
-    /// False once the subscriber is dropped (a loan then stops waiting; its send fails).
-    subscribed: AtomicBool,
-}
-
-impl Backlog {
-    /// The backlog of a new channel whose subscriber buffers `buffer` frames (at least 1).
-    pub(super) fn new(buffer: usize) -> Arc<Self> {
-        Arc::new(Self {
-            unreceived: AtomicUsize::new(0),
-            buffer: buffer.max(1),
-            subscribed: AtomicBool::new(true),
-        })
-    }
-
-    /// Waits (sleeping, as a send into a full buffer does) until the buffer has room for one
-    /// more frame or the subscriber is gone.
-    fn wait_for_room(&self) {
-        let mut retries = 0;
-        while self.unreceived.load(Ordering::Acquire) >= self.buffer
-            && self.subscribed.load(Ordering::Acquire)
-        {
-            super::channel::sleep_for_room(retries);
-            retries += 1;
-        }
-    }
-
-    /// One frame fewer waits in the buffer.
-    fn taken(&self) {
-        // Never below zero, whatever the order of a send's count and its receipt.
-        let _ = self
-            .unreceived
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| n.checked_sub(1));
-    }
-}
 
 /// How a publisher has sent so far (`FramePublisher::mode`).
 const MODE_NONE: u8 = 0;
@@ -230,7 +183,6 @@ fn planes(bytes: &[u8], n: usize) -> (&[f32], &[u32], &[u8]) {
 pub struct FramePublisher {
     blob: BlobPublisher<FrameHeader>,
     held: HeldSender,
-    backlog: Arc<Backlog>,
     /// [`MODE_NONE`] until the first frame, then how this publisher sends.
     mode: AtomicU8,
     max_width: u32,
@@ -241,14 +193,12 @@ impl FramePublisher {
     pub(super) fn new(
         blob: BlobPublisher<FrameHeader>,
         held: HeldSender,
-        backlog: Arc<Backlog>,
         max_width: u32,
         max_height: u32,
     ) -> Self {
         Self {
             blob,
             held,
-            backlog,
             mode: AtomicU8::new(MODE_NONE),
             max_width,
             max_height,
@@ -318,8 +268,8 @@ impl FramePublisher {
     }
 
     /// Loans a sample for a `header.width × header.height` frame, header in place, once the
-    /// subscriber's buffer has room for it (until then it waits, sleeping: call it from a
-    /// blocking thread). The planes hold stale bytes of an earlier frame (zeros at first): the
+    /// subscriber's buffer has room for it ([`BlobPublisher::loan`]: call it from a blocking
+    /// thread). The planes hold stale bytes of an earlier frame (zeros at first): the
     /// renderer overwrites every pixel.
     ///
     /// # Errors
@@ -331,10 +281,8 @@ impl FramePublisher {
         let len = header.payload_len();
         match len {
             Some(len) if header.width <= self.max_width && header.height <= self.max_height => {
-                self.backlog.wait_for_room();
                 Ok(FrameLoan {
                     blob: self.blob.loan(header, len)?,
-                    backlog: self.backlog.clone(),
                 })
             }
             _ => Err(TransportError::TooLarge {
@@ -351,7 +299,6 @@ impl FramePublisher {
 #[derive(Debug)]
 pub struct FrameLoan {
     blob: BlobLoan<FrameHeader>,
-    backlog: Arc<Backlog>,
 }
 
 impl FrameLoan {
@@ -388,13 +335,7 @@ impl FrameLoan {
     /// silently reaches nobody), [`TransportError::Send`] / [`TransportError::Notify`] when
     /// iceoryx2 fails.
     pub fn send(self) -> Result<(), TransportError> {
-        // Counted before it can be received, so the count never runs behind.
-        self.backlog.unreceived.fetch_add(1, Ordering::AcqRel);
-        let sent = self.blob.send();
-        if sent.is_err() {
-            self.backlog.taken();
-        }
-        sent
+        self.blob.send()
     }
 }
 
@@ -404,32 +345,11 @@ impl FrameLoan {
 pub struct FrameSubscriber {
     blob: BlobSubscriber<FrameHeader>,
     held: HeldReceiver,
-    backlog: Arc<Backlog>,
-}
-
-impl Drop for FrameSubscriber {
-    fn drop(&mut self) {
-        self.backlog.subscribed.store(false, Ordering::Release);
-    }
 }
 
 impl FrameSubscriber {
-    pub(super) fn new(
-        blob: BlobSubscriber<FrameHeader>,
-        held: HeldReceiver,
-        backlog: Arc<Backlog>,
-    ) -> Self {
-        Self {
-            blob,
-            held,
-            backlog,
-        }
-    }
-
-    /// A received sample: one frame fewer in the buffer.
-    fn took(&self, blob: ReceivedBlob<FrameHeader>) -> Result<ReceivedFrame, TransportError> {
-        self.backlog.taken();
-        ReceivedFrame::check(blob)
+    pub(super) fn new(blob: BlobSubscriber<FrameHeader>, held: HeldReceiver) -> Self {
+        Self { blob, held }
     }
 
     /// The channel's name.
@@ -450,7 +370,7 @@ impl FrameSubscriber {
                 header,
                 planes: Planes::Held(frame),
             }),
-            blob = self.blob.recv() => self.took(blob?),
+            blob = self.blob.recv() => ReceivedFrame::check(blob?),
         }
     }
 
@@ -465,10 +385,7 @@ impl FrameSubscriber {
                 planes: Planes::Held(frame),
             }));
         }
-        match self.blob.try_recv()? {
-            Some(blob) => self.took(blob).map(Some),
-            None => Ok(None),
-        }
+        self.blob.try_recv()?.map(ReceivedFrame::check).transpose()
     }
 }
 
