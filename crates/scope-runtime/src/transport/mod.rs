@@ -32,8 +32,8 @@
 //!
 //! # Files, prefixes and shutdown
 //!
-//! iceoryx2 names every file it creates (in `/dev/shm` and under its root path `/tmp/iceoryx2/`)
-//! with the node's global prefix; [`TransportNode::new`] sets it, so parallel tests and episodes
+//! iceoryx2 names every file it creates (in `/dev/shm` and under its root path) with the node's
+//! global prefix; [`TransportNode::new`] sets it, so parallel tests and episodes
 //! never collide and [`leftover_files`] can list what a run left behind. iceoryx2's signal
 //! handling is disabled (we own shutdown), and its log goes to `tracing` (target `iceoryx2`,
 //! level from `IOX2_LOG_LEVEL`, warn by default).
@@ -43,6 +43,13 @@
 //! (a few bytes: iceoryx2's global node management counter, which it keeps by design so that
 //! later nodes of the same prefix, in any process, keep getting fresh ids). [`remove_leftovers`]
 //! removes it once no node of the prefix is alive any more.
+//!
+//! The root path — where iceoryx2 keeps each service's static description, node files and event
+//! sockets — is [`ROOT_PATH`] on tmpfs, not iceoryx2's default `/tmp/iceoryx2/`: iceoryx2
+//! `fsync`s every static file it creates, twice per service, and an episode opens six services.
+//! On this machine's ext4 disk that held each of 32 episodes starting together for 120–220 ms
+//! before its first view (the syncs queue behind one journal); on tmpfs a sync returns at
+//! once and the same set-up takes 10–130 ms. The files live as long as the node anyway.
 //!
 //! # Figures (this machine, `cargo bench --bench transport`)
 //!
@@ -59,7 +66,9 @@ pub use frame::{FrameHeader, FrameLoan, FramePublisher, FrameSubscriber, Receive
 
 use iceoryx2::config::Config;
 use iceoryx2::node::{Node, NodeBuilder};
-use iceoryx2::prelude::{FileName, SemanticString, SignalHandlingMode, ipc_threadsafe};
+use iceoryx2::prelude::{
+    FileName, Path as IoxPath, SemanticString, SignalHandlingMode, ipc_threadsafe,
+};
 use scope_core::config::TransportConfig;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
@@ -192,9 +201,9 @@ pub struct TransportNode {
 }
 
 impl TransportNode {
-    /// Creates the node with iceoryx2's global prefix set to `prefix` (the rest of iceoryx2's
-    /// configuration is its built-in default, root path `/tmp/iceoryx2/`), signal handling
-    /// disabled, and iceoryx2's log routed to `tracing`.
+    /// Creates the node with iceoryx2's global prefix set to `prefix` and its root path to
+    /// [`root_path`] (the rest of iceoryx2's configuration is its built-in default), signal
+    /// handling disabled, and iceoryx2's log routed to `tracing`.
     ///
     /// # Errors
     /// [`TransportError::InvalidPrefix`] unless `prefix` is 1..=64 characters of `[A-Za-z0-9_-]`;
@@ -306,7 +315,7 @@ fn validate_prefix(prefix: &str) -> Result<(), TransportError> {
     }
 }
 
-/// iceoryx2's default configuration with the global prefix set.
+/// iceoryx2's default configuration with the global prefix and the root path set.
 fn config_for(prefix: &str) -> Result<Config, TransportError> {
     let mut config = Config::default();
     config.global.prefix =
@@ -314,13 +323,28 @@ fn config_for(prefix: &str) -> Result<Config, TransportError> {
             prefix: prefix.to_owned(),
             reason: "iceoryx2 does not accept it as a file name",
         })?;
+    let root = root_path();
+    let root =
+        IoxPath::new(root.to_string_lossy().as_bytes()).map_err(|e| TransportError::Node {
+            prefix: prefix.to_owned(),
+            detail: format!("iceoryx2 does not accept the root path {root:?}: {e:?}"),
+        })?;
+    config.global.set_root_path(&root);
     Ok(config)
 }
 
-/// The directory under which iceoryx2 keeps its non-shm files (service, node and event-socket
-/// files): the root path of the configuration [`TransportNode`] uses.
-fn iceoryx2_root_path() -> PathBuf {
-    PathBuf::from(Config::default().global.root_path().to_string())
+/// The root path of every [`TransportNode`] where tmpfs is mounted at `/dev/shm` (Linux).
+pub const ROOT_PATH: &str = "/dev/shm/iceoryx2/";
+
+/// The directory under which iceoryx2 keeps a [`TransportNode`]'s non-shm files (service, node
+/// and event-socket files): [`ROOT_PATH`] when `/dev/shm` is a directory, else iceoryx2's
+/// default root path (`/tmp/iceoryx2/`). iceoryx2 creates it when missing.
+pub fn root_path() -> PathBuf {
+    if Path::new(SHM_DIR).is_dir() {
+        PathBuf::from(ROOT_PATH)
+    } else {
+        PathBuf::from(Config::default().global.root_path().to_string())
+    }
 }
 
 /// The directory where POSIX shared memory objects live on Linux.
@@ -350,8 +374,8 @@ pub fn raise_fd_limit(want: u64) -> Result<u64, TransportError> {
     Ok(new_soft.max(soft))
 }
 
-/// Files of ours left by iceoryx2: every entry of `/dev/shm` and of iceoryx2's root path
-/// (`/tmp/iceoryx2/`, searched recursively) whose name starts with `prefix`. A matching
+/// Files of ours left by iceoryx2: every entry of `/dev/shm` and of the root path
+/// ([`root_path`], searched recursively) whose name starts with `prefix`. A matching
 /// directory is listed itself, not its contents. Unreadable directories are skipped.
 pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
     let mut out = Vec::new();
@@ -359,8 +383,9 @@ pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
         return out; // an empty prefix would match everything of everybody
     }
     collect_prefixed(Path::new(SHM_DIR), prefix, &mut out, 0);
-    collect_prefixed(&iceoryx2_root_path(), prefix, &mut out, 0);
+    collect_prefixed(&root_path(), prefix, &mut out, 0);
     out.sort();
+    out.dedup(); // the root path may lie under /dev/shm, searched already
     out
 }
 
@@ -587,6 +612,10 @@ mod tests {
         );
         let files = leftover_files(&p);
         assert!(!files.is_empty(), "a live node has files with its prefix");
+        assert!(
+            files.iter().any(|f| f.starts_with(root_path())),
+            "its node files are under the root path: {files:?}"
+        );
         drop(node);
         remove_leftovers(&p).unwrap();
         assert_eq!(leftover_files(&p), Vec::<PathBuf>::new());
