@@ -219,8 +219,14 @@ impl AgentActors {
                             rendered.push((frontier, img.clone()));
                         }
                         let r = FrontierRendered { step, frontier, image, detected };
-                        self.potential.do_send(r.clone());
-                        self.policy.do_send(r);
+                        // The policy first: the estimator's close of the phase, which the
+                        // policy decides on, follows its handling of the last snapshot, so the
+                        // snapshot is in the policy's mailbox before the close can be. The
+                        // other way round a fast estimate (a cassette replay, a cached answer)
+                        // could close the phase first, and the decision would be written
+                        // without that frontier's image.
+                        self.policy.do_send(r.clone());
+                        self.potential.do_send(r);
                     }
                     Ok(Some(DriverEvent::Failed(e))) => return Err(e),
                     Ok(Some(other)) => tracing::debug!(?other, "event ignored while deciding"),
