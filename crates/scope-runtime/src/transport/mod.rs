@@ -49,7 +49,7 @@
 //! `fsync`s every static file it creates, twice per service, and an episode opens six services.
 //! On this machine's ext4 disk that held each of 32 episodes starting together for 120–220 ms
 //! before its first view (the syncs queue behind one journal); on tmpfs a sync returns at
-//! once and the same set-up takes 10–130 ms. The files live as long as the node anyway.
+//! once and the same set-up takes 5–136 ms. The files live as long as the node anyway.
 //!
 //! # Figures (this machine, `cargo bench --bench transport`)
 //!
@@ -383,9 +383,12 @@ pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
         return out; // an empty prefix would match everything of everybody
     }
     collect_prefixed(Path::new(SHM_DIR), prefix, &mut out, 0);
-    collect_prefixed(&root_path(), prefix, &mut out, 0);
+    let root = root_path();
+    if !root.starts_with(SHM_DIR) {
+        // Under /dev/shm it was searched with it.
+        collect_prefixed(&root, prefix, &mut out, 0);
+    }
     out.sort();
-    out.dedup(); // the root path may lie under /dev/shm, searched already
     out
 }
 
