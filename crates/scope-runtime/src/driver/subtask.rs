@@ -113,19 +113,20 @@ impl Driver<'_> {
     }
 
     async fn geodesic(&self, targets: &[Point3]) -> Result<Option<f32>, ActorError> {
-        self.geodesic_later(targets, false).await
+        self.geodesic_later(self.pos, targets, false).await
     }
 
-    /// The geodesic distance from here to the nearest of `targets`, asked now and answered when
-    /// awaited; with `later`, worked out at low priority (see [`Geodesic::later`]).
+    /// The geodesic distance from `from` to the nearest of `targets`, asked now and answered
+    /// when awaited; with `later`, worked out at low priority (see [`Geodesic::later`]).
     fn geodesic_later(
         &self,
+        from: Point3,
         targets: &[Point3],
         later: bool,
     ) -> impl Future<Output = Result<Option<f32>, ActorError>> + use<> {
         let asked = self.actors.env.send(Geodesic {
             parent: tracing::Span::current(),
-            from: self.pos,
+            from,
             targets: targets.to_vec(),
             later,
         });
@@ -138,9 +139,11 @@ impl Driver<'_> {
     ) -> Result<SubtaskRecord, ActorError> {
         let cfg = self.ctx.cfg.clone();
         // The start distance only scores the subtask: it is worked out beside the steps, at
-        // low priority, and read at the end.
-        let d_gt_pending =
-            (!sub.view_points.is_empty()).then(|| self.geodesic_later(&sub.view_points, true));
+        // low priority, and read at the end. It is asked once the first step has observed:
+        // at a concurrent run's start every episode's first views keep the cores busy, and the
+        // VLM calls that follow leave them idle.
+        let start = self.pos;
+        let mut d_gt_pending = None;
         let mut usage = VlmUsage::default();
         let mut traj = vec![[self.pos.x, self.pos.y, self.pos.z]];
         let mut decisions = Vec::new();
@@ -173,6 +176,9 @@ impl Driver<'_> {
             // The first step of every subtask looks around (the reference restarts its step
             // counter per subtask).
             let obs = self.observe(steps == 0).instrument(span.clone()).await?;
+            if d_gt_pending.is_none() && !sub.view_points.is_empty() {
+                d_gt_pending = Some(self.geodesic_later(start, &sub.view_points, true));
+            }
             steps += 1;
             metrics::counter!("scope_steps_total").increment(1);
             self.ctx.progress.event(ProgressEvent::Step {
@@ -352,6 +358,9 @@ impl Driver<'_> {
         };
         let d_gt = match d_gt_pending {
             Some(pending) => pending.await?,
+            None if !sub.view_points.is_empty() => {
+                self.geodesic_later(start, &sub.view_points, false).await?
+            }
             None => None,
         };
         // Success and SPL are GOAT's; a question's view points only give LLM-SPL its d_gt.
