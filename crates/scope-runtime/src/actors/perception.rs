@@ -62,6 +62,7 @@ struct State {
     memory: ObjectMemory,
     snapshots: SnapshotMemory,
     rng: ChaCha8Rng,
+    /// The picture of every kept frame (one with detections), at the snapshot size.
     frame_images: BTreeMap<FrameId, Arc<Image>>,
     /// Crop plans of every detection of a kept frame (`map.snapshot.object_crops`).
     crop_plans: BTreeMap<(FrameId, InstanceId), CropPlan>,
@@ -137,6 +138,18 @@ impl PerceptionActor {
     }
 }
 
+impl State {
+    /// Bytes the episode's map and kept frame pictures hold (for memory reports).
+    fn heap_bytes(&self) -> usize {
+        self.map.heap_bytes()
+            + self
+                .frame_images
+                .values()
+                .map(|i| i.rgb.len())
+                .sum::<usize>()
+    }
+}
+
 fn lock(state: &Mutex<State>) -> std::sync::MutexGuard<'_, State> {
     state.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -164,18 +177,24 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     })
     .map_err(map_err)?;
     let size = st.cfg.map.snapshot.image_size;
-    let view = frame.view();
-    let small = phase("downscale", || {
-        scope_map::snapshots::downscale_rgb(view.rgb, view.rgb_channels, k.width, k.height, size)
-    })
-    .map_err(map_err)?;
     let last = h.view + 1 >= h.views_in_step;
-    let fid = phase("objects", || {
-        st.memory
-            .add_frame(h.step, pose, &dets, Some(small.clone()))
-    });
+    // The frame's picture is kept once, in `frame_images` (the memory keeps none of its own).
+    let fid = phase("objects", || st.memory.add_frame(h.step, pose, &dets, None));
     let mut forward = None;
+    // Only a frame with detections (a snapshot may show it) or the step's forward view needs
+    // its picture.
     if !dets.is_empty() || last {
+        let view = frame.view();
+        let small = phase("downscale", || {
+            scope_map::snapshots::downscale_rgb(
+                view.rgb,
+                view.rgb_channels,
+                k.width,
+                k.height,
+                size,
+            )
+        })
+        .map_err(map_err)?;
         let stride = (k.width / size).max(1) as usize;
         let inst = every_nth(frame.instance(), k.width as usize, stride);
         let img = Image::from_rgb(
@@ -295,7 +314,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         step: h.step,
         snapshots,
         forward,
-        map_bytes: st.map.heap_bytes() + st.memory.image_bytes(),
+        map_bytes: st.heap_bytes(),
     }))
 }
 
@@ -425,7 +444,7 @@ impl Handler<Moved> for PerceptionActor {
         Box::pin(traced_blocking(NAME, span, move || {
             let mut st = lock(&state);
             st.map.mark_explored_near(&msg.position);
-            Ok(st.map.heap_bytes() + st.memory.image_bytes())
+            Ok(st.heap_bytes())
         }))
     }
 }
