@@ -2,7 +2,8 @@
 //! `AgentActors::decide` gives the report the composed in-driver `Agent` gives for the same
 //! inputs and answers, with the same calls in the same canonical order; the serial schedule
 //! keeps one call in flight, the concurrent one many; renders asked of the env go out and
-//! their snapshots, forwarded as the driver forwards them, reach the estimate; a panic in one
+//! their snapshots, forwarded as the driver forwards them, reach the estimate; a replayed
+//! step, whose answers are instant, still shows its decision every snapshot; a panic in one
 //! actor's call fails the step naming that actor.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a test fails loudly on a broken setup
@@ -11,7 +12,7 @@ use actix::prelude::*;
 use scope_agent::policy::{FrontierInput, MemoryObjectView, MemorySnapshot};
 use scope_agent::step::{Agent, CallId, Need, StepInput, StepReport, Task};
 use scope_core::InstanceId;
-use scope_core::config::ScopeConfig;
+use scope_core::config::{CassetteMode, ScopeConfig};
 use scope_map::FrontierId;
 use scope_runtime::actors::agent::{AgentActors, AgentSetup, Decided, StepRequest};
 use scope_runtime::actors::vlm::VlmCaller;
@@ -296,5 +297,31 @@ fn a_panic_in_an_actors_call_fails_the_step_naming_the_actor() {
             }
             other => panic!("{actor}: {other:?}"),
         }
+    }
+}
+
+#[test]
+fn a_replayed_step_still_shows_its_decision_every_snapshot() {
+    // A replayed answer is instant, so the estimate phase can close right after the estimator
+    // has the last frontier's snapshot. The policy gets each snapshot first, so the close never
+    // overtakes one in its mailbox. The other way round the decision was sometimes made
+    // without that snapshot (another report, or a request the cassette does not hold): with the
+    // two sends swapped this test failed 5 times in 5, within the first 80-411 replays.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("step.jsonl");
+    let mut record = cfg();
+    record.vlm.gateway.cassette = CassetteMode::Record;
+    record.vlm.gateway.cassette_path = path.display().to_string();
+    let recorded = through_actors(&record, false, FaultPlan::default())
+        .result
+        .unwrap();
+    let mut replay = cfg();
+    replay.vlm.gateway.cassette = CassetteMode::Replay;
+    replay.vlm.gateway.cassette_path = path.display().to_string();
+    for i in 0..2000 {
+        let Decided { report, .. } = through_actors(&replay, false, FaultPlan::default())
+            .result
+            .unwrap_or_else(|e| panic!("replay {i}: {e}"));
+        assert_eq!(report, recorded.report, "replay {i}");
     }
 }
