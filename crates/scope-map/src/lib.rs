@@ -43,5 +43,7 @@ pub use frontier::{Frontier, FrontierId, FrontierTracker, FrontierUpdate, Fronti
 pub use grid::{Cell, GridWindow};
 pub use objects::{FrameId, FrameRecord, MemoryObject, ObjectMemory};
 pub use planning::{Path, PlanError, PlanningGrid};
-pub use snapshots::{Snapshot, SnapshotMemory, cluster_snapshots, downscale_rgb};
+pub use snapshots::{
+    Snapshot, SnapshotMemory, cluster_snapshots, downscale_rgb, downscale_rgb_into,
+};
 pub use volume::{FreeSpaceMap, IntegrateStats, OccupancyGrid};

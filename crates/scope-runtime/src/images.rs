@@ -7,6 +7,7 @@ use scope_core::InstanceId;
 use scope_core::isa::Isa;
 use scope_core::world::{FrameView, World};
 use scope_vlm::request::{Image, ImageId, VisibleInstance};
+use std::sync::Arc;
 
 /// What an image is, for its id.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -178,6 +179,29 @@ pub enum ImageError {
     },
 }
 
+/// A colour frame (`channels` bytes per pixel, `width × height`) box-filtered to `size²` RGB
+/// ([`scope_map::downscale_rgb`]), written straight into the shared buffer an [`Image`] keeps:
+/// one allocation of the picture, no copy of it.
+///
+/// # Errors
+/// What [`scope_map::downscale_rgb_into`] returns for planes that do not match the size.
+pub fn downscaled(
+    rgb: &[u8],
+    channels: usize,
+    width: u32,
+    height: u32,
+    size: u32,
+) -> Result<Arc<[u8]>, scope_map::MapError> {
+    let zeroed = Arc::<[u8]>::new_zeroed_slice(size as usize * size as usize * 3);
+    // SAFETY: every bit pattern, all zeros included, is a valid `u8`.
+    let mut pixels = unsafe { zeroed.assume_init() };
+    let Some(out) = Arc::get_mut(&mut pixels) else {
+        unreachable!("a buffer just allocated has no other owner");
+    };
+    scope_map::downscale_rgb_into(rgb, channels, width, height, size, out)?;
+    Ok(pixels)
+}
+
 /// A VLM image from a rendered frame: its colour (RGB or RGBA, `width × height`) box-filtered
 /// to `size²` (copied as is when already that size and RGB), grounded with the frame's
 /// instance channel.
@@ -198,12 +222,11 @@ pub fn vlm_image(
         message,
     };
     frame.check().map_err(|e| fail(e.to_string()))?;
-    let pixels: Vec<u8> = if width == size && height == size && frame.rgb_channels == 3 {
-        frame.rgb.to_vec()
+    let pixels: Arc<[u8]> = if width == size && height == size && frame.rgb_channels == 3 {
+        Arc::from(frame.rgb)
     } else {
-        scope_map::snapshots::downscale_rgb(frame.rgb, frame.rgb_channels, width, height, size)
+        downscaled(frame.rgb, frame.rgb_channels, width, height, size)
             .map_err(|e| fail(e.to_string()))?
-            .into_raw()
     };
     let img = Image::from_rgb(id, size, size, pixels).map_err(|e| fail(e.to_string()))?;
     Ok(img.with_grounding(
@@ -215,6 +238,23 @@ pub fn vlm_image(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_picture_downscaled_in_place_is_the_box_filter_s() {
+        // 160² RGB enlarged to 360², 90² RGBA reduced to 36²: the bytes of `downscale_rgb`.
+        for (w, channels, size) in [(160u32, 3usize, 360u32), (90, 4, 36)] {
+            let rgb: Vec<u8> = (0..(w * w) as usize * channels)
+                .map(|i| (i * 37 % 251) as u8)
+                .collect();
+            let kept = downscaled(&rgb, channels, w, w, size).unwrap();
+            let reference = scope_map::downscale_rgb(&rgb, channels, w, w, size).unwrap();
+            assert_eq!(&kept[..], reference.as_raw().as_slice());
+        }
+        assert!(
+            downscaled(&[0u8; 10], 3, 4, 4, 2).is_err(),
+            "planes of the wrong size"
+        );
+    }
 
     #[test]
     fn image_ids_are_unique_per_episode_and_role() {

@@ -18,6 +18,49 @@ pub fn downscale_rgb(
     height: u32,
     size: u32,
 ) -> Result<RgbImage, MapError> {
+    check_input(rgb, channels, width, height, size)?;
+    let mut out = RgbImage::new(size, size);
+    filter_into(rgb, channels, width, height, size, &mut out);
+    Ok(out)
+}
+
+/// [`downscale_rgb`] into `out`, the caller's `size · size · 3` bytes of RGB (row-major), for
+/// a caller that keeps the picture in a buffer of its own (no second copy of it is made).
+///
+/// # Errors
+/// As [`downscale_rgb`], and [`MapError::BufferSize`] (channel `out`) when `out` does not hold
+/// `size · size · 3` bytes.
+pub fn downscale_rgb_into(
+    rgb: &[u8],
+    channels: usize,
+    width: u32,
+    height: u32,
+    size: u32,
+    out: &mut [u8],
+) -> Result<(), MapError> {
+    check_input(rgb, channels, width, height, size)?;
+    let expected = size as usize * size as usize * 3;
+    if out.len() != expected {
+        return Err(MapError::BufferSize {
+            channel: "out",
+            width: size,
+            height: size,
+            expected,
+            got: out.len(),
+        });
+    }
+    filter_into(rgb, channels, width, height, size, out);
+    Ok(())
+}
+
+/// The checks of [`downscale_rgb`] on its input.
+fn check_input(
+    rgb: &[u8],
+    channels: usize,
+    width: u32,
+    height: u32,
+    size: u32,
+) -> Result<(), MapError> {
     let n = width as usize * height as usize * channels;
     if rgb.len() != n || !matches!(channels, 3 | 4) {
         return Err(MapError::BufferSize {
@@ -33,10 +76,13 @@ pub fn downscale_rgb(
             "cannot resize a {width}x{height} image to {size}x{size}"
         )));
     }
-    let mut out = RgbImage::new(size, size);
+    Ok(())
+}
+
+/// The box filter of a checked input into `buf` (`size · size · 3` bytes).
+fn filter_into(rgb: &[u8], channels: usize, width: u32, height: u32, size: u32, buf: &mut [u8]) {
     let (w, h) = (width as usize, height as usize);
     let s = size as usize;
-    let buf: &mut [u8] = &mut out;
     // Output column `ox` covers input columns [ox·w/s, max((ox+1)·w/s, that + 1)), rows alike.
     let span = |o: usize, n: usize| {
         let a = o * n / s;
@@ -53,7 +99,6 @@ pub fn downscale_rgb(
         Isa::Avx2 => unsafe { box_filter_avx2(&frame, &xs, &ys, buf, narrow) },
         Isa::Portable => box_filter(&frame, &xs, &ys, buf, narrow),
     }
-    Ok(out)
 }
 
 /// An input frame: `channels` bytes per pixel, rows of `w` pixels.

@@ -43,7 +43,7 @@ mod memory;
 mod tests;
 
 pub use self::cluster::{cluster_snapshots, two_means};
-pub use self::image::downscale_rgb;
+pub use self::image::{downscale_rgb, downscale_rgb_into};
 pub use self::memory::SnapshotMemory;
 
 use crate::objects::FrameId;

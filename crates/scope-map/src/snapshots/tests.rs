@@ -1,7 +1,9 @@
 //! Tests of both clustering modes and of downscaling.
 
 use super::cluster::best_frame;
-use super::{Snapshot, SnapshotMemory, cluster_snapshots, downscale_rgb, two_means};
+use super::{
+    Snapshot, SnapshotMemory, cluster_snapshots, downscale_rgb, downscale_rgb_into, two_means,
+};
 use crate::detection::Detection;
 use crate::objects::{FrameId, ObjectMemory};
 use image::RgbImage;
@@ -597,8 +599,35 @@ proptest! {
             downscale_rgb(&rgb, channels, w as u32, h as u32, s as u32).unwrap()
         });
         prop_assert_eq!(&img, &portable, "the AVX2 and portable builds differ");
+        let mut into = vec![1u8; s * s * 3];
+        downscale_rgb_into(&rgb, channels, w as u32, h as u32, s as u32, &mut into).unwrap();
+        prop_assert_eq!(&into, img.as_raw(), "into a buffer of its own");
         prop_assert_eq!(img.into_raw(), downscale_plainly(&rgb, channels, w, h, s));
     }
+}
+
+#[test]
+fn downscaling_into_a_buffer_of_the_wrong_size_names_it() {
+    let rgb = vec![9u8; 4 * 4 * 3];
+    let mut short = vec![0u8; 2 * 2 * 3 - 1];
+    let err = downscale_rgb_into(&rgb, 3, 4, 4, 2, &mut short).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            crate::MapError::BufferSize {
+                channel: "out",
+                expected: 12,
+                got: 11,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    // The input is checked as `downscale_rgb` checks it.
+    let mut out = vec![0u8; 12];
+    assert!(downscale_rgb_into(&rgb[..47], 3, 4, 4, 2, &mut out).is_err());
+    downscale_rgb_into(&rgb, 3, 4, 4, 2, &mut out).unwrap();
+    assert_eq!(out, vec![9u8; 12]);
 }
 
 proptest! {

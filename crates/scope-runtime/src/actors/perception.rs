@@ -186,13 +186,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
     if !dets.is_empty() || last {
         let view = frame.view();
         let small = phase("downscale", || {
-            scope_map::snapshots::downscale_rgb(
-                view.rgb,
-                view.rgb_channels,
-                k.width,
-                k.height,
-                size,
-            )
+            crate::images::downscaled(view.rgb, view.rgb_channels, k.width, k.height, size)
         })
         .map_err(map_err)?;
         let stride = (k.width / size).max(1) as usize;
@@ -201,7 +195,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
             image_id(st.episode, ImageRole::Frame(fid.0)),
             size,
             size,
-            small.into_raw(),
+            small,
         )
         .map_err(map_err)?
         .with_grounding(
