@@ -190,7 +190,11 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         })
         .map_err(map_err)?;
         let stride = (k.width / size).max(1) as usize;
-        let inst = every_nth(frame.instance(), k.width as usize, stride);
+        // The grounding counts every `stride`-th pixel; at stride 1 the plane itself, uncopied.
+        let inst = match stride {
+            1 => std::borrow::Cow::Borrowed(frame.instance()),
+            _ => std::borrow::Cow::Owned(every_nth(frame.instance(), k.width as usize, stride)),
+        };
         let img = Image::from_rgb(
             image_id(st.episode, ImageRole::Frame(fid.0)),
             size,
