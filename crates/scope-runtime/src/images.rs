@@ -181,7 +181,8 @@ pub enum ImageError {
 
 /// A colour frame (`channels` bytes per pixel, `width × height`) box-filtered to `size²` RGB
 /// ([`scope_map::downscale_rgb`]), written straight into the shared buffer an [`Image`] keeps:
-/// one allocation of the picture, no copy of it.
+/// one allocation of the picture, no copy of it. An RGB frame already `size²` is copied as is
+/// (what the filter would give, without its pass).
 ///
 /// # Errors
 /// What [`scope_map::downscale_rgb_into`] returns for planes that do not match the size.
@@ -192,7 +193,10 @@ pub fn downscaled(
     height: u32,
     size: u32,
 ) -> Result<Arc<[u8]>, scope_map::MapError> {
-    let zeroed = Arc::<[u8]>::new_zeroed_slice(size as usize * size as usize * 3);
+    if width == size && height == size && channels == 3 && rgb.len() == rgb_len(size) {
+        return Ok(Arc::from(rgb));
+    }
+    let zeroed = Arc::<[u8]>::new_zeroed_slice(rgb_len(size));
     // SAFETY: every bit pattern, all zeros included, is a valid `u8`.
     let mut pixels = unsafe { zeroed.assume_init() };
     let Some(out) = Arc::get_mut(&mut pixels) else {
@@ -202,9 +206,13 @@ pub fn downscaled(
     Ok(pixels)
 }
 
+/// Bytes of a `size²` RGB picture.
+fn rgb_len(size: u32) -> usize {
+    size as usize * size as usize * 3
+}
+
 /// A VLM image from a rendered frame: its colour (RGB or RGBA, `width × height`) box-filtered
-/// to `size²` (copied as is when already that size and RGB), grounded with the frame's
-/// instance channel.
+/// to `size²` ([`downscaled`]), grounded with the frame's instance channel.
 ///
 /// # Errors
 /// [`ImageError::Downscale`] when the planes do not match the frame's size.
@@ -222,12 +230,8 @@ pub fn vlm_image(
         message,
     };
     frame.check().map_err(|e| fail(e.to_string()))?;
-    let pixels: Arc<[u8]> = if width == size && height == size && frame.rgb_channels == 3 {
-        Arc::from(frame.rgb)
-    } else {
-        downscaled(frame.rgb, frame.rgb_channels, width, height, size)
-            .map_err(|e| fail(e.to_string()))?
-    };
+    let pixels = downscaled(frame.rgb, frame.rgb_channels, width, height, size)
+        .map_err(|e| fail(e.to_string()))?;
     let img = Image::from_rgb(id, size, size, pixels).map_err(|e| fail(e.to_string()))?;
     Ok(img.with_grounding(
         visible_instances(frame.instance, world),
@@ -241,8 +245,14 @@ mod tests {
 
     #[test]
     fn a_picture_downscaled_in_place_is_the_box_filter_s() {
-        // 160² RGB enlarged to 360², 90² RGBA reduced to 36²: the bytes of `downscale_rgb`.
-        for (w, channels, size) in [(160u32, 3usize, 360u32), (90, 4, 36)] {
+        // 160² RGB enlarged to 360², 90² RGBA reduced to 36², 48² RGB and RGBA kept at 48²:
+        // the bytes of `downscale_rgb`.
+        for (w, channels, size) in [
+            (160u32, 3usize, 360u32),
+            (90, 4, 36),
+            (48, 3, 48),
+            (48, 4, 48),
+        ] {
             let rgb: Vec<u8> = (0..(w * w) as usize * channels)
                 .map(|i| (i * 37 % 251) as u8)
                 .collect();

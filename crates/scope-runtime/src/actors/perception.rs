@@ -190,11 +190,7 @@ fn process(state: &Mutex<State>, frame: ReceivedFrame) -> Result<Option<DriverEv
         })
         .map_err(map_err)?;
         let stride = (k.width / size).max(1) as usize;
-        // The grounding counts every `stride`-th pixel; at stride 1 the plane itself, uncopied.
-        let inst = match stride {
-            1 => std::borrow::Cow::Borrowed(frame.instance()),
-            _ => std::borrow::Cow::Owned(every_nth(frame.instance(), k.width as usize, stride)),
-        };
+        let inst = every_nth(frame.instance(), k.width as usize, stride);
         let img = Image::from_rgb(
             image_id(st.episode, ImageRole::Frame(fid.0)),
             size,
@@ -456,16 +452,19 @@ impl Handler<Stop> for PerceptionActor {
 }
 
 /// The pixels of `plane` (rows of `width`) at every `stride`-th column of every `stride`-th row
-/// (from the first), row by row; a partial last row counts as a row.
-fn every_nth(plane: &[u32], width: usize, stride: usize) -> Vec<u32> {
-    let stride = stride.max(1);
+/// (from the first), row by row; a partial last row counts as a row. At stride 1 (or 0) that
+/// is the plane itself, borrowed rather than copied.
+fn every_nth(plane: &[u32], width: usize, stride: usize) -> std::borrow::Cow<'_, [u32]> {
+    if stride <= 1 {
+        return std::borrow::Cow::Borrowed(plane);
+    }
     let rows = plane.chunks(width.max(1)).step_by(stride);
     let mut out = Vec::with_capacity(plane.len() / (stride * stride) + width);
     for row in rows {
         let n = row.len().div_ceil(stride);
         out.extend((0..n).map(|i| row[i * stride]));
     }
-    out
+    std::borrow::Cow::Owned(out)
 }
 
 #[cfg(test)]
@@ -485,7 +484,7 @@ mod tests {
                 .step_by(stride)
                 .flat_map(|row| row.iter().step_by(stride).copied())
                 .collect();
-            proptest::prop_assert_eq!(every_nth(&plane, width, stride), plainly);
+            proptest::prop_assert_eq!(&*every_nth(&plane, width, stride), &plainly[..]);
         }
     }
 }
