@@ -619,8 +619,16 @@ fn project(t: &Tri, index: u32, view: &View<'_>) -> impl Iterator<Item = ScreenT
             m += 1;
         }
         if (d0 >= NEAR_M) != (d1 >= NEAR_M) {
-            let s = (NEAR_M - d0) / (d1 - d0);
-            poly[m] = [0, 1, 2].map(|j| p0[j] + s * (p1[j] - p0[j]));
+            // From the end in front to the end behind, whichever way this triangle runs along
+            // the edge: the triangle on the edge's other side, which runs along it the other
+            // way, then clips it at the same point to the bit, and no pixel falls between.
+            let ((pa, da), (pb, db)) = if d0 >= NEAR_M {
+                ((p0, d0), (p1, d1))
+            } else {
+                ((p1, d1), (p0, d0))
+            };
+            let s = (NEAR_M - da) / (db - da);
+            poly[m] = [0, 1, 2].map(|j| pa[j] + s * (pb[j] - pa[j]));
             m += 1;
         }
     }

@@ -58,6 +58,8 @@ fn edge_mask(ids: &[u32], w: usize, h: usize) -> Vec<bool> {
 
 /// Depth within 1 cm and the same instance, over the pixels off silhouette edges.
 struct Agreement {
+    /// Pixels compared (off the edges, not nearer than the near plane in the ray caster's view).
+    compared: usize,
     depth: f64,
     instance: f64,
     edges: f64,
@@ -79,6 +81,7 @@ fn agreement(a: &Frame, b: &Frame) -> Agreement {
         id_ok += usize::from(a.instance[i] == b.instance[i]);
     }
     Agreement {
+        compared: n,
         depth: depth_ok as f64 / n.max(1) as f64,
         instance: id_ok as f64 / n.max(1) as f64,
         edges: edge.iter().filter(|e| **e).count() as f64 / (w * h) as f64,
@@ -136,7 +139,7 @@ fn nothing_is_drawn_behind_the_camera_or_beyond_the_range() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(24))]
+    #![proptest_config(ProptestConfig::with_cases(256))]
     /// A camera anywhere in the room, looking anywhere: the room is closed, so every pixel sees
     /// a surface (no crack between triangles lets a pixel through), and off the silhouettes the
     /// rasterizer agrees with the ray caster.
@@ -153,8 +156,12 @@ proptest! {
         let seen_a = a.instance.iter().filter(|i| **i != 0).count();
         let seen_b = b.instance.iter().filter(|i| **i != 0).count();
         prop_assert_eq!(seen_b, seen_a, "the ray caster sees {} pixels", seen_a);
+        // A camera within the near plane's distance of a surface facing it (inside the room's
+        // box, at its face) has every pixel excepted: then there is nothing to compare.
         let ag = agreement(&a, &b);
-        prop_assert!(ag.depth >= 0.99 && ag.instance >= 0.99, "{} {}", ag.depth, ag.instance);
+        if ag.compared > 0 {
+            prop_assert!(ag.depth >= 0.99 && ag.instance >= 0.99, "{} {}", ag.depth, ag.instance);
+        }
     }
 }
 
@@ -249,4 +256,33 @@ proptest! {
             prop_assert!(!all, "({u}, {v}) is outside the image");
         }
     }
+}
+
+/// A wall whose far end lies just behind the camera: its two triangles' shared diagonal crosses
+/// the near plane, and both must clip it at the same point, or a pixel at the centre of the view
+/// falls between them (a crack the proptest above once found).
+#[test]
+fn an_edge_clipped_by_the_near_plane_leaves_no_crack() {
+    let scene = one_room_scene();
+    let (ray, raster) = renderers(&scene);
+    let k = PinholeIntrinsics::from_hfov(48, 40, 100.0).unwrap();
+    let pose = camera_pose(
+        &Point3::new(2.110_699_2, 0.0, 2.323_829),
+        1.043_578_1,
+        1.228_655_9,
+        -0.079_403_244,
+    );
+    let (a, b) = (render(&ray, &pose, &k), render(&raster, &pose, &k));
+    let holes: Vec<_> = (0..48 * 40)
+        .filter(|&i| b.instance[i] == 0)
+        .map(|i| (i % 48, i / 48, a.instance[i]))
+        .collect();
+    assert!(
+        a.instance.iter().all(|i| *i != 0),
+        "the ray caster sees the room everywhere"
+    );
+    assert!(
+        holes.is_empty(),
+        "pixels (column, row, ray caster's instance) drawn as misses: {holes:?}"
+    );
 }
