@@ -143,7 +143,8 @@ fn box_filter(
 /// The box filter, output row by output row: its input rows (`ys`) are summed into column sums
 /// of type `T` (one flat, vectorised add per input row; `T` must hold a span's rows of 255),
 /// then each output pixel adds the columns of its span (`xs`). When enlarging, spans overlap
-/// and an output row whose span equals the previous one's is a copy of it.
+/// and an output row whose span equals the previous one's is a copy of it; when every span is
+/// also one column and one row, the row is gathered from its input row with no sums at all.
 #[inline(always)] // into each build
 fn box_rows<T>(f: &Frame<'_>, xs: &[(usize, usize)], ys: &[(usize, usize)], buf: &mut [u8])
 where
@@ -153,12 +154,24 @@ where
     let row_bytes = f.w * f.channels;
     let mut col = vec![T::default(); row_bytes];
     let mut prev: Option<(usize, usize)> = None;
+    // When every span is one column wide (enlarging, or keeping the width), an output row over
+    // one input row is a gather of that row's pixels: a mean of one value is the value.
+    let one_column = xs.iter().all(|&(x0, x1)| x1 == x0 + 1);
     for (oy, &(y0, y1)) in ys.iter().enumerate() {
         if prev == Some((y0, y1)) {
             buf.copy_within((oy - 1) * s * 3..oy * s * 3, oy * s * 3);
             continue;
         }
         prev = Some((y0, y1));
+        if one_column && y1 == y0 + 1 {
+            let row = &f.rgb[y0 * row_bytes..(y0 + 1) * row_bytes];
+            let out_row = &mut buf[oy * s * 3..(oy + 1) * s * 3];
+            match f.channels {
+                3 => gather::<3>(row, xs, out_row),
+                _ => gather::<4>(row, xs, out_row),
+            }
+            continue;
+        }
         col.fill(T::default());
         for row in f.rgb[y0 * row_bytes..y1 * row_bytes].chunks_exact(row_bytes) {
             for (c, &p) in col.iter_mut().zip(row) {
@@ -171,6 +184,15 @@ where
             3 => average_spans::<3, T>(&col, xs, rows, out_row),
             _ => average_spans::<4, T>(&col, xs, rows, out_row),
         }
+    }
+}
+
+/// One output row of one-column spans: each pixel is the input pixel at its span's column,
+/// written as RGB into `out` (`C` bytes per input pixel).
+#[inline(always)] // into each build
+fn gather<const C: usize>(row: &[u8], xs: &[(usize, usize)], out: &mut [u8]) {
+    for (o, &(x0, _)) in out.chunks_exact_mut(3).zip(xs) {
+        o.copy_from_slice(&row[C * x0..C * x0 + 3]);
     }
 }
 
