@@ -314,9 +314,8 @@ impl Driver<'_> {
         for sub in &self.spec.subtasks {
             self.subtask = sub.index as u32;
             let span = tracing::info_span!("subtask", index = sub.index, kind = sub.kind.as_str());
-            let task = self.task_of(sub).instrument(span.clone()).await?;
-            self.actors.agent.new_subtask(&task);
-            let rec = self.run_subtask(sub).instrument(span).await?;
+            let task = self.task_of(sub, &span);
+            let rec = self.run_subtask(sub, task).instrument(span).await?;
             let success = match rec.success {
                 Some(true) => "true",
                 Some(false) => "false",

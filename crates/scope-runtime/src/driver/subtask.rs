@@ -17,53 +17,76 @@ use scope_vlm::request::GoalKind;
 use std::sync::Arc;
 use tracing::Instrument as _;
 
+/// The agent's task of a subtask being made ([`Driver::task_of`]): an image goal's picture is
+/// asked of the env when the subtask starts and awaited when the task is first needed.
+pub(super) type PendingTask =
+    std::pin::Pin<Box<dyn Future<Output = Result<Task, ActorError>> + Send>>;
+
+/// The agent's task for `goal` of kind `kind`, with an image goal's rendered `picture`.
+fn task_with(goal: SubtaskGoal, kind: GoalKindTag, picture: Option<Arc<scope_vlm::Image>>) -> Task {
+    match goal {
+        SubtaskGoal::Goat {
+            category,
+            description,
+            instance,
+            ..
+        } => {
+            let mut goal = Goal::object(category);
+            goal.kind = match kind {
+                GoalKindTag::Description => GoalKind::Description,
+                GoalKindTag::Image => GoalKind::Image,
+                _ => GoalKind::Object,
+            };
+            goal.description = description;
+            goal.image = picture;
+            goal.instance = instance;
+            Task::Goat(goal)
+        }
+        SubtaskGoal::Question {
+            question,
+            answer,
+            answer_instances,
+            ..
+        } => Task::Eqa(EqaTask {
+            question,
+            grounding_answer: Some(answer),
+            grounding_instances: answer_instances,
+        }),
+    }
+}
+
 impl Driver<'_> {
-    pub(super) async fn task_of(&self, sub: &SubtaskSpec) -> Result<Task, ActorError> {
-        Ok(match &sub.goal {
-            SubtaskGoal::Goat {
-                category,
-                description,
-                image,
-                instance,
-                ..
-            } => {
-                let picture = match image {
-                    Some(g) => Some(
-                        self.actors
-                            .env
-                            .send(RenderGoal {
-                                parent: tracing::Span::current(),
-                                subtask: sub.index as u32,
-                                goal: g.clone(),
-                            })
-                            .await
-                            .map_err(gone("env"))??,
-                    ),
-                    None => None,
-                };
-                let kind = match sub.kind {
-                    crate::spec::GoalKindTag::Description => GoalKind::Description,
-                    crate::spec::GoalKindTag::Image => GoalKind::Image,
-                    _ => GoalKind::Object,
-                };
-                let mut goal = Goal::object(category.clone());
-                goal.kind = kind;
-                goal.description = description.clone();
-                goal.image = picture;
-                goal.instance = *instance;
-                Task::Goat(goal)
-            }
-            SubtaskGoal::Question {
-                question,
-                answer,
-                answer_instances,
-                ..
-            } => Task::Eqa(EqaTask {
-                question: question.clone(),
-                grounding_answer: Some(answer.clone()),
-                grounding_instances: answer_instances.clone(),
-            }),
+    /// The agent's task of `sub`, asked now and made when awaited: an image goal's picture is
+    /// sent to the env at once (its `actor.env` span under `parent`), so that it renders beside
+    /// the subtask's first observation rather than before it ([`Driver::run_subtask`] awaits
+    /// the task once that observation is in, before the first decision).
+    pub(super) fn task_of(&self, sub: &SubtaskSpec, parent: &tracing::Span) -> PendingTask {
+        let picture = match &sub.goal {
+            SubtaskGoal::Goat { image: Some(g), .. } => Some(self.actors.env.send(RenderGoal {
+                parent: parent.clone(),
+                subtask: sub.index as u32,
+                goal: g.clone(),
+            })),
+            _ => None,
+        };
+        let (goal, kind) = (sub.goal.clone(), sub.kind);
+        Box::pin(async move {
+            let picture = match picture {
+                Some(asked) => Some(asked.await.map_err(gone("env"))??),
+                None => None,
+            };
+            Ok(task_with(goal, kind, picture))
         })
+    }
+
+    /// Awaits the subtask's task if it is still `pending` and hands it to the agent's actors
+    /// (once: `pending` is then empty).
+    async fn hand_over(&self, pending: &mut Option<PendingTask>) -> Result<(), ActorError> {
+        if let Some(task) = pending.take() {
+            let task = task.await?;
+            self.actors.agent.new_subtask(&task);
+        }
+        Ok(())
     }
 
     async fn plan(&self, target: PlanTarget) -> Result<Option<Hop>, ActorError> {
@@ -133,11 +156,16 @@ impl Driver<'_> {
         async move { asked.await.map_err(gone("env"))? }
     }
 
+    /// Runs subtask `sub` whose agent task `task` ([`Driver::task_of`]) is still being made: it
+    /// is awaited, and handed to the agent's actors, once the first step has observed (or when
+    /// the subtask ends without a step).
     pub(super) async fn run_subtask(
         &mut self,
         sub: &SubtaskSpec,
+        task: PendingTask,
     ) -> Result<SubtaskRecord, ActorError> {
         let cfg = self.ctx.cfg.clone();
+        let mut task = Some(task);
         // The start distance only scores the subtask: it is worked out beside the steps, at
         // low priority, and read at the end. It is asked once the first step has observed:
         // at a concurrent run's start every episode's first views keep the cores busy, and the
@@ -176,6 +204,7 @@ impl Driver<'_> {
             // The first step of every subtask looks around (the reference restarts its step
             // counter per subtask).
             let obs = self.observe(steps == 0).instrument(span.clone()).await?;
+            self.hand_over(&mut task).await?;
             if d_gt_pending.is_none() && !sub.view_points.is_empty() {
                 d_gt_pending = Some(self.geodesic_later(start, &sub.view_points, true));
             }
@@ -356,6 +385,8 @@ impl Driver<'_> {
             }
             self.step += 1;
         };
+        // A subtask that ended before its first observation still hands its task over.
+        self.hand_over(&mut task).await?;
         let d_gt = match d_gt_pending {
             Some(pending) => pending.await?,
             None if !sub.view_points.is_empty() => {
