@@ -273,9 +273,10 @@ fn an_edge_clipped_by_the_near_plane_leaves_no_crack() {
         -0.079_403_244,
     );
     let (a, b) = (render(&ray, &pose, &k), render(&raster, &pose, &k));
-    let holes: Vec<_> = (0..48 * 40)
+    let w = k.width as usize;
+    let holes: Vec<_> = (0..k.pixel_count())
         .filter(|&i| b.instance[i] == 0)
-        .map(|i| (i % 48, i / 48, a.instance[i]))
+        .map(|i| (i % w, i / w, a.instance[i]))
         .collect();
     assert!(
         a.instance.iter().all(|i| *i != 0),
